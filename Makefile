@@ -1,0 +1,47 @@
+# neuroanimator — two commands do everything on a fresh machine:
+#   make demo   creates .venv, installs, runs the main job
+#   make test   creates .venv if needed, installs, runs the tests
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-slow lint bench system clean
+
+# System libraries for MuJoCo's offscreen renderer (EGL/Mesa) and video; installed when missing.
+SYSTEM_PKGS := libegl1 libgl1 libgles2 libosmesa6 libglfw3 ffmpeg
+system:
+	@missing=""; for p in $(SYSTEM_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing system packages:$$missing"; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
+	fi
+
+$(BIN)/python:
+	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found (Python 3.11 is required)"; exit 1; }
+	$(PY) -m venv $(VENV)
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	@touch $(STAMP)
+
+demo: system $(STAMP)
+	MUJOCO_GL=egl $(BIN)/neuroanimator demo
+
+test: system $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q
+
+test-slow: system $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -m slow
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+
+bench: $(STAMP)
+	$(BIN)/neuroanimator bench pendulum --json
+
+clean:
+	rm -rf $(VENV) demo-output .pytest_cache

@@ -1,0 +1,396 @@
+"""The command line: thin — parses, calls the library, prints."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="NeuroAnimator: train neural emulators of physics-based models, animate and control them.",
+    pretty_exceptions_enable=False,
+)
+err = Console(stderr=True)
+out = Console()
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON.")]
+
+
+def _progress(quiet: bool = False) -> Progress:
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=quiet,
+        transient=False,
+    )
+
+
+def _emit(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj, indent=1) + "\n")
+
+
+@app.command()
+def models(as_json: JsonOpt = False) -> None:
+    """List the registered teacher models."""
+    import neuroanimator as na
+
+    rows = []
+    for name in na.models.names():
+        t = na.models.make(name)
+        sp = t.spec
+        rows.append(
+            {
+                "name": name,
+                "nstate": sp.nstate,
+                "ncontrol": sp.ncontrol,
+                "nforce": sp.nforce,
+                "dt": sp.dt,
+                "n": sp.n,
+                "integrator": sp.integrator,
+                "length": sp.length,
+                "description": t.describe(),
+            }
+        )
+    if as_json:
+        _emit({"models": rows})
+        return
+    table = Table("model", "state", "controls", "forces", "simulator", "super step")
+    for r in rows:
+        table.add_row(
+            r["name"],
+            str(r["nstate"]),
+            str(r["ncontrol"]),
+            str(r["nforce"]),
+            f"{r['integrator']} {r['dt'] * 1e3:g} ms",
+            f"{r['n']} × = {r['n'] * r['dt'] * 1e3:g} ms",
+        )
+    out.print(table)
+
+
+@app.command()
+def generate(
+    model: Annotated[str, typer.Argument(help="Model name (see `neuroanimator models`).")],
+    out_path: Annotated[Path, typer.Option("--out", help="Dataset file (.h5) to write.")],
+    trajectories: Annotated[int, typer.Option(help="Number of trajectories.")] = 4096,
+    steps: Annotated[int, typer.Option(help="Super steps per trajectory.")] = 40,
+    seed: Annotated[int, typer.Option(help="Seed of the sampled states, controls, forces.")] = 0,
+    chunk: Annotated[int, typer.Option(help="Trajectories simulated and written at a time.")] = 512,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a different existing dataset.")
+    ] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Simulate the teacher on its typical-use distribution and store the trajectories (HDF5).
+
+    Resumes an interrupted run with the same settings; never overwrites a different dataset
+    unless --force is given.
+    """
+    import neuroanimator as na
+    from neuroanimator.data import generate as gen
+
+    teacher = na.models.make(model)
+    with _progress(as_json) as prog:
+        task = prog.add_task(f"simulating {model}", total=trajectories, info="")
+        path = gen(
+            teacher,
+            out_path,
+            trajectories=trajectories,
+            steps=steps,
+            seed=seed,
+            chunk=chunk,
+            force=force,
+            progress_fn=lambda done, total: prog.update(task, completed=done),
+        )
+        prog.update(task, completed=trajectories)
+    res = {
+        "path": str(path),
+        "model": model,
+        "trajectories": trajectories,
+        "steps": steps,
+        "seed": seed,
+    }
+    if as_json:
+        _emit(res)
+    else:
+        out.print(f"wrote {trajectories} trajectories × {steps} super steps to {path}")
+
+
+@app.command()
+def train(
+    model: Annotated[str, typer.Argument(help="Model name.")],
+    data: Annotated[Path, typer.Option("--data", help="Dataset from `generate`.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Emulator directory to write.")],
+    hidden: Annotated[
+        str, typer.Option(help="Hidden widths, comma separated (e.g. 64 or 128,128).")
+    ] = "64",
+    activation: Annotated[str, typer.Option(help="sigmoid, tanh, relu, gelu or silu.")] = "sigmoid",
+    skip: Annotated[
+        bool, typer.Option("--skip/--no-skip", help="Linear input-to-output path.")
+    ] = True,
+    structure: Annotated[str, typer.Option(help="Network inputs: suf, sf, su or s.")] = "suf",
+    optimizer: Annotated[str, typer.Option(help="adam, sgd (momentum) or lbfgs.")] = "adam",
+    lr: Annotated[float, typer.Option(help="Initial learning rate.")] = 3e-3,
+    batch_size: Annotated[int, typer.Option(help="Windows per mini-batch.")] = 256,
+    unroll: Annotated[
+        int, typer.Option(help="Super steps per training window (1 = one-step loss).")
+    ] = 1,
+    steps_per_epoch: Annotated[int, typer.Option(help="Mini-batches between validations.")] = 500,
+    max_epochs: Annotated[int, typer.Option(help="Upper limit on epochs.")] = 400,
+    max_seconds: Annotated[float, typer.Option(help="Upper limit on training time (s).")] = 600.0,
+    patience: Annotated[int, typer.Option(help="Epochs without improvement before stopping.")] = 12,
+    seed: Annotated[int, typer.Option(help="Initialization and sampling seed.")] = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train an emulator; stops by itself when the validation loss stops improving."""
+    import neuroanimator as na
+    from neuroanimator.data import load_dataset
+    from neuroanimator.emulator import TrainConfig, save
+    from neuroanimator.emulator import train as fit
+
+    teacher = na.models.make(model)
+    try:
+        widths = tuple(int(h) for h in hidden.split(",") if h.strip())
+    except ValueError:
+        raise typer.BadParameter(
+            f"--hidden must be comma-separated integers, got {hidden!r}"
+        ) from None
+    config = TrainConfig(
+        hidden=widths,
+        activation=activation,
+        skip=skip,
+        structure=structure,
+        optimizer=optimizer,
+        learning_rate=lr,
+        batch_size=batch_size,
+        unroll=unroll,
+        steps_per_epoch=steps_per_epoch,
+        max_epochs=max_epochs,
+        max_seconds=max_seconds,
+        patience=patience,
+        seed=seed,
+    )
+    config.validate()
+    ds = load_dataset(data, teacher)
+    command = "neuroanimator " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+    def metadata(info: dict) -> dict:
+        return {
+            "command": command,
+            "data": str(data),
+            "data_seed": ds.settings.get("seed"),
+            "data_settings": ds.settings,
+            "config": dataclasses.asdict(config),
+            "best_val_loss": info.get("best_val"),
+            "epochs": info.get("epoch"),
+            "train_seconds": info.get("seconds"),
+        }
+
+    with _progress(as_json) as prog:
+        task = prog.add_task(f"training {model}", total=config.max_epochs, info="")
+
+        def on_epoch(rec: dict) -> None:
+            prog.update(
+                task,
+                completed=rec["epoch"],
+                info=f"val {rec['val_loss']:.2e} best {rec['best_val']:.2e} lr {rec['lr']:.1e}",
+            )
+
+        def checkpoint(emu, info: dict) -> None:
+            save(emu.with_metadata(**metadata(info)), out_dir)
+
+        res = fit(teacher, ds, config, progress_fn=on_epoch, checkpoint_fn=checkpoint)
+    final = {
+        **metadata(res.history[-1] if res.history else {}),
+        "best_val_loss": res.best_val,
+        "epochs": res.epochs,
+        "train_seconds": res.seconds,
+        "stopped_because": res.stopped_because,
+    }
+    save(res.emulator.with_metadata(**final), out_dir)
+    summary = {
+        "out": str(out_dir),
+        "best_val_loss": res.best_val,
+        "epochs": res.epochs,
+        "seconds": res.seconds,
+        "stopped_because": res.stopped_because,
+        "n_params": res.emulator.net.n_params,
+    }
+    if as_json:
+        _emit(summary)
+    else:
+        out.print(
+            f"saved {out_dir}: best validation loss {res.best_val:.3e} after {res.epochs} "
+            f"epochs, {res.seconds:.0f} s ({res.stopped_because})"
+        )
+
+
+def _fmt_pct(xs: list[float]) -> list[str]:
+    return [f"{100 * x:.2f} %" for x in xs]
+
+
+@app.command()
+def evaluate(
+    emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
+    trajectories: Annotated[int, typer.Option(help="Held-out trajectories.")] = 256,
+    seed: Annotated[int | None, typer.Option(help="Held-out seed (never a training seed).")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Accuracy on fresh held-out rollouts: point error against the teacher at 0.25-2 s."""
+    import neuroanimator as na
+    from neuroanimator.evaluate import HELD_OUT_SEED
+
+    emu = na.load(emulator)
+    res = na.evaluate(
+        emu, n_trajectories=trajectories, seed=HELD_OUT_SEED if seed is None else seed
+    )
+    if as_json:
+        _emit(res)
+        return
+    table = Table(
+        "horizon",
+        "median",
+        "p90",
+        "teacher sensitivity (median)",
+        title=f"{res['model']}: point error / length, {trajectories} held-out rollouts",
+    )
+    for h, m, p, s in zip(
+        res["horizons_s"],
+        _fmt_pct(res["median"]),
+        _fmt_pct(res["p90"]),
+        _fmt_pct(res["teacher_sensitivity_median"]),
+        strict=True,
+    ):
+        table.add_row(f"{h:g} s", m, p, s)
+    out.print(table)
+
+
+@app.command()
+def bench(
+    emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
+    repeats: Annotated[int, typer.Option(help="Timed repeats per configuration.")] = 7,
+    steps: Annotated[int, typer.Option(help="Super steps per rollout.")] = 40,
+    as_json: JsonOpt = False,
+) -> None:
+    """Speed: teacher vs emulator seconds per simulated second, batch 1 and 1024."""
+    import neuroanimator as na
+    from neuroanimator.bench import bench as run_bench
+
+    emu = na.load(emulator)
+    res = run_bench(emu, repeats=repeats, steps=steps)
+    if as_json:
+        _emit(res)
+        return
+    table = Table(
+        "batch",
+        "teacher s/sim-s",
+        "emulator s/sim-s",
+        "speedup",
+        title=f"{res['model']}: teacher {res['teacher_config']}",
+    )
+    for b in res["batches"]:
+        r = res["by_batch"][str(b)]
+        table.add_row(
+            str(b),
+            f"{r['teacher_s_per_sim_s']:.3e}",
+            f"{r['emulator_s_per_sim_s']:.3e}",
+            f"{r['speedup']:.1f}×",
+        )
+    out.print(table)
+    out.print(
+        f"one Python call per super step: {res['python_call_latency_us']:.1f} µs "
+        f"(teacher {res['teacher_call_latency_us']:.1f} µs)"
+    )
+
+
+@app.command()
+def emulate(
+    emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
+    out_path: Annotated[Path, typer.Option("--out", help="Trajectories file (.npz) to write.")],
+    seconds: Annotated[float, typer.Option(help="Simulated seconds.")] = 2.0,
+    batch: Annotated[int, typer.Option(help="Number of trajectories.")] = 1,
+    fps: Annotated[float, typer.Option(help="Animation frame rate.")] = 30.0,
+    method: Annotated[str, typer.Option(help="Interpolation: linear or cubic.")] = "cubic",
+    seed: Annotated[int, typer.Option(help="Seed of the sampled start states and inputs.")] = 1,
+    as_json: JsonOpt = False,
+) -> None:
+    """Roll the emulator out from sampled starts and write states, frames and points."""
+    import numpy as np
+
+    import neuroanimator as na
+    from neuroanimator.render.frames import write_npz_atomic
+
+    emu = na.load(emulator)
+    t = emu.teacher
+    T = max(1, round(seconds / t.spec.dt_super))
+    rng = np.random.default_rng(seed)
+    s0, u, f = (
+        t.sample_states(rng, batch),
+        t.sample_controls(rng, batch, T),
+        t.sample_forces(rng, batch, T),
+    )
+    states = emu.rollout(s0, u, f)
+    times, frames = na.interpolate(states, t.spec.dt_super, fps, method, t.velocity_pairs())
+    write_npz_atomic(
+        out_path,
+        states=states,
+        controls=u,
+        forces=f,
+        frame_times=times,
+        frames=frames,
+        points=np.asarray(t.points(frames)),
+    )
+    res = {"out": str(out_path), "super_steps": T, "frames": len(times), "batch": batch}
+    if as_json:
+        _emit(res)
+    else:
+        out.print(
+            f"wrote {batch} × {T} super steps ({len(times)} frames at {fps:g} fps) to {out_path}"
+        )
+
+
+@app.command()
+def demo(
+    out_dir: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo-output"),
+    as_json: JsonOpt = False,
+) -> None:
+    """The main job: shipped emulator vs teacher, speed and error table, and a plot."""
+    from neuroanimator.demo import run_demo
+
+    res = run_demo(out_dir, console=None if as_json else out)
+    if as_json:
+        _emit(res)
+
+
+def main() -> None:
+    """Entry point: user errors become one line on stderr and exit code 1."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from neuroanimator.errors import USER_ERRORS
+
+    try:
+        app()
+    except USER_ERRORS as e:
+        err.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

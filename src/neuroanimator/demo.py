@@ -1,0 +1,58 @@
+"""The main job: every shipped emulator against its teacher — speed, error, and a picture."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .bench import bench
+from .emulator.io import load, zoo_path
+from .evaluate import HELD_OUT_SEED, evaluate, held_out
+from .models import names
+from .render.plots import plot_point_paths
+
+
+def shipped() -> list[str]:
+    """Models with a pretrained emulator in the zoo."""
+    return [n for n in names() if (zoo_path(n) / "emulator.json").is_file()]
+
+
+def run_demo(out_dir: str | Path = "demo-output", console=None, seconds: float = 3.0) -> dict:
+    """For each shipped emulator: one held-out rollout by teacher and emulator, plotted; the
+    accuracy protocol on 128 held-out rollouts; the speed protocol (3 repeats)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for name in shipped():
+        emu = load(name)
+        t = emu.teacher
+        T = round(seconds / t.spec.dt_super)
+        s0, u, f = held_out(t, 1, T, HELD_OUT_SEED + 17)
+        ref = t.simulate(s0, u, f)
+        out = emu.rollout(s0, u, f)
+        png = plot_point_paths(
+            np.asarray(t.points(ref[0])),
+            np.asarray(t.points(out[0])),
+            out_dir / f"{name}_paths.png",
+            title=f"{name}: {seconds:g} s held-out rollout",
+            dt=t.spec.dt_super,
+        )
+        acc = evaluate(emu, n_trajectories=128)
+        spd = bench(emu, repeats=3)
+        results[name] = {"plot": str(png), "accuracy": acc, "speed": spd}
+        if console is not None:
+            from rich.table import Table
+
+            tab = Table(title=f"{name} — emulator vs teacher ({spd['teacher_config']})")
+            tab.add_column("measure")
+            tab.add_column("value", justify="right")
+            tab.add_row("speedup, batch 1", f"{spd['speedup_batch1']:.1f}×")
+            tab.add_row("speedup, batch 1024", f"{spd['speedup_batch1024']:.1f}×")
+            for h, m, p in zip(acc["horizons_s"], acc["median"], acc["p90"], strict=True):
+                tab.add_row(
+                    f"point error at {h:g} s (median / p90)", f"{100 * m:.1f} % / {100 * p:.1f} %"
+                )
+            console.print(tab)
+            console.print(f"plot: {png}")
+    return results

@@ -1,0 +1,67 @@
+"""The emulator: the paper's operator chain around a network, for one sample.
+
+x  = to_local(s, u, f)           T_x⁰   the teacher's frame
+z  = normalize_in(x)             T_x^σ
+dz = net(z)                      N_Φ^σ
+d  = unnormalize_out(dz)         T_y^σ
+s' = to_global(s, x_s + d)       T_y^Δ then T_y⁰
+"""
+
+from __future__ import annotations
+
+import json
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ..models.base import AbstractTeacher, ModelSpec
+from .networks import MLP
+from .transforms import Normalizer, check_structure
+
+
+class Emulator(eqx.Module):
+    """A trained (or untrained) emulator of one teacher's super step.
+
+    ``step`` is written for one sample and is pure; batch it with ``jax.vmap``. ``rollout`` is
+    the host API with exactly the shapes of ``teacher.simulate``.
+    """
+
+    net: MLP
+    in_norm: Normalizer
+    out_norm: Normalizer
+    teacher: AbstractTeacher = eqx.field(static=True)
+    structure: str = eqx.field(static=True)
+    metadata_json: str = eqx.field(static=True, default="{}")
+
+    @property
+    def spec(self) -> ModelSpec:
+        return self.teacher.spec
+
+    @property
+    def metadata(self) -> dict:
+        return json.loads(self.metadata_json)
+
+    def with_metadata(self, **kw) -> Emulator:
+        md = {**self.metadata, **kw}
+        return eqx.tree_at(
+            lambda e: e.metadata_json, self, json.dumps(md), is_leaf=lambda x: x is None
+        )
+
+    def inputs(self, s, u, f):
+        """The network's input x (before normalization) and the local state: one sample."""
+        xs, xu, xf = self.teacher.to_local(s, u, f)
+        groups = {"s": self.teacher.features(xs), "u": xu, "f": xf}
+        return jnp.concatenate([groups[g] for g in check_structure(self.structure)]), xs
+
+    def step(self, s, u, f):
+        """One super step: s (nstate,), u (ncontrol,), f (nforce,) -> s' (nstate,)."""
+        x, xs = self.inputs(s, u, f)
+        d = self.out_norm.inverse(self.net(self.in_norm(x)))
+        return self.teacher.to_global(s, xs + d)
+
+    def rollout(self, s0, u, f=None) -> np.ndarray:
+        """Emulate from s0 (B, S) under u (B, T, U), f (B, T, F) -> (B, T+1, S), as simulate."""
+        from .rollout import rollout
+
+        return rollout(self, s0, u, f)

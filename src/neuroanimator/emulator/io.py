@@ -1,0 +1,186 @@
+"""Emulator directories: ``emulator.json`` (everything but the weights) and ``weights.npz``
+(plain arrays, read with ``allow_pickle=False``: loading can never execute code).
+
+Writes are atomic: the directory is assembled under a temporary name beside the target and
+swapped in with renames, so an interrupted save leaves the previous emulator intact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import tempfile
+from importlib import resources
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import EmulatorError
+from ..models import make
+from ..models.base import AbstractTeacher, ModelError, ModelSpec
+from .emulator import Emulator
+from .networks import MLP
+from .transforms import Normalizer, check_structure
+
+FORMAT = "neuroanimator-emulator-1"
+
+
+def library_versions() -> dict[str, str]:
+    import equinox
+    import mujoco
+    import optax
+
+    from .. import __version__
+
+    return {
+        "neuroanimator": __version__,
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "equinox": equinox.__version__,
+        "optax": optax.__version__,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+    }
+
+
+def save(emulator: Emulator, path: str | os.PathLike) -> Path:
+    """Write ``emulator`` to directory ``path`` atomically (replacing what was there)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    net = emulator.net
+    arrays = {f"w{i}": np.asarray(w) for i, w in enumerate(net.weights)}
+    arrays |= {f"b{i}": np.asarray(b) for i, b in enumerate(net.biases)}
+    if net.skip is not None:
+        arrays["skip"] = np.asarray(net.skip)
+    meta = {
+        "format": FORMAT,
+        "model": emulator.spec.name,
+        "spec": emulator.spec.to_dict(),
+        "structure": emulator.structure,
+        "network": {
+            "kind": "mlp",
+            "n_in": int(net.weights[0].shape[1]),
+            "n_out": int(net.weights[-1].shape[0]),
+            "hidden": list(net.hidden),
+            "activation": net.activation,
+            "skip": net.skip is not None,
+            "n_params": net.n_params,
+        },
+        "super_step_s": emulator.spec.dt_super,
+        "normalizers": {"input": emulator.in_norm.to_json(), "output": emulator.out_norm.to_json()},
+        "training": emulator.metadata,
+        "versions": library_versions(),
+    }
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        np.savez(tmp / "weights.npz", **arrays)
+        (tmp / "emulator.json").write_text(json.dumps(meta, indent=1) + "\n")
+        old = None
+        if path.exists():
+            old = path.with_name(f".{path.name}.old-{os.getpid()}")
+            os.replace(path, old)
+        os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def zoo_path(name: str) -> Path:
+    return Path(str(resources.files("neuroanimator") / "zoo" / name))
+
+
+def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None) -> Emulator:
+    """Load a shipped emulator by model name (``"pendulum"``) or an emulator directory.
+
+    Raises:
+        EmulatorError: missing directory, corrupt or inconsistent files.
+    """
+    p = Path(name_or_path)
+    if not p.exists() and os.sep not in str(name_or_path) and zoo_path(str(name_or_path)).is_dir():
+        p = zoo_path(str(name_or_path))
+    if not p.is_dir():
+        raise EmulatorError(
+            f"no emulator directory or shipped emulator named {str(name_or_path)!r}"
+        )
+    try:
+        meta = json.loads((p / "emulator.json").read_text())
+    except FileNotFoundError:
+        raise EmulatorError(f"{p}: missing emulator.json") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise EmulatorError(f"{p}/emulator.json is corrupt: {e}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise EmulatorError(f"{p}/emulator.json is not a {FORMAT} file")
+    try:
+        if teacher is None:
+            teacher = make(meta["model"])
+        spec = ModelSpec.from_dict(meta["spec"])
+        if spec.name != teacher.spec.name or spec.nstate != teacher.spec.nstate:
+            raise EmulatorError(f"{p} emulates {spec.name!r}, not {teacher.spec.name!r}")
+        if abs(spec.dt_super - teacher.spec.dt_super) > 1e-12:
+            raise EmulatorError(
+                f"{p} was trained with super step {spec.dt_super} s, the teacher's is "
+                f"{teacher.spec.dt_super} s"
+            )
+        structure = meta["structure"]
+        check_structure(structure)
+        netm = meta["network"]
+        with np.load(p / "weights.npz", allow_pickle=False) as z:
+            arrays = {k: np.asarray(z[k]) for k in z.files}
+        nl = len(netm["hidden"]) + 1
+        net = MLP(
+            netm["n_in"],
+            netm["n_out"],
+            tuple(netm["hidden"]),
+            netm["activation"],
+            bool(netm["skip"]),
+            key=jax.random.key(0),
+        )
+        weights = [jnp.asarray(arrays[f"w{i}"], jnp.float32) for i in range(nl)]
+        biases = [jnp.asarray(arrays[f"b{i}"], jnp.float32) for i in range(nl)]
+        for a, b in zip(weights + biases, net.weights + net.biases, strict=True):
+            if a.shape != b.shape:
+                raise EmulatorError(
+                    f"{p}/weights.npz: array of shape {a.shape}, expected {b.shape}"
+                )
+        skip = jnp.asarray(arrays["skip"], jnp.float32) if netm["skip"] else None
+        if skip is not None and skip.shape != net.skip.shape:
+            raise EmulatorError(f"{p}/weights.npz: skip weights of shape {skip.shape}")
+        net = MLP.__new__(MLP)
+        object.__setattr__(net, "weights", weights)
+        object.__setattr__(net, "biases", biases)
+        object.__setattr__(net, "skip", skip)
+        object.__setattr__(net, "activation", netm["activation"])
+        in_norm = Normalizer.from_json(meta["normalizers"]["input"])
+        out_norm = Normalizer.from_json(meta["normalizers"]["output"])
+        if in_norm.mean.shape != (netm["n_in"],) or out_norm.mean.shape != (netm["n_out"],):
+            raise EmulatorError(f"{p}/emulator.json: normalizer sizes do not match the network")
+    except EmulatorError:
+        raise
+    except FileNotFoundError:
+        raise EmulatorError(f"{p}: missing weights.npz") from None
+    except ModelError as e:
+        raise EmulatorError(f"{p}: {e}") from None
+    except (KeyError, TypeError, ValueError, OSError) as e:
+        kind = type(e).__name__
+        raise EmulatorError(
+            f"{p}: corrupt emulator ({kind}: {str(e).splitlines()[0] if str(e) else ''})"
+        ) from None
+    emu = Emulator(net, in_norm, out_norm, teacher, structure, json.dumps(meta.get("training", {})))
+    # the network input must match what this teacher's encoding produces
+    x, _ = emu.inputs(
+        jnp.zeros(teacher.spec.nstate),
+        jnp.zeros(teacher.spec.ncontrol),
+        jnp.zeros(teacher.spec.nforce),
+    )
+    if x.shape != (netm["n_in"],):
+        raise EmulatorError(
+            f"{p}: network takes {netm['n_in']} inputs, the model's encoding gives {x.shape[0]}"
+        )
+    return emu

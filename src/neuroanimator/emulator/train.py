@@ -1,0 +1,290 @@
+"""Training: fit the normalizers on the data, then the network on normalized Δ-states.
+
+The loss is the paper's normalized-Δ mean-squared error, optionally over an unrolled window of
+``unroll`` super steps (the emulator fed its own predictions), which is what keeps long
+rollouts stable. Each epoch is one jitted ``lax.scan`` over mini-batches drawn on the device.
+Training stops by itself when the validation loss has not improved for ``patience`` epochs
+(the learning rate is halved after ``decay_patience`` epochs without improvement), or at
+``max_epochs`` or ``max_seconds``; the best parameters on the validation set are kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..data.dataset import Dataset
+from ..errors import DatasetError
+from ..models.base import AbstractTeacher
+from .emulator import Emulator
+from .networks import ACTIVATIONS, MLP
+from .transforms import Normalizer, check_structure
+
+OPTIMIZERS = ("adam", "sgd", "lbfgs")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one training run (the CLI's ``train`` options map onto these fields).
+
+    Attributes:
+        hidden: hidden layer widths; the paper's default is one sigmoid layer.
+        activation: hidden activation (sigmoid, tanh, relu, gelu, silu).
+        skip: add a linear input-to-output path beside the hidden layers.
+        structure: which groups feed the network: suf, sf, su or s.
+        optimizer: adam (default), sgd (with momentum) or lbfgs (full batch).
+        learning_rate: initial step size (Adam, SGD).
+        momentum: SGD momentum.
+        batch_size: windows per mini-batch.
+        unroll: super steps per training window (1 = the paper's one-step loss).
+        steps_per_epoch: mini-batches (or L-BFGS iterations) between validations.
+        max_epochs, max_seconds: hard limits; training normally stops earlier by itself.
+        patience: epochs without validation improvement before stopping.
+        decay_patience: epochs without improvement before the learning rate is halved.
+        val_fraction: share of trajectories held out for validation.
+        seed: initialization, split and mini-batch sampling.
+    """
+
+    hidden: tuple[int, ...] = (64,)
+    activation: str = "sigmoid"
+    skip: bool = True
+    structure: str = "suf"
+    optimizer: str = "adam"
+    learning_rate: float = 3e-3
+    momentum: float = 0.9
+    batch_size: int = 256
+    unroll: int = 1
+    steps_per_epoch: int = 500
+    max_epochs: int = 400
+    max_seconds: float = 600.0
+    patience: int = 12
+    decay_patience: int = 4
+    val_fraction: float = 0.1
+    seed: int = 0
+
+    def validate(self) -> None:
+        check_structure(self.structure)
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {self.activation!r}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(
+                f"unknown optimizer {self.optimizer!r}; choose from {', '.join(OPTIMIZERS)}"
+            )
+        if any(h < 1 for h in self.hidden) or self.unroll < 1 or self.batch_size < 1:
+            raise ValueError("hidden widths, unroll and batch_size must be positive")
+
+
+@dataclasses.dataclass
+class TrainResult:
+    emulator: Emulator
+    history: list[dict]
+    best_val: float
+    epochs: int
+    seconds: float
+    stopped_because: str
+
+
+def _pairs(teacher: AbstractTeacher, data: Dataset, structure: str):
+    """Network inputs x and local Δ targets for every (trajectory, step) pair, numpy."""
+    dummy = Emulator(None, None, None, teacher, structure)  # type: ignore[arg-type]
+    s = jnp.asarray(data.states[:, :-1].reshape(-1, data.states.shape[-1]))
+    s1 = jnp.asarray(data.states[:, 1:].reshape(-1, data.states.shape[-1]))
+    u = jnp.asarray(data.controls.reshape(-1, data.controls.shape[-1]))
+    f = jnp.asarray(data.forces.reshape(-1, data.forces.shape[-1]))
+    x, xs = jax.vmap(dummy.inputs)(s, u, f)
+    d = jax.vmap(teacher.to_local_next)(s, s1) - xs
+    return np.asarray(x), np.asarray(d)
+
+
+def init_emulator(teacher: AbstractTeacher, data: Dataset, config: TrainConfig, *, key) -> Emulator:
+    """An untrained emulator whose normalizers are fitted on ``data``."""
+    x, d = _pairs(teacher, data, config.structure)
+    net = MLP(x.shape[-1], d.shape[-1], config.hidden, config.activation, config.skip, key=key)
+    return Emulator(net, Normalizer.fit(x), Normalizer.fit(d), teacher, config.structure)
+
+
+def _window_loss(emu: Emulator, s, u, f):
+    """Mean normalized squared error of a K-step rollout: s (K+1, S), u (K, U), f (K, F)."""
+
+    def body(carry, inp):
+        st, acc = carry
+        ui, fi, target = inp
+        nxt = emu.step(st, ui, fi)
+        err = emu.teacher.to_local_next(target, nxt) - emu.teacher.to_local_next(target, target)
+        err = err / emu.out_norm.std
+        return (nxt, acc + jnp.mean(err**2)), None
+
+    (_, acc), _ = jax.lax.scan(body, (s[0], 0.0), (u, f, s[1:]))
+    return acc / u.shape[0]
+
+
+def _batch_loss(params, static, S, U, F, idx, t0, K):
+    emu = eqx.combine(params, static)
+    win = lambda i, t: (  # noqa: E731
+        jax.lax.dynamic_slice_in_dim(S[i], t, K + 1),
+        jax.lax.dynamic_slice_in_dim(U[i], t, K),
+        jax.lax.dynamic_slice_in_dim(F[i], t, K),
+    )
+    s, u, f = jax.vmap(win)(idx, t0)
+    return jnp.mean(jax.vmap(lambda a, b, c: _window_loss(emu, a, b, c))(s, u, f))
+
+
+def _trainable(emu: Emulator):
+    """Only the network's weights are trained; the normalizers stay as fitted."""
+    filt = jax.tree_util.tree_map(lambda _: False, emu)
+    filt = eqx.tree_at(lambda e: e.net, filt, replace=jax.tree_util.tree_map(eqx.is_array, emu.net))
+    return eqx.partition(emu, filt)
+
+
+def train(
+    teacher: AbstractTeacher,
+    data: Dataset,
+    config: TrainConfig = TrainConfig(),
+    *,
+    key: jax.Array | None = None,
+    progress_fn: Callable[[dict], None] | None = None,
+    checkpoint_fn: Callable[[Emulator, dict], None] | None = None,
+) -> TrainResult:
+    """Train an emulator of ``teacher`` on ``data``.
+
+    Args:
+        key: PRNG key (default: from ``config.seed``).
+        progress_fn: called after every epoch with {epoch, train_loss, val_loss, lr, seconds}.
+        checkpoint_fn: called with (best emulator, info) whenever the validation loss improves
+            (at most every 20 s) and once at the end.
+    """
+    config.validate()
+    if data.spec.name != teacher.spec.name:
+        raise DatasetError(f"the dataset holds {data.spec.name!r} data, not {teacher.spec.name!r}")
+    T = data.states.shape[1] - 1
+    K = config.unroll
+    if K > T:
+        raise DatasetError(f"unroll={K} is longer than the dataset's trajectories ({T} steps)")
+    key = jax.random.key(config.seed) if key is None else key
+    k_init, k_train = jax.random.split(key)
+    train_set, val_set = data.split(config.val_fraction, seed=config.seed)
+    emu = init_emulator(teacher, train_set, config, key=k_init)
+    params, static = _trainable(emu)
+
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    S, U, F = f32(train_set.states), f32(train_set.controls), f32(train_set.forces)
+    Sv, Uv, Fv = f32(val_set.states), f32(val_set.controls), f32(val_set.forces)
+    # a fixed set of validation windows covering every trajectory and start
+    nv = val_set.n_trajectories
+    vi, vt = np.meshgrid(np.arange(nv), np.arange(0, T - K + 1, max(1, K // 2)), indexing="ij")
+    vi, vt = jnp.asarray(vi.ravel()), jnp.asarray(vt.ravel())
+    max_val = 32768
+    if vi.size > max_val:
+        sel = np.random.default_rng(config.seed).choice(vi.size, max_val, replace=False)
+        vi, vt = vi[sel], vt[sel]
+
+    @jax.jit
+    def val_loss(p):
+        return _batch_loss(p, static, Sv, Uv, Fv, vi, vt, K)
+
+    if config.optimizer == "lbfgs":
+        opt = optax.lbfgs()
+        n_full = min(65536, S.shape[0] * (T - K + 1))
+        rng = np.random.default_rng(config.seed + 1)
+        fi = jnp.asarray(rng.integers(0, S.shape[0], n_full))
+        ft = jnp.asarray(rng.integers(0, T - K + 1, n_full))
+        full = lambda p: _batch_loss(p, static, S, U, F, fi, ft, K)  # noqa: E731
+        vg = optax.value_and_grad_from_state(full)
+
+        @jax.jit
+        def epoch(p, state, k, lr):
+            def it(carry, _):
+                p, state = carry
+                v, g = vg(p, state=state)
+                upd, state = opt.update(g, state, p, value=v, grad=g, value_fn=full)
+                return (optax.apply_updates(p, upd), state), v
+
+            (p, state), vs = jax.lax.scan(it, (p, state), None, length=config.steps_per_epoch)
+            return p, state, jnp.mean(vs)
+
+        state = opt.init(params)
+    else:
+        if config.optimizer == "adam":
+            opt = optax.inject_hyperparams(optax.adam)(learning_rate=config.learning_rate)
+        else:
+            opt = optax.inject_hyperparams(optax.sgd)(
+                learning_rate=config.learning_rate, momentum=config.momentum
+            )
+        state = opt.init(params)
+        N = S.shape[0]
+
+        @jax.jit
+        def epoch(p, state, k, lr):
+            state.hyperparams["learning_rate"] = lr
+
+            def it(carry, kk):
+                p, state = carry
+                ka, kb = jax.random.split(kk)
+                idx = jax.random.randint(ka, (config.batch_size,), 0, N)
+                t0 = jax.random.randint(kb, (config.batch_size,), 0, T - K + 1)
+                v, g = jax.value_and_grad(_batch_loss)(p, static, S, U, F, idx, t0, K)
+                upd, state = opt.update(g, state, p)
+                return (optax.apply_updates(p, upd), state), v
+
+            keys = jax.random.split(k, config.steps_per_epoch)
+            (p, state), vs = jax.lax.scan(it, (p, state), keys)
+            return p, state, jnp.mean(vs)
+
+    best_p, best_val = params, float(val_loss(params))
+    history: list[dict] = []
+    lr = config.learning_rate
+    since_best, since_decay = 0, 0
+    t_start = time.perf_counter()
+    last_ckpt = -math.inf
+    stopped = "max_epochs"
+    ep = 0
+    for ep in range(1, config.max_epochs + 1):
+        k_train, k = jax.random.split(k_train)
+        params, state, tr = epoch(params, state, k, jnp.float32(lr))
+        v = float(val_loss(params))
+        elapsed = time.perf_counter() - t_start
+        if not math.isfinite(v):
+            stopped = "diverged (validation loss not finite); kept the best parameters"
+            break
+        improved = v < best_val * (1 - 1e-4)
+        if improved:
+            best_p, best_val, since_best, since_decay = params, v, 0, 0
+        else:
+            since_best += 1
+            since_decay += 1
+        rec = {
+            "epoch": ep,
+            "train_loss": float(tr),
+            "val_loss": v,
+            "best_val": best_val,
+            "lr": lr,
+            "seconds": elapsed,
+        }
+        history.append(rec)
+        if progress_fn is not None:
+            progress_fn(rec)
+        if improved and checkpoint_fn is not None and elapsed - last_ckpt > 20:
+            checkpoint_fn(eqx.combine(best_p, static), rec)
+            last_ckpt = elapsed
+        if since_best >= config.patience:
+            stopped = f"validation loss did not improve for {config.patience} epochs"
+            break
+        if since_decay >= config.decay_patience and config.optimizer != "lbfgs":
+            lr *= 0.5
+            since_decay = 0
+        if elapsed > config.max_seconds:
+            stopped = f"time limit ({config.max_seconds:.0f} s)"
+            break
+    best = eqx.combine(best_p, static)
+    seconds = time.perf_counter() - t_start
+    if checkpoint_fn is not None:
+        checkpoint_fn(best, history[-1] if history else {})
+    return TrainResult(best, history, best_val, ep, seconds, stopped)

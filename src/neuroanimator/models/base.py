@@ -1,0 +1,215 @@
+"""The teacher interface: what every physics-based model offers the rest of the system.
+
+A teacher is static (its physical parameters are fixed when it is made) and its state is dynamic:
+``simulate`` maps initial states and held-per-super-step controls and forces to the state at the
+end of every super step. Host-side methods take and return numpy arrays; the frame operators and
+``points`` are pure array functions that also work on ``jax.numpy`` arrays, so they can sit inside
+``jit`` and be differentiated.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import json
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class ModelError(ValueError):
+    """Bad input to a teacher: unknown name, wrong shapes, non-finite values."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelSpec:
+    """Names, sizes and bounds of a teacher's state ``s``, control ``u`` and force ``f`` groups.
+
+    Attributes:
+        name: registry name of the model.
+        state_names, control_names, force_names: one name per component.
+        control_low, control_high: bounds of each control component.
+        force_scale: typical magnitude of each force component (N), for documentation and
+            normalization; forces are not clipped.
+        angle_state: indices of state components that are angles (wrap-around).
+        dt: simulator timestep δt (s).
+        n: default number of simulator steps per super step, Δt = n·δt.
+        length: characteristic length (m); point errors are reported as a fraction of it.
+        integrator: the simulator's integrator, as used for ``dt``.
+    """
+
+    name: str
+    state_names: tuple[str, ...]
+    control_names: tuple[str, ...]
+    force_names: tuple[str, ...]
+    control_low: tuple[float, ...]
+    control_high: tuple[float, ...]
+    force_scale: tuple[float, ...]
+    angle_state: tuple[int, ...]
+    dt: float
+    n: int
+    length: float
+    integrator: str
+
+    @property
+    def nstate(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def ncontrol(self) -> int:
+        return len(self.control_names)
+
+    @property
+    def nforce(self) -> int:
+        return len(self.force_names)
+
+    @property
+    def dt_super(self) -> float:
+        return self.dt * self.n
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelSpec:
+        fields = {f.name for f in dataclasses.fields(cls)}
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in fields}
+        return cls(**kw)
+
+
+def _xp(a: Any):
+    """The array namespace of ``a``: jax.numpy for jax arrays and tracers, numpy otherwise."""
+    return jnp if isinstance(a, jax.Array) else np
+
+
+class AbstractTeacher(abc.ABC):
+    """A physics-based model that can be simulated and emulated.
+
+    Subclasses fill ``spec``, ``simulate``, the three samplers and ``points``; free bodies
+    override ``to_local``/``to_global`` (the identity here, right for models fixed in the world)
+    and any model may override ``features`` (the network's encoding of a local state).
+    """
+
+    spec: ModelSpec
+    #: True where the model is fixed in the world: to_local/to_global are the identity, so
+    #: rollouts may precompute the control and force terms outside the time loop.
+    fixed_frame: bool = True
+
+    # ---- simulation -------------------------------------------------------------------------
+    @abc.abstractmethod
+    def _simulate(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray, n: int) -> np.ndarray:
+        """Validated inputs: s0 (B, S), u (B, T, U), f (B, T, F) float64 -> (B, T+1, S)."""
+
+    def simulate(
+        self, s0: np.ndarray, u: np.ndarray, f: np.ndarray | None = None, n: int | None = None
+    ) -> np.ndarray:
+        """Simulate the teacher, controls and forces held constant over each super step.
+
+        Args:
+            s0: (batch, nstate) initial states.
+            u: (batch, T, ncontrol) controls, one row per super step; clipped to the bounds.
+            f: (batch, T, nforce) external forces, one row per super step (zeros if None).
+            n: simulator steps per super step (default ``spec.n``).
+        Returns:
+            (batch, T+1, nstate) states at the start and at the end of every super step.
+        """
+        s0, u, f = self.check_inputs(s0, u, f)
+        n = self.spec.n if n is None else int(n)
+        if n < 1:
+            raise ModelError(f"n must be a positive integer, got {n}")
+        lo, hi = np.asarray(self.spec.control_low), np.asarray(self.spec.control_high)
+        return self._simulate(s0, np.clip(u, lo, hi), f, n)
+
+    def check_inputs(
+        self, s0: Any, u: Any, f: Any = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Validate shapes and finiteness; return float64 arrays (B, S), (B, T, U), (B, T, F)."""
+        sp = self.spec
+        s0 = np.asarray(s0, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        if s0.ndim != 2 or s0.shape[1] != sp.nstate:
+            raise ModelError(
+                f"{sp.name}: initial states must have shape (batch, {sp.nstate}), got {s0.shape}"
+            )
+        if u.ndim != 3 or u.shape[0] != s0.shape[0] or u.shape[2] != sp.ncontrol:
+            raise ModelError(
+                f"{sp.name}: controls must have shape ({s0.shape[0]}, T, {sp.ncontrol}), "
+                f"got {u.shape}"
+            )
+        if f is None:
+            f = np.zeros(u.shape[:2] + (sp.nforce,))
+        f = np.asarray(f, dtype=np.float64)
+        if f.shape != u.shape[:2] + (sp.nforce,):
+            raise ModelError(
+                f"{sp.name}: forces must have shape {u.shape[:2] + (sp.nforce,)}, got {f.shape}"
+            )
+        for name, a in (("initial states", s0), ("controls", u), ("forces", f)):
+            if not np.all(np.isfinite(a)):
+                raise ModelError(f"{sp.name}: {name} contain NaN or inf")
+        return s0, u, f
+
+    # ---- typical-use distribution -----------------------------------------------------------
+    @abc.abstractmethod
+    def sample_states(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        """(batch, nstate) initial states from the typical-use distribution."""
+
+    @abc.abstractmethod
+    def sample_controls(self, rng: np.random.Generator, batch: int, steps: int) -> np.ndarray:
+        """(batch, steps, ncontrol) control sequences from the typical-use distribution."""
+
+    @abc.abstractmethod
+    def sample_forces(self, rng: np.random.Generator, batch: int, steps: int) -> np.ndarray:
+        """(batch, steps, nforce) external-force sequences from the typical-use distribution."""
+
+    # ---- frame operators and encodings (pure, jnp-compatible) -------------------------------
+    def to_local(self, s, u, f):
+        """T_x⁰: express (s, u, f) in the model's own frame. Identity for fixed models."""
+        return s, u, f
+
+    def to_global(self, s, y):
+        """T_y⁰: put a local next state ``y`` back in the world frame of reference state ``s``."""
+        return y
+
+    def to_local_next(self, s, s_next):
+        """Inverse of ``to_global``: the next state ``s_next`` in the local frame of ``s``."""
+        return s_next
+
+    def features(self, x):
+        """Network encoding of a local state ``x`` (..., nstate) -> (..., nfeatures).
+
+        Default: angles as (sin, cos), the rest as is.
+        """
+        xp = _xp(x)
+        ang = list(self.spec.angle_state)
+        rest = [i for i in range(self.spec.nstate) if i not in ang]
+        parts = []
+        if ang:
+            a = x[..., ang]
+            parts += [xp.sin(a), xp.cos(a)]
+        if rest:
+            parts.append(x[..., rest])
+        return xp.concatenate(parts, axis=-1)
+
+    @abc.abstractmethod
+    def points(self, s):
+        """World positions of the model's key points: (..., nstate) -> (..., P, 3)."""
+
+    def velocity_pairs(self) -> tuple[tuple[int, int], ...]:
+        """(position index, velocity index) pairs of the state, the tangents used by cubic
+        interpolation. Default: none (interpolation falls back to linear)."""
+        return ()
+
+    def perturb(self, s: np.ndarray, eps: float) -> np.ndarray:
+        """A copy of states ``s`` moved by ``eps`` in every position coordinate (sensitivity)."""
+        out = np.array(s, dtype=np.float64, copy=True)
+        out[..., list(self.spec.angle_state)] += eps
+        return out
+
+    def describe(self) -> str:
+        """One paragraph on the model and its typical-use distribution."""
+        return (self.__doc__ or self.spec.name).strip().split("\n\n")[0]

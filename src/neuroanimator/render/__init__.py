@@ -1,0 +1,1 @@
+"""Rendering on the host: plots (matplotlib) and frame files."""

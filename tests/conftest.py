@@ -1,0 +1,122 @@
+"""Shared fixtures: one tiny dataset, one tiny trained emulator and helpers, per session.
+
+Everything here is deliberately small (the suite must run in minutes on two busy cores).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import neuroanimator as na  # noqa: E402
+from neuroanimator.emulator import Normalizer  # noqa: E402
+from neuroanimator.emulator.train import init_emulator  # noqa: E402
+
+#: Settings of the session dataset (kept small: 64 trajectories x 8 super steps).
+DATA_KW = dict(trajectories=64, steps=8, chunk=32, seed=3)
+TINY_CONFIG = na.TrainConfig(hidden=(8,), steps_per_epoch=20, max_epochs=3, batch_size=64)
+
+
+@pytest.fixture(scope="session")
+def pendulum():
+    return na.models.make("pendulum")
+
+
+@pytest.fixture(scope="session")
+def dataset_path(tmp_path_factory, pendulum) -> Path:
+    path = tmp_path_factory.mktemp("data") / "tiny.h5"
+    na.data.generate(pendulum, path, **DATA_KW)
+    return path
+
+
+@pytest.fixture(scope="session")
+def dataset(dataset_path, pendulum):
+    return na.data.load_dataset(dataset_path, pendulum)
+
+
+@pytest.fixture(scope="session")
+def trained(pendulum, dataset):
+    """A TrainResult of a tiny (3-epoch) training run."""
+    return na.train(pendulum, dataset, TINY_CONFIG)
+
+
+def with_meta(emu, **kw):
+    """Attach training metadata without going through ``Emulator.with_metadata`` (tested
+    separately), so that io tests do not depend on it."""
+    md = {**emu.metadata, **kw}
+    return dataclasses.replace(emu, metadata_json=json.dumps(md))
+
+
+@pytest.fixture(scope="session")
+def emulator_dir(tmp_path_factory, trained):
+    """The tiny trained emulator saved by the library, with the data seed in its metadata
+    (what the CLI's ``train`` writes)."""
+    path = tmp_path_factory.mktemp("emu") / "EMU"
+    emu = with_meta(trained.emulator, data_seed=DATA_KW["seed"], data_settings=dict(DATA_KW))
+    na.save(emu, path)
+    return path
+
+
+def randomize(emu, seed: int = 0, scale: float = 0.7):
+    """``emu`` with random, non-trivial weights, skip path, biases and normalizers."""
+    keys = iter(jax.random.split(jax.random.key(seed), 32))
+    nrm = lambda shape: jax.random.normal(next(keys), shape, jnp.float32)  # noqa: E731
+    net = emu.net
+    weights = [w + scale * nrm(w.shape) / np.sqrt(w.shape[1]) for w in net.weights]
+    biases = [0.3 * nrm(b.shape) for b in net.biases]
+    skip = None if net.skip is None else 0.05 * nrm(net.skip.shape) / np.sqrt(net.skip.shape[1])
+
+    def norm(n: Normalizer, out: bool) -> Normalizer:
+        d = n.mean.shape
+        mean = n.mean + (0.05 if out else 0.3) * nrm(d)
+        std = n.std * jax.random.uniform(next(keys), d, jnp.float32, 0.5, 2.0)
+        return Normalizer(mean, std)
+
+    new = (weights, biases, skip, norm(emu.in_norm, False), norm(emu.out_norm, True))
+    return eqx.tree_at(
+        lambda e: (e.net.weights, e.net.biases, e.net.skip, e.in_norm, e.out_norm),
+        emu,
+        new,
+        is_leaf=lambda x: x is None,
+    )
+
+
+@pytest.fixture(scope="session")
+def make_emulator(pendulum, dataset):
+    """Factory: an untrained emulator (normalizers fitted on the session dataset) with random
+    weights, for a given structure."""
+    cache = {}
+
+    def make(structure: str = "suf", hidden=(8,), seed: int = 0, activation="sigmoid"):
+        k = (structure, tuple(hidden), seed, activation)
+        if k not in cache:
+            cfg = na.TrainConfig(hidden=tuple(hidden), structure=structure, activation=activation)
+            emu = init_emulator(pendulum, dataset, cfg, key=jax.random.key(seed))
+            cache[k] = randomize(emu, seed)
+        return cache[k]
+
+    return make
+
+
+def inputs(teacher, batch: int, steps: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return (
+        teacher.sample_states(rng, batch),
+        teacher.sample_controls(rng, batch, steps),
+        teacher.sample_forces(rng, batch, steps),
+    )
+
+
+def dir_bytes(path: Path) -> dict[str, bytes]:
+    """Every file under ``path`` (relative name -> bytes)."""
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
