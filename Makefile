@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench system clean
+.PHONY: demo test test-slow lint bench zoo system clean
 
 # System libraries for MuJoCo's offscreen renderer (EGL/Mesa) and video; installed when missing.
 SYSTEM_PKGS := libegl1 libgl1 libgles2 libosmesa6 libglfw3 ffmpeg
@@ -42,6 +42,15 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/neuroanimator bench pendulum --json
+
+# Retrain the shipped pendulum emulator from scratch with the project's own commands
+# (the same commands are recorded in src/neuroanimator/zoo/pendulum/emulator.json).
+ZOO_DATA := runs/pendulum.h5
+zoo: $(STAMP)
+	$(BIN)/neuroanimator generate pendulum --out $(ZOO_DATA) --trajectories 32768 --steps 40 --seed 1 --chunk 1024
+	$(BIN)/neuroanimator train pendulum --data $(ZOO_DATA) --out src/neuroanimator/zoo/pendulum \
+	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
+	  --max-seconds 540 --patience 12 --decay-patience 5 --seed 0
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache

@@ -144,6 +144,7 @@ def train(
         bool, typer.Option("--skip/--no-skip", help="Linear input-to-output path.")
     ] = True,
     structure: Annotated[str, typer.Option(help="Network inputs: suf, sf, su or s.")] = "suf",
+    delta: Annotated[str, typer.Option(help="Δ operator: plain (paper) or kinematic.")] = "plain",
     optimizer: Annotated[str, typer.Option(help="adam, sgd (momentum) or lbfgs.")] = "adam",
     lr: Annotated[float, typer.Option(help="Initial learning rate.")] = 3e-3,
     batch_size: Annotated[int, typer.Option(help="Windows per mini-batch.")] = 256,
@@ -154,6 +155,9 @@ def train(
     max_epochs: Annotated[int, typer.Option(help="Upper limit on epochs.")] = 400,
     max_seconds: Annotated[float, typer.Option(help="Upper limit on training time (s).")] = 600.0,
     patience: Annotated[int, typer.Option(help="Epochs without improvement before stopping.")] = 12,
+    decay_patience: Annotated[
+        int, typer.Option(help="Epochs without improvement before the learning rate is halved.")
+    ] = 4,
     seed: Annotated[int, typer.Option(help="Initialization and sampling seed.")] = 0,
     as_json: JsonOpt = False,
 ) -> None:
@@ -175,6 +179,7 @@ def train(
         activation=activation,
         skip=skip,
         structure=structure,
+        delta=delta,
         optimizer=optimizer,
         learning_rate=lr,
         batch_size=batch_size,
@@ -183,6 +188,7 @@ def train(
         max_epochs=max_epochs,
         max_seconds=max_seconds,
         patience=patience,
+        decay_patience=decay_patience,
         seed=seed,
     )
     config.validate()

@@ -9,6 +9,7 @@ s' = to_global(s, x_s + d)       T_y^Δ then T_y⁰
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import equinox as eqx
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..models.base import AbstractTeacher, ModelSpec
 from .networks import MLP
-from .transforms import Normalizer, check_structure
+from .transforms import DeltaOperator, Normalizer, check_structure, make_delta
 
 
 class Emulator(eqx.Module):
@@ -33,6 +34,7 @@ class Emulator(eqx.Module):
     teacher: AbstractTeacher = eqx.field(static=True)
     structure: str = eqx.field(static=True)
     metadata_json: str = eqx.field(static=True, default="{}")
+    delta: str = eqx.field(static=True, default="plain")
 
     @property
     def spec(self) -> ModelSpec:
@@ -43,10 +45,8 @@ class Emulator(eqx.Module):
         return json.loads(self.metadata_json)
 
     def with_metadata(self, **kw) -> Emulator:
-        md = {**self.metadata, **kw}
-        return eqx.tree_at(
-            lambda e: e.metadata_json, self, json.dumps(md), is_leaf=lambda x: x is None
-        )
+        """A copy with ``kw`` merged into the training metadata."""
+        return dataclasses.replace(self, metadata_json=json.dumps({**self.metadata, **kw}))
 
     def inputs(self, s, u, f):
         """The network's input x (before normalization) and the local state: one sample."""
@@ -54,11 +54,14 @@ class Emulator(eqx.Module):
         groups = {"s": self.teacher.features(xs), "u": xu, "f": xf}
         return jnp.concatenate([groups[g] for g in check_structure(self.structure)]), xs
 
+    def delta_op(self) -> DeltaOperator:
+        return make_delta(self.delta, self.teacher)
+
     def step(self, s, u, f):
         """One super step: s (nstate,), u (ncontrol,), f (nforce,) -> s' (nstate,)."""
         x, xs = self.inputs(s, u, f)
         d = self.out_norm.inverse(self.net(self.in_norm(x)))
-        return self.teacher.to_global(s, xs + d)
+        return self.teacher.to_global(s, xs + self.delta_op().apply(xs, d))
 
     def rollout(self, s0, u, f=None) -> np.ndarray:
         """Emulate from s0 (B, S) under u (B, T, U), f (B, T, F) -> (B, T+1, S), as simulate."""

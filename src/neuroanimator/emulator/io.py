@@ -24,7 +24,7 @@ from ..models import make
 from ..models.base import AbstractTeacher, ModelError, ModelSpec
 from .emulator import Emulator
 from .networks import MLP
-from .transforms import Normalizer, check_structure
+from .transforms import Normalizer, check_structure, make_delta
 
 FORMAT = "neuroanimator-emulator-1"
 
@@ -61,6 +61,7 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         "model": emulator.spec.name,
         "spec": emulator.spec.to_dict(),
         "structure": emulator.structure,
+        "delta": emulator.delta,
         "network": {
             "kind": "mlp",
             "n_in": int(net.weights[0].shape[1]),
@@ -77,6 +78,7 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
     }
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
+        os.chmod(tmp, 0o755)
         np.savez(tmp / "weights.npz", **arrays)
         (tmp / "emulator.json").write_text(json.dumps(meta, indent=1) + "\n")
         old = None
@@ -172,7 +174,14 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         raise EmulatorError(
             f"{p}: corrupt emulator ({kind}: {str(e).splitlines()[0] if str(e) else ''})"
         ) from None
-    emu = Emulator(net, in_norm, out_norm, teacher, structure, json.dumps(meta.get("training", {})))
+    delta = meta.get("delta", "plain")
+    try:
+        make_delta(delta, teacher)
+    except ValueError as e:
+        raise EmulatorError(f"{p}: {e}") from None
+    emu = Emulator(
+        net, in_norm, out_norm, teacher, structure, json.dumps(meta.get("training", {})), delta
+    )
     # the network input must match what this teacher's encoding produces
     x, _ = emu.inputs(
         jnp.zeros(teacher.spec.nstate),

@@ -73,6 +73,7 @@ def _fused(emulator: Emulator, s0, u, f):
     Ks = K[:, :nfeat].T if K is not None else None
     mid = list(zip(net.weights[1:-1], net.biases[1:-1], strict=True))
     features = emulator.teacher.features
+    delta = emulator.delta_op()
 
     def body(s, c):
         c1, cl = c
@@ -83,7 +84,7 @@ def _fused(emulator: Emulator, s0, u, f):
         d = h @ WL.T + cl
         if Ks is not None:
             d = d + x @ Ks
-        s1 = s + d
+        s1 = s + delta.apply(s, d)
         return s1, s1
 
     C1 = jnp.swapaxes(jnp.broadcast_to(C1, u.shape[:2] + C1.shape[-1:]), 0, 1)

@@ -26,7 +26,7 @@ from ..errors import DatasetError
 from ..models.base import AbstractTeacher
 from .emulator import Emulator
 from .networks import ACTIVATIONS, MLP
-from .transforms import Normalizer, check_structure
+from .transforms import DELTAS, Normalizer, check_structure, make_delta
 
 OPTIMIZERS = ("adam", "sgd", "lbfgs")
 
@@ -40,6 +40,7 @@ class TrainConfig:
         activation: hidden activation (sigmoid, tanh, relu, gelu, silu).
         skip: add a linear input-to-output path beside the hidden layers.
         structure: which groups feed the network: suf, sf, su or s.
+        delta: T_y^Δ, "plain" (the paper) or "kinematic" (positions from velocities).
         optimizer: adam (default), sgd (with momentum) or lbfgs (full batch).
         learning_rate: initial step size (Adam, SGD).
         momentum: SGD momentum.
@@ -57,6 +58,7 @@ class TrainConfig:
     activation: str = "sigmoid"
     skip: bool = True
     structure: str = "suf"
+    delta: str = "plain"
     optimizer: str = "adam"
     learning_rate: float = 3e-3
     momentum: float = 0.9
@@ -72,6 +74,8 @@ class TrainConfig:
 
     def validate(self) -> None:
         check_structure(self.structure)
+        if self.delta not in DELTAS:
+            raise ValueError(f"unknown delta operator {self.delta!r}; choose from plain, kinematic")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {self.activation!r}")
         if self.optimizer not in OPTIMIZERS:
@@ -92,8 +96,9 @@ class TrainResult:
     stopped_because: str
 
 
-def _pairs(teacher: AbstractTeacher, data: Dataset, structure: str):
-    """Network inputs x and local Δ targets for every (trajectory, step) pair, numpy."""
+def _pairs(teacher: AbstractTeacher, data: Dataset, structure: str, delta: str = "plain"):
+    """Network inputs x and network targets (local Δ, through the inverse of T_y^Δ) for every
+    (trajectory, step) pair, numpy."""
     dummy = Emulator(None, None, None, teacher, structure)  # type: ignore[arg-type]
     s = jnp.asarray(data.states[:, :-1].reshape(-1, data.states.shape[-1]))
     s1 = jnp.asarray(data.states[:, 1:].reshape(-1, data.states.shape[-1]))
@@ -101,32 +106,37 @@ def _pairs(teacher: AbstractTeacher, data: Dataset, structure: str):
     f = jnp.asarray(data.forces.reshape(-1, data.forces.shape[-1]))
     x, xs = jax.vmap(dummy.inputs)(s, u, f)
     d = jax.vmap(teacher.to_local_next)(s, s1) - xs
+    d = make_delta(delta, teacher).residual(xs, d)
     return np.asarray(x), np.asarray(d)
 
 
 def init_emulator(teacher: AbstractTeacher, data: Dataset, config: TrainConfig, *, key) -> Emulator:
     """An untrained emulator whose normalizers are fitted on ``data``."""
-    x, d = _pairs(teacher, data, config.structure)
+    x, d = _pairs(teacher, data, config.structure, config.delta)
     net = MLP(x.shape[-1], d.shape[-1], config.hidden, config.activation, config.skip, key=key)
-    return Emulator(net, Normalizer.fit(x), Normalizer.fit(d), teacher, config.structure)
+    return Emulator(
+        net, Normalizer.fit(x), Normalizer.fit(d), teacher, config.structure, delta=config.delta
+    )
 
 
-def _window_loss(emu: Emulator, s, u, f):
-    """Mean normalized squared error of a K-step rollout: s (K+1, S), u (K, U), f (K, F)."""
+def _window_loss(emu: Emulator, s, u, f, scale):
+    """Mean squared error of a K-step rollout, each local state component divided by
+    ``scale`` (the spread of its one-step change): s (K+1, S), u (K, U), f (K, F). For K = 1
+    and the plain Δ operator this is the paper's normalized-Δ mean squared error."""
 
     def body(carry, inp):
         st, acc = carry
         ui, fi, target = inp
         nxt = emu.step(st, ui, fi)
         err = emu.teacher.to_local_next(target, nxt) - emu.teacher.to_local_next(target, target)
-        err = err / emu.out_norm.std
+        err = err / scale
         return (nxt, acc + jnp.mean(err**2)), None
 
     (_, acc), _ = jax.lax.scan(body, (s[0], 0.0), (u, f, s[1:]))
     return acc / u.shape[0]
 
 
-def _batch_loss(params, static, S, U, F, idx, t0, K):
+def _batch_loss(params, static, S, U, F, idx, t0, K, scale):
     emu = eqx.combine(params, static)
     win = lambda i, t: (  # noqa: E731
         jax.lax.dynamic_slice_in_dim(S[i], t, K + 1),
@@ -134,7 +144,7 @@ def _batch_loss(params, static, S, U, F, idx, t0, K):
         jax.lax.dynamic_slice_in_dim(F[i], t, K),
     )
     s, u, f = jax.vmap(win)(idx, t0)
-    return jnp.mean(jax.vmap(lambda a, b, c: _window_loss(emu, a, b, c))(s, u, f))
+    return jnp.mean(jax.vmap(lambda a, b, c: _window_loss(emu, a, b, c, scale))(s, u, f))
 
 
 def _trainable(emu: Emulator):
@@ -172,6 +182,7 @@ def train(
     k_init, k_train = jax.random.split(key)
     train_set, val_set = data.split(config.val_fraction, seed=config.seed)
     emu = init_emulator(teacher, train_set, config, key=k_init)
+    scale = jnp.asarray(Normalizer.fit(_pairs(teacher, train_set, config.structure)[1]).std)
     params, static = _trainable(emu)
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
@@ -186,9 +197,13 @@ def train(
         sel = np.random.default_rng(config.seed).choice(vi.size, max_val, replace=False)
         vi, vt = vi[sel], vt[sel]
 
+    # data enter the jitted functions as arguments: closed over, XLA would constant-fold them
     @jax.jit
+    def _val_loss(p, Sv, Uv, Fv, vi, vt, scale):
+        return _batch_loss(p, static, Sv, Uv, Fv, vi, vt, K, scale)
+
     def val_loss(p):
-        return _batch_loss(p, static, Sv, Uv, Fv, vi, vt, K)
+        return _val_loss(p, Sv, Uv, Fv, vi, vt, scale)
 
     if config.optimizer == "lbfgs":
         opt = optax.lbfgs()
@@ -196,11 +211,12 @@ def train(
         rng = np.random.default_rng(config.seed + 1)
         fi = jnp.asarray(rng.integers(0, S.shape[0], n_full))
         ft = jnp.asarray(rng.integers(0, T - K + 1, n_full))
-        full = lambda p: _batch_loss(p, static, S, U, F, fi, ft, K)  # noqa: E731
-        vg = optax.value_and_grad_from_state(full)
 
         @jax.jit
-        def epoch(p, state, k, lr):
+        def _epoch(p, state, k, lr, S, U, F, fi, ft, scale):
+            full = lambda p: _batch_loss(p, static, S, U, F, fi, ft, K, scale)  # noqa: E731
+            vg = optax.value_and_grad_from_state(full)
+
             def it(carry, _):
                 p, state = carry
                 v, g = vg(p, state=state)
@@ -209,6 +225,9 @@ def train(
 
             (p, state), vs = jax.lax.scan(it, (p, state), None, length=config.steps_per_epoch)
             return p, state, jnp.mean(vs)
+
+        def epoch(p, state, k, lr):
+            return _epoch(p, state, k, lr, S, U, F, fi, ft, scale)
 
         state = opt.init(params)
     else:
@@ -222,7 +241,7 @@ def train(
         N = S.shape[0]
 
         @jax.jit
-        def epoch(p, state, k, lr):
+        def _epoch(p, state, k, lr, S, U, F, scale):
             state.hyperparams["learning_rate"] = lr
 
             def it(carry, kk):
@@ -230,13 +249,16 @@ def train(
                 ka, kb = jax.random.split(kk)
                 idx = jax.random.randint(ka, (config.batch_size,), 0, N)
                 t0 = jax.random.randint(kb, (config.batch_size,), 0, T - K + 1)
-                v, g = jax.value_and_grad(_batch_loss)(p, static, S, U, F, idx, t0, K)
+                v, g = jax.value_and_grad(_batch_loss)(p, static, S, U, F, idx, t0, K, scale)
                 upd, state = opt.update(g, state, p)
                 return (optax.apply_updates(p, upd), state), v
 
             keys = jax.random.split(k, config.steps_per_epoch)
             (p, state), vs = jax.lax.scan(it, (p, state), keys)
             return p, state, jnp.mean(vs)
+
+        def epoch(p, state, k, lr):
+            return _epoch(p, state, k, lr, S, U, F, scale)
 
     best_p, best_val = params, float(val_loss(params))
     history: list[dict] = []

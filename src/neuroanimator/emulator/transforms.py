@@ -54,3 +54,46 @@ class Normalizer(eqx.Module):
     @classmethod
     def from_json(cls, d: dict) -> Normalizer:
         return cls(jnp.asarray(d["mean"], jnp.float32), jnp.asarray(d["std"], jnp.float32))
+
+
+class DeltaOperator:
+    """T_y^Δ: how the network's (unnormalized) output becomes the change of the local state.
+
+    ``plain`` (the paper): the output is the change itself. ``kinematic``: for each
+    (position, velocity) pair the position change is predicted by the trapezoid rule from the
+    current velocity and the predicted velocity change, Δq = Δt·(q̇ + Δq̇/2), and the network
+    only adds a correction; a small network then spends its precision on the accelerations,
+    which is what the positions follow from. Both are linear in (x, d), so they fold into fused
+    rollouts.
+    """
+
+    def __init__(self, pairs: tuple[tuple[int, int], ...], dt: float):
+        self.pairs = tuple(pairs)
+        self.dt = float(dt)
+
+    def apply(self, xs, d):
+        """Change of the local state from the network output d: (S,), (S,) -> (S,)."""
+        if not self.pairs:
+            return d
+        p = [a for a, _ in self.pairs]
+        v = [b for _, b in self.pairs]
+        return d.at[..., p].add(self.dt * (xs[..., v] + 0.5 * d[..., v]))
+
+    def residual(self, xs, delta):
+        """Inverse of ``apply``: the network target for an observed change ``delta``."""
+        if not self.pairs:
+            return delta
+        p = [a for a, _ in self.pairs]
+        v = [b for _, b in self.pairs]
+        return delta.at[..., p].add(-self.dt * (xs[..., v] + 0.5 * delta[..., v]))
+
+
+DELTAS = ("plain", "kinematic")
+
+
+def make_delta(kind: str, teacher) -> DeltaOperator:
+    if kind == "plain":
+        return DeltaOperator((), 0.0)
+    if kind == "kinematic":
+        return DeltaOperator(teacher.velocity_pairs(), teacher.spec.dt_super)
+    raise ValueError(f"unknown delta operator {kind!r}; choose from {', '.join(DELTAS)}")

@@ -35,8 +35,9 @@ class Pendulum(MjcfTeacher):
     gravity, viscous joint friction, a motor at each joint (15, 8 and 3 N·m at |u| = 1) and an
     external planar force (x, z) on each link's centre of mass. State: 3 joint angles (relative,
     0 = hanging straight down) and 3 joint velocities. Joint friction: viscous, 0.2 N·m·s/rad.
-    Simulator: MuJoCo RK4 at 10 ms, the cheapest step whose 2 s rollouts stay within 1 % of the
-    length (median and 90th percentile) of RK4 at 2.5 ms; default super step 5 steps = 50 ms.
+    Simulator: MuJoCo RK4 at 12.5 ms, the cheapest step dividing the 50 ms super step whose
+    2 s rollouts stay within 1 % of the length, at the median and the 90th percentile, of RK4
+    at 2.5 ms (16.7 ms misses the 90th percentile); default super step 4 steps = 50 ms.
 
     Typical use, as sampled for training and evaluation:
     - states: 25 % near hanging at rest (angles and velocities within a few hundredths), 75 %
@@ -69,7 +70,7 @@ class Pendulum(MjcfTeacher):
             force_scale=(self.FORCE_STD,) * 6,
             angle_state=(0, 1, 2),
             dt=float(model.opt.timestep),
-            n=5,
+            n=4,
             length=3 * LINK,
             integrator="RK4",
         )

@@ -1,10 +1,10 @@
 <!-- neuroanimator pendulum: three links hinged in the vertical x-z plane.
      Viscous joint friction (damping), a bounded motor at each joint (ctrl in [-1, 1] times the
      gear, in N m), external planar forces applied to each link's centre of mass by the
-     simulator through xfrc_applied. RK4 at 10 ms is the converged default (see tests). -->
+     simulator through xfrc_applied. RK4 at 12.5 ms is the converged default (see tests). -->
 <mujoco model="pendulum">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.01" integrator="RK4" gravity="0 0 -9.81">
+  <option timestep="0.0125" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
   <default>
