@@ -46,11 +46,15 @@ bench: $(STAMP)
 # Retrain the shipped pendulum emulator from scratch with the project's own commands
 # (the same commands are recorded in src/neuroanimator/zoo/pendulum/emulator.json).
 ZOO_DATA := runs/pendulum.h5
+ZOO_STAGE1 := runs/pendulum-stage1
 zoo: $(STAMP)
 	$(BIN)/neuroanimator generate pendulum --out $(ZOO_DATA) --trajectories 32768 --steps 40 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train pendulum --data $(ZOO_DATA) --out src/neuroanimator/zoo/pendulum \
+	$(BIN)/neuroanimator train pendulum --data $(ZOO_DATA) --out $(ZOO_STAGE1) \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
-	  --max-seconds 540 --patience 12 --decay-patience 5 --seed 0
+	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
+	$(BIN)/neuroanimator train pendulum --data $(ZOO_DATA) --out src/neuroanimator/zoo/pendulum \
+	  --init $(ZOO_STAGE1) --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
+	  --max-seconds 180 --patience 12 --decay-patience 6 --seed 0
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache

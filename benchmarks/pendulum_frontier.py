@@ -1,6 +1,7 @@
 """Speed/accuracy frontier of emulator sizes on the pendulum; prints JSON.
 
-Trains each network size on the same dataset with the project's own training (same budget),
+Trains each network size on the same dataset with the project's own training (the same time
+budget each, one-step loss),
 then runs the accuracy protocol (held-out seed) and the speed protocol on each, so the cost of
 every extra weight is visible. The paper's one-hidden-layer sigmoid network is among them.
 
@@ -20,20 +21,20 @@ import neuroanimator as na
 from neuroanimator.data import generate, load_dataset
 
 SIZES = [
+    {"hidden": (64,), "activation": "sigmoid", "delta": "plain", "label": "paper: 1×64 sigmoid"},
+    {"hidden": (256,), "activation": "sigmoid", "delta": "plain", "label": "1×256 sigmoid"},
     {
-        "hidden": (64,),
-        "activation": "sigmoid",
-        "unroll": 1,
-        "label": "paper: 1×64 sigmoid, one-step loss",
+        "hidden": (64, 64),
+        "activation": "tanh",
+        "delta": "kinematic",
+        "label": "2×64 tanh, kinematic Δ",
     },
     {
-        "hidden": (256,),
-        "activation": "sigmoid",
-        "unroll": 1,
-        "label": "1×256 sigmoid, one-step loss",
+        "hidden": (128, 128),
+        "activation": "tanh",
+        "delta": "kinematic",
+        "label": "2×128 tanh, kinematic Δ",
     },
-    {"hidden": (64, 64), "activation": "tanh", "unroll": 8, "label": "2×64 tanh, 8-step loss"},
-    {"hidden": (128, 128), "activation": "tanh", "unroll": 8, "label": "2×128 tanh, 8-step loss"},
 ]
 
 
@@ -56,10 +57,12 @@ def main() -> None:
         cfg = na.TrainConfig(
             hidden=size["hidden"],
             activation=size["activation"],
-            unroll=size["unroll"],
-            batch_size=256 if size["unroll"] == 1 else 128,
+            delta=size["delta"],
+            batch_size=512,
+            steps_per_epoch=500,
             max_seconds=args.seconds,
-            steps_per_epoch=1000 if size["unroll"] == 1 else 500,
+            decay_patience=8,
+            patience=16,
         )
         res = na.train(teacher, data, cfg)
         emu = res.emulator.with_metadata(data_seed=data.settings["seed"])
@@ -70,7 +73,7 @@ def main() -> None:
             "label": size["label"],
             "hidden": list(size["hidden"]),
             "activation": size["activation"],
-            "unroll": size["unroll"],
+            "delta": size["delta"],
             "n_params": emu.net.n_params,
             "train_seconds": res.seconds,
             "epochs": res.epochs,

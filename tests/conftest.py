@@ -97,10 +97,12 @@ def make_emulator(pendulum, dataset):
     weights, for a given structure."""
     cache = {}
 
-    def make(structure: str = "suf", hidden=(8,), seed: int = 0, activation="sigmoid"):
-        k = (structure, tuple(hidden), seed, activation)
+    def make(structure: str = "suf", hidden=(8,), seed: int = 0, activation="sigmoid", **kw):
+        k = (structure, tuple(hidden), seed, activation, tuple(sorted(kw.items())))
         if k not in cache:
-            cfg = na.TrainConfig(hidden=tuple(hidden), structure=structure, activation=activation)
+            cfg = na.TrainConfig(
+                hidden=tuple(hidden), structure=structure, activation=activation, **kw
+            )
             emu = init_emulator(pendulum, dataset, cfg, key=jax.random.key(seed))
             cache[k] = randomize(emu, seed)
         return cache[k]
@@ -119,4 +121,6 @@ def inputs(teacher, batch: int, steps: int, seed: int = 0):
 
 def dir_bytes(path: Path) -> dict[str, bytes]:
     """Every file under ``path`` (relative name -> bytes)."""
-    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
+    }

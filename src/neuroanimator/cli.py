@@ -106,7 +106,13 @@ def generate(
 
     teacher = na.models.make(model)
     with _progress(as_json) as prog:
-        task = prog.add_task(f"simulating {model}", total=trajectories, info="")
+        tasks: list = []
+
+        def on_chunk(done: int, total: int) -> None:
+            if not tasks:  # the bar appears once the inputs have been accepted
+                tasks.append(prog.add_task(f"simulating {model}", total=total, info=""))
+            prog.update(tasks[0], completed=done)
+
         path = gen(
             teacher,
             out_path,
@@ -115,9 +121,8 @@ def generate(
             seed=seed,
             chunk=chunk,
             force=force,
-            progress_fn=lambda done, total: prog.update(task, completed=done),
+            progress_fn=on_chunk,
         )
-        prog.update(task, completed=trajectories)
     res = {
         "path": str(path),
         "model": model,
@@ -159,6 +164,10 @@ def train(
         int, typer.Option(help="Epochs without improvement before the learning rate is halved.")
     ] = 4,
     seed: Annotated[int, typer.Option(help="Initialization and sampling seed.")] = 0,
+    init: Annotated[
+        str | None,
+        typer.Option(help="Continue from this emulator (fine-tune; its network is kept)."),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train an emulator; stops by itself when the validation loss stops improving."""
@@ -166,14 +175,13 @@ def train(
     from neuroanimator.data import load_dataset
     from neuroanimator.emulator import TrainConfig, save
     from neuroanimator.emulator import train as fit
+    from neuroanimator.errors import ConfigError
 
     teacher = na.models.make(model)
     try:
         widths = tuple(int(h) for h in hidden.split(",") if h.strip())
     except ValueError:
-        raise typer.BadParameter(
-            f"--hidden must be comma-separated integers, got {hidden!r}"
-        ) from None
+        raise ConfigError(f"--hidden must be comma-separated integers, got {hidden!r}") from None
     config = TrainConfig(
         hidden=widths,
         activation=activation,
@@ -193,6 +201,7 @@ def train(
     )
     config.validate()
     ds = load_dataset(data, teacher)
+    start = na.load(init, teacher) if init else None
     command = "neuroanimator " + " ".join(shlex.quote(a) for a in sys.argv[1:])
 
     def metadata(info: dict) -> dict:
@@ -202,6 +211,8 @@ def train(
             "data_seed": ds.settings.get("seed"),
             "data_settings": ds.settings,
             "config": dataclasses.asdict(config),
+            "init": init,
+            "previous_training": start.metadata if start is not None else None,
             "best_val_loss": info.get("best_val"),
             "epochs": info.get("epoch"),
             "train_seconds": info.get("seconds"),
@@ -220,7 +231,7 @@ def train(
         def checkpoint(emu, info: dict) -> None:
             save(emu.with_metadata(**metadata(info)), out_dir)
 
-        res = fit(teacher, ds, config, progress_fn=on_epoch, checkpoint_fn=checkpoint)
+        res = fit(teacher, ds, config, progress_fn=on_epoch, checkpoint_fn=checkpoint, init=start)
     final = {
         **metadata(res.history[-1] if res.history else {}),
         "best_val_loss": res.best_val,
@@ -339,8 +350,13 @@ def emulate(
     import numpy as np
 
     import neuroanimator as na
+    from neuroanimator.errors import ConfigError
     from neuroanimator.render.frames import write_npz_atomic
 
+    if method not in ("linear", "cubic"):
+        raise ConfigError(f"unknown interpolation {method!r}; choose linear or cubic")
+    if fps <= 0 or seconds <= 0 or batch < 1:
+        raise ConfigError("--fps and --seconds must be positive, --batch at least 1")
     emu = na.load(emulator)
     t = emu.teacher
     T = max(1, round(seconds / t.spec.dt_super))

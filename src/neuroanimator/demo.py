@@ -18,9 +18,15 @@ def shipped() -> list[str]:
     return [n for n in names() if (zoo_path(n) / "emulator.json").is_file()]
 
 
-def run_demo(out_dir: str | Path = "demo-output", console=None, seconds: float = 3.0) -> dict:
+def run_demo(
+    out_dir: str | Path = "demo-output",
+    console=None,
+    seconds: float = 3.0,
+    n_trajectories: int = 128,
+    repeats: int = 3,
+) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted; the
-    accuracy protocol on 128 held-out rollouts; the speed protocol (3 repeats)."""
+    accuracy protocol on ``n_trajectories`` held-out rollouts; the speed protocol."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {}
@@ -38,8 +44,8 @@ def run_demo(out_dir: str | Path = "demo-output", console=None, seconds: float =
             title=f"{name}: {seconds:g} s held-out rollout",
             dt=t.spec.dt_super,
         )
-        acc = evaluate(emu, n_trajectories=128)
-        spd = bench(emu, repeats=3)
+        acc = evaluate(emu, n_trajectories=n_trajectories)
+        spd = bench(emu, repeats=repeats)
         results[name] = {"plot": str(png), "accuracy": acc, "speed": spd}
         if console is not None:
             from rich.table import Table

@@ -7,6 +7,10 @@ class NeuroAnimatorError(ValueError):
     """Base of the library's user-facing errors."""
 
 
+class ConfigError(NeuroAnimatorError):
+    """An invalid setting: unknown structure, activation, optimizer, interpolation, size."""
+
+
 class DatasetError(NeuroAnimatorError):
     """A dataset file is missing, truncated, inconsistent or holds non-finite values."""
 

@@ -197,6 +197,11 @@ def load_dataset(path: str | os.PathLike, teacher: AbstractTeacher | None = None
         raise DatasetError(f"{path}: not a {FORMAT} file")
     if complete < 1:
         raise DatasetError(f"{path}: holds no complete trajectory")
+    if complete != settings.get("trajectories") or states.shape[0] != complete:
+        raise DatasetError(
+            f"{path}: incomplete dataset ({complete} of {settings.get('trajectories')} "
+            "trajectories); run `generate` again with the same settings to finish it"
+        )
     if teacher is not None and spec.name != teacher.spec.name:
         raise DatasetError(f"{path} holds {spec.name!r} data, not {teacher.spec.name!r}")
     N, T1, S = states.shape

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ConfigError
+
 
 def frame_times(n_super: int, dt_super: float, fps: float) -> np.ndarray:
     """Frame times 0, 1/fps, ... up to the end of ``n_super`` super steps."""
     if fps <= 0:
-        raise ValueError("fps must be positive")
+        raise ConfigError("fps must be positive")
     n = int(np.floor(n_super * dt_super * fps + 1e-9)) + 1
     return np.arange(n) / fps
 
@@ -33,6 +35,8 @@ def interpolate(
     Returns:
         (times (F,), frames (..., F, S)).
     """
+    if method not in ("linear", "cubic"):
+        raise ConfigError(f"unknown interpolation {method!r}; choose linear or cubic")
     states = np.asarray(states, dtype=np.float64)
     T = states.shape[-2] - 1
     t = frame_times(T, dt_super, fps)
@@ -45,7 +49,7 @@ def interpolate(
     if method == "linear":
         return t, out
     if method != "cubic":
-        raise ValueError(f"unknown interpolation {method!r}; choose linear or cubic")
+        raise ConfigError(f"unknown interpolation {method!r}; choose linear or cubic")
     h00 = 2 * a**3 - 3 * a**2 + 1
     h10 = a**3 - 2 * a**2 + a
     h01 = -2 * a**3 + 3 * a**2

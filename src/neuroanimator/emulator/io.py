@@ -12,6 +12,7 @@ import os
 import platform
 import shutil
 import tempfile
+import zipfile
 from importlib import resources
 from pathlib import Path
 
@@ -161,7 +162,8 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         object.__setattr__(net, "activation", netm["activation"])
         in_norm = Normalizer.from_json(meta["normalizers"]["input"])
         out_norm = Normalizer.from_json(meta["normalizers"]["output"])
-        if in_norm.mean.shape != (netm["n_in"],) or out_norm.mean.shape != (netm["n_out"],):
+        shapes = (in_norm.mean.shape, in_norm.std.shape, out_norm.mean.shape, out_norm.std.shape)
+        if shapes != ((netm["n_in"],),) * 2 + ((netm["n_out"],),) * 2:
             raise EmulatorError(f"{p}/emulator.json: normalizer sizes do not match the network")
     except EmulatorError:
         raise
@@ -169,7 +171,7 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         raise EmulatorError(f"{p}: missing weights.npz") from None
     except ModelError as e:
         raise EmulatorError(f"{p}: {e}") from None
-    except (KeyError, TypeError, ValueError, OSError) as e:
+    except (KeyError, TypeError, ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
         kind = type(e).__name__
         raise EmulatorError(
             f"{p}: corrupt emulator ({kind}: {str(e).splitlines()[0] if str(e) else ''})"

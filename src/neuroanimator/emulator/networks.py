@@ -10,6 +10,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..errors import ConfigError
+
 ACTIVATIONS = {
     "sigmoid": jax.nn.sigmoid,
     "tanh": jnp.tanh,
@@ -38,7 +40,7 @@ class MLP(eqx.Module):
         key: jax.Array,
     ):
         if activation not in ACTIVATIONS:
-            raise ValueError(
+            raise ConfigError(
                 f"unknown activation {activation!r}; choose from {', '.join(ACTIVATIONS)}"
             )
         sizes = (n_in, *hidden, n_out)

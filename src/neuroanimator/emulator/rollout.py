@@ -93,10 +93,15 @@ def _fused(emulator: Emulator, s0, u, f):
     return traj
 
 
+def _fusable(emulator: Emulator) -> bool:
+    """The fused path needs a model fixed in the world and at least one hidden layer."""
+    return emulator.teacher.fixed_frame and len(emulator.net.weights) > 1
+
+
 @eqx.filter_jit
 def rollout_batch(emulator: Emulator, s0, u, f):
     """Batched, jitted rollout: s0 (B, S), u (B, T, U), f (B, T, F) -> (B, T+1, S)."""
-    if emulator.teacher.fixed_frame:
+    if _fusable(emulator):
         traj = _fused(emulator, s0, u, f)
     else:
         traj = _generic(emulator, s0, u, f)
@@ -125,11 +130,7 @@ def compiled_rollout(emulator: Emulator):
         return hit[1]
 
     def fn(s0, u, f):
-        traj = (
-            _fused(emulator, s0, u, f)
-            if emulator.teacher.fixed_frame
-            else _generic(emulator, s0, u, f)
-        )
+        traj = _fused(emulator, s0, u, f) if _fusable(emulator) else _generic(emulator, s0, u, f)
         return jnp.concatenate([s0[:, None], jnp.swapaxes(traj, 0, 1)], axis=1)
 
     jitted = jax.jit(fn)

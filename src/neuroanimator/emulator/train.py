@@ -22,7 +22,7 @@ import numpy as np
 import optax
 
 from ..data.dataset import Dataset
-from ..errors import DatasetError
+from ..errors import ConfigError, DatasetError
 from ..models.base import AbstractTeacher
 from .emulator import Emulator
 from .networks import ACTIVATIONS, MLP
@@ -75,15 +75,21 @@ class TrainConfig:
     def validate(self) -> None:
         check_structure(self.structure)
         if self.delta not in DELTAS:
-            raise ValueError(f"unknown delta operator {self.delta!r}; choose from plain, kinematic")
+            raise ConfigError(
+                f"unknown delta operator {self.delta!r}; choose from plain, kinematic"
+            )
         if self.activation not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {self.activation!r}")
+            raise ConfigError(f"unknown activation {self.activation!r}")
         if self.optimizer not in OPTIMIZERS:
-            raise ValueError(
+            raise ConfigError(
                 f"unknown optimizer {self.optimizer!r}; choose from {', '.join(OPTIMIZERS)}"
             )
+        if not self.hidden:
+            raise ConfigError("the network needs at least one hidden layer")
         if any(h < 1 for h in self.hidden) or self.unroll < 1 or self.batch_size < 1:
-            raise ValueError("hidden widths, unroll and batch_size must be positive")
+            raise ConfigError("hidden widths, unroll and batch_size must be positive")
+        if self.steps_per_epoch < 1 or self.max_epochs < 1 or self.learning_rate <= 0:
+            raise ConfigError("steps_per_epoch, max_epochs and learning_rate must be positive")
 
 
 @dataclasses.dataclass
@@ -162,6 +168,7 @@ def train(
     key: jax.Array | None = None,
     progress_fn: Callable[[dict], None] | None = None,
     checkpoint_fn: Callable[[Emulator, dict], None] | None = None,
+    init: Emulator | None = None,
 ) -> TrainResult:
     """Train an emulator of ``teacher`` on ``data``.
 
@@ -170,6 +177,9 @@ def train(
         progress_fn: called after every epoch with {epoch, train_loss, val_loss, lr, seconds}.
         checkpoint_fn: called with (best emulator, info) whenever the validation loss improves
             (at most every 20 s) and once at the end.
+        init: an emulator to continue from (fine-tuning, e.g. with a longer ``unroll``): its
+            network, normalizers, structure and Δ operator are kept; ``config``'s network
+            settings are then ignored.
     """
     config.validate()
     if data.spec.name != teacher.spec.name:
@@ -181,7 +191,14 @@ def train(
     key = jax.random.key(config.seed) if key is None else key
     k_init, k_train = jax.random.split(key)
     train_set, val_set = data.split(config.val_fraction, seed=config.seed)
-    emu = init_emulator(teacher, train_set, config, key=k_init)
+    if init is not None:
+        if init.teacher.spec.name != teacher.spec.name:
+            raise DatasetError(
+                f"cannot continue a {init.teacher.spec.name!r} emulator on {teacher.spec.name!r}"
+            )
+        emu = dataclasses.replace(init, teacher=teacher)
+    else:
+        emu = init_emulator(teacher, train_set, config, key=k_init)
     scale = jnp.asarray(Normalizer.fit(_pairs(teacher, train_set, config.structure)[1]).std)
     params, static = _trainable(emu)
 
@@ -302,6 +319,9 @@ def train(
         if since_decay >= config.decay_patience and config.optimizer != "lbfgs":
             lr *= 0.5
             since_decay = 0
+            if lr < config.learning_rate * 1e-3:
+                stopped = "learning rate decayed 1000-fold without further improvement"
+                break
         if elapsed > config.max_seconds:
             stopped = f"time limit ({config.max_seconds:.0f} s)"
             break

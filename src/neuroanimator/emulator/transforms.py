@@ -10,6 +10,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import ConfigError
+
 #: Which groups feed the network for each of the paper's input structures.
 STRUCTURES: dict[str, tuple[str, ...]] = {
     "suf": ("s", "u", "f"),
@@ -21,7 +23,7 @@ STRUCTURES: dict[str, tuple[str, ...]] = {
 
 def check_structure(structure: str) -> tuple[str, ...]:
     if structure not in STRUCTURES:
-        raise ValueError(
+        raise ConfigError(
             f"unknown input structure {structure!r}; choose from {', '.join(STRUCTURES)}"
         )
     return STRUCTURES[structure]
@@ -36,7 +38,8 @@ class Normalizer(eqx.Module):
     @classmethod
     def fit(cls, x: np.ndarray, floor: float = 1e-6) -> Normalizer:
         """Fit on samples ``x`` (N, D). Components that never vary get std 1 (left as is)."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1, x.shape[-1])
+        x = np.asarray(x, dtype=np.float64)
+        x = x.reshape(-1, x.shape[-1])
         mean = x.mean(axis=0)
         std = x.std(axis=0)
         std = np.where(std < floor, 1.0, std)
@@ -96,4 +99,4 @@ def make_delta(kind: str, teacher) -> DeltaOperator:
         return DeltaOperator((), 0.0)
     if kind == "kinematic":
         return DeltaOperator(teacher.velocity_pairs(), teacher.spec.dt_super)
-    raise ValueError(f"unknown delta operator {kind!r}; choose from {', '.join(DELTAS)}")
+    raise ConfigError(f"unknown delta operator {kind!r}; choose from {', '.join(DELTAS)}")

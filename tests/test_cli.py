@@ -1,0 +1,330 @@
+"""CLI smoke runs in subprocesses: the happy path end to end, and bad input giving one line on
+stderr, a non-zero exit and no file touched."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import dir_bytes
+
+import neuroanimator as na
+
+DATA_SEED = 3
+
+
+def cli(*args, cwd, timeout=240):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "COLUMNS": "200"}
+    return subprocess.run(
+        [sys.executable, "-m", "neuroanimator.cli", *map(str, args)],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def ok_json(r) -> dict:
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+    return json.loads(r.stdout)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp("cli")
+
+
+@pytest.fixture(scope="module")
+def data_file(work):
+    r = cli(
+        "generate",
+        "pendulum",
+        "--out",
+        "X.h5",
+        "--trajectories",
+        32,
+        "--steps",
+        6,
+        "--chunk",
+        16,
+        "--seed",
+        DATA_SEED,
+        "--json",
+        cwd=work,
+    )
+    res = ok_json(r)
+    assert res["trajectories"] == 32 and res["steps"] == 6 and res["seed"] == DATA_SEED
+    return work / "X.h5"
+
+
+@pytest.fixture(scope="module")
+def emu_dir(work, data_file):
+    r = cli(
+        "train",
+        "pendulum",
+        "--data",
+        data_file,
+        "--out",
+        "EMU",
+        "--hidden",
+        8,
+        "--steps-per-epoch",
+        20,
+        "--max-epochs",
+        3,
+        "--batch-size",
+        64,
+        "--json",
+        cwd=work,
+    )
+    res = ok_json(r)
+    assert res["epochs"] <= 3 and np.isfinite(res["best_val_loss"])
+    assert res["n_params"] > 0
+    return work / "EMU"
+
+
+def test_models_json(work):
+    res = ok_json(cli("models", "--json", cwd=work))
+    names = [m["name"] for m in res["models"]]
+    assert names == na.models.names()
+    pend = next(m for m in res["models"] if m["name"] == "pendulum")
+    assert pend["nstate"] == 6 and pend["ncontrol"] == 3 and pend["nforce"] == 6
+
+
+def test_help_lists_commands(work):
+    r = cli("--help", cwd=work)
+    assert r.returncode == 0
+    for verb in ("models", "generate", "train", "evaluate", "bench", "emulate"):
+        assert verb in r.stdout
+
+
+def test_generate_wrote_dataset_and_is_idempotent(data_file, work):
+    ds = na.data.load_dataset(data_file)
+    assert ds.states.shape == (32, 7, 6) and ds.settings["seed"] == DATA_SEED
+    before = data_file.read_bytes()
+    r = cli(
+        "generate",
+        "pendulum",
+        "--out",
+        "X.h5",
+        "--trajectories",
+        32,
+        "--steps",
+        6,
+        "--chunk",
+        16,
+        "--seed",
+        DATA_SEED,
+        "--json",
+        cwd=work,
+    )
+    ok_json(r)
+    assert data_file.read_bytes() == before
+
+
+def test_train_wrote_emulator(emu_dir):
+    emu = na.load(emu_dir)
+    md = emu.metadata
+    assert md["data_seed"] == DATA_SEED
+    assert emu.net.hidden == (8,)
+    assert "stopped_because" in md and md["epochs"] <= 3
+    assert not any(p.name.startswith(".EMU") for p in emu_dir.parent.iterdir())  # no temporaries
+
+
+def test_evaluate_json(emu_dir, work):
+    res = ok_json(cli("evaluate", emu_dir, "--trajectories", 8, "--json", cwd=work))
+    for k in (
+        "horizons_s",
+        "median",
+        "p90",
+        "teacher_sensitivity_median",
+        "n_trajectories",
+        "seed",
+    ):
+        assert k in res
+    n = len(res["horizons_s"])
+    assert n >= 1
+    for k in ("median", "p90", "teacher_sensitivity_median"):
+        assert len(res[k]) == n and all(np.isfinite(x) and x >= 0 for x in res[k])
+    assert all(m <= p + 1e-12 for m, p in zip(res["median"], res["p90"], strict=True))
+    assert res["n_trajectories"] == 8 and res["seed"] != DATA_SEED
+    # the teacher's own sensitivity to a 1e-6 perturbation is tiny
+    assert max(res["teacher_sensitivity_median"]) < 1e-3
+
+
+def test_bench_json(emu_dir, work):
+    res = ok_json(cli("bench", emu_dir, "--repeats", 1, "--steps", 5, "--json", cwd=work))
+    for k in ("speedup_batch1", "speedup_batch1024", "teacher_config"):
+        assert k in res
+    assert res["speedup_batch1"] > 0 and res["speedup_batch1024"] > 0
+    assert "RK4" in res["teacher_config"]
+
+
+def test_emulate_writes_npz(emu_dir, work):
+    res = ok_json(
+        cli("emulate", emu_dir, "--out", "traj.npz", "--seconds", 0.5, "--json", cwd=work)
+    )
+    T = round(0.5 / na.models.make("pendulum").spec.dt_super)
+    assert res["super_steps"] == T
+    with np.load(work / "traj.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    assert arrays["states"].shape == (1, T + 1, 6)
+    assert arrays["controls"].shape == (1, T, 3) and arrays["forces"].shape == (1, T, 6)
+    nf = res["frames"]
+    assert nf == 16 and arrays["frame_times"].shape == (nf,)
+    assert arrays["frames"].shape == (1, nf, 6) and arrays["points"].shape == (1, nf, 3, 3)
+    assert all(np.all(np.isfinite(a)) for a in arrays.values())
+    # the first frame is the start state, and the states are the emulator's rollout
+    np.testing.assert_allclose(arrays["frames"][:, 0], arrays["states"][:, 0])
+    emu = na.load(emu_dir)
+    np.testing.assert_allclose(
+        emu.rollout(arrays["states"][:, 0], arrays["controls"], arrays["forces"]),
+        arrays["states"],
+        rtol=1e-6,
+        atol=1e-6,
+    )
+
+
+# ---- bad input ----------------------------------------------------------------------------
+def one_line_error(r):
+    """Non-zero exit, no traceback, and the error is one line of stderr ("error: ..."), the last.
+
+    Progress lines a command printed before it failed are allowed before it."""
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert lines, "nothing on stderr"
+    assert lines[-1].startswith("error:"), r.stderr
+    assert sum("error" in ln.lower() for ln in lines) == 1, r.stderr
+    return lines[-1]
+
+
+@pytest.fixture
+def spot(work, emu_dir, data_file, tmp_path):
+    """A scratch directory with a copy of the good emulator and dataset."""
+    shutil.copytree(emu_dir, tmp_path / "EMU")
+    shutil.copy(data_file, tmp_path / "X.h5")
+    return tmp_path
+
+
+def test_generate_unknown_model(spot):
+    line = one_line_error(
+        cli("generate", "nope", "--out", "Y.h5", "--trajectories", 4, "--steps", 2, cwd=spot)
+    )
+    assert "nope" in line
+    assert not (spot / "Y.h5").exists() and not (spot / "Y.h5.partial").exists()
+
+
+def test_generate_refuses_different_dataset(spot):
+    before = (spot / "X.h5").read_bytes()
+    line = one_line_error(
+        cli(
+            "generate",
+            "pendulum",
+            "--out",
+            "X.h5",
+            "--trajectories",
+            16,
+            "--steps",
+            3,
+            "--seed",
+            5,
+            cwd=spot,
+        )
+    )
+    assert "force" in line
+    assert (spot / "X.h5").read_bytes() == before
+
+
+def test_train_missing_data(spot):
+    before = dir_bytes(spot / "EMU")
+    one_line_error(
+        cli(
+            "train",
+            "pendulum",
+            "--data",
+            "missing.h5",
+            "--out",
+            "EMU",
+            "--hidden",
+            8,
+            "--max-epochs",
+            1,
+            cwd=spot,
+        )
+    )
+    assert dir_bytes(spot / "EMU") == before
+
+
+def test_train_truncated_data(spot):
+    data = (spot / "X.h5").read_bytes()
+    (spot / "T.h5").write_bytes(data[: len(data) // 2])
+    before = dir_bytes(spot / "EMU")
+    one_line_error(
+        cli(
+            "train",
+            "pendulum",
+            "--data",
+            "T.h5",
+            "--out",
+            "EMU",
+            "--hidden",
+            8,
+            "--max-epochs",
+            1,
+            cwd=spot,
+        )
+    )
+    assert dir_bytes(spot / "EMU") == before
+
+
+def test_train_bad_hidden(spot):
+    before = dir_bytes(spot / "EMU")
+    line = one_line_error(
+        cli("train", "pendulum", "--data", "X.h5", "--out", "EMU", "--hidden", "abc", cwd=spot)
+    )
+    assert "hidden" in line
+    assert dir_bytes(spot / "EMU") == before
+
+
+def test_train_bad_structure(spot):
+    before = dir_bytes(spot / "EMU")
+    line = one_line_error(
+        cli("train", "pendulum", "--data", "X.h5", "--out", "EMU", "--structure", "xyz", cwd=spot)
+    )
+    assert "xyz" in line
+    assert dir_bytes(spot / "EMU") == before
+
+
+def test_evaluate_corrupt_emulator(spot):
+    text = (spot / "EMU" / "emulator.json").read_text()
+    (spot / "EMU" / "emulator.json").write_text(text[: len(text) // 2])
+    one_line_error(cli("evaluate", "EMU", "--trajectories", 4, cwd=spot))
+
+
+def test_evaluate_truncated_weights(spot):
+    data = (spot / "EMU" / "weights.npz").read_bytes()
+    (spot / "EMU" / "weights.npz").write_bytes(data[: len(data) // 2])
+    one_line_error(cli("evaluate", "EMU", "--trajectories", 4, cwd=spot))
+
+
+def test_evaluate_refuses_training_seed(spot):
+    assert na.load(spot / "EMU").metadata["data_seed"] == DATA_SEED
+    line = one_line_error(
+        cli("evaluate", "EMU", "--trajectories", 4, "--seed", DATA_SEED, cwd=spot)
+    )
+    assert "seed" in line
+
+
+def test_emulate_bad_method(spot):
+    one_line_error(
+        cli("emulate", "EMU", "--out", "t.npz", "--seconds", 0.2, "--method", "quintic", cwd=spot)
+    )
+    assert not (spot / "t.npz").exists()

@@ -1,0 +1,465 @@
+"""Emulators: normalizers, structures, rollout paths against one another, gradients, storage."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import dir_bytes, inputs, with_meta
+
+import neuroanimator as na
+from neuroanimator.emulator import (
+    MLP,
+    STRUCTURES,
+    Normalizer,
+    TrainConfig,
+    compiled_rollout,
+    rollout_jax,
+)
+from neuroanimator.emulator.io import zoo_path
+from neuroanimator.emulator.rollout import rollout_batch, rollout_batch_generic
+from neuroanimator.emulator.train import init_emulator
+
+#: batch and length of the rollouts of random emulators (one shape, so compilations are shared)
+RB, RT = 5, 7
+
+
+# ---- normalizers -----------------------------------------------------------------------------
+def test_normalizer_fit_standardizes_and_inverts():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2000, 4)) * np.array([0.01, 1.0, 30.0, 5.0]) + np.array(
+        [3.0, -2.0, 100.0, 0.0]
+    )
+    n = Normalizer.fit(x)
+    z = np.asarray(n(jnp.asarray(x, jnp.float32)))
+    np.testing.assert_allclose(z.mean(axis=0), 0.0, atol=1e-3)
+    np.testing.assert_allclose(z.std(axis=0), 1.0, atol=1e-3)
+    back = np.asarray(n.inverse(n(jnp.asarray(x, jnp.float32))))
+    np.testing.assert_allclose(back, x, rtol=1e-5, atol=1e-4)
+    # JSON round trip
+    m = Normalizer.from_json(json.loads(json.dumps(n.to_json())))
+    np.testing.assert_array_equal(np.asarray(m.mean), np.asarray(n.mean))
+    np.testing.assert_array_equal(np.asarray(m.std), np.asarray(n.std))
+
+
+def test_normalizer_constant_column_gets_unit_std():
+    rng = np.random.default_rng(1)
+    x = np.stack([rng.normal(size=100), np.full(100, 2.5)], axis=1)
+    n = Normalizer.fit(x)
+    assert float(n.std[1]) == 1.0
+    assert float(n.mean[1]) == pytest.approx(2.5)
+    z = np.asarray(n(jnp.asarray(x, jnp.float32)))
+    assert np.all(np.isfinite(z)) and np.allclose(z[:, 1], 0.0)
+
+
+def test_normalizer_fits_over_leading_dims():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(10, 20, 3)) * 4 + 1
+    a, b = Normalizer.fit(x), Normalizer.fit(x.reshape(-1, 3))
+    np.testing.assert_allclose(np.asarray(a.mean), np.asarray(b.mean), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(a.std), np.asarray(b.std), rtol=1e-6)
+
+
+# ---- structures and configuration ------------------------------------------------------------
+@pytest.mark.parametrize("structure", list(STRUCTURES))
+def test_structure_input_size(structure, pendulum, dataset):
+    sp = pendulum.spec
+    emu = init_emulator(
+        pendulum, dataset, TrainConfig(hidden=(8,), structure=structure), key=jax.random.key(0)
+    )
+    nfeat = pendulum.features(np.zeros(sp.nstate)).shape[-1]
+    want = nfeat + (sp.ncontrol if "u" in structure else 0) + (sp.nforce if "f" in structure else 0)
+    assert emu.net.weights[0].shape == (8, want)
+    assert emu.net.weights[-1].shape == (sp.nstate, 8)
+    assert emu.in_norm.mean.shape == (want,) and emu.out_norm.mean.shape == (sp.nstate,)
+    assert emu.structure == structure
+    x, xs = emu.inputs(jnp.zeros(sp.nstate), jnp.zeros(sp.ncontrol), jnp.zeros(sp.nforce))
+    assert x.shape == (want,) and xs.shape == (sp.nstate,)
+    # the normalizers are fitted on the dataset's Δ-states: their mean is the mean Δ
+    if getattr(emu, "delta", "plain") != "plain":
+        return
+    d = dataset.states[:, 1:] - dataset.states[:, :-1]
+    np.testing.assert_allclose(
+        np.asarray(emu.out_norm.mean), d.reshape(-1, sp.nstate).mean(0), rtol=1e-4, atol=1e-6
+    )
+
+
+def test_structure_without_controls_ignores_them(make_emulator, pendulum):
+    s0, u, f = inputs(pendulum, RB, RT)
+    emu = make_emulator("sf")
+    np.testing.assert_array_equal(emu.rollout(s0, u, f), emu.rollout(s0, -u, f))
+    assert not np.allclose(emu.rollout(s0, u, f), emu.rollout(s0, u, -f))
+    emu = make_emulator("su")
+    np.testing.assert_array_equal(emu.rollout(s0, u, f), emu.rollout(s0, u, 2 * f))
+    assert not np.allclose(emu.rollout(s0, u, f), emu.rollout(s0, -u, f))
+
+
+def test_unknown_choices_raise(pendulum, dataset):
+    for cfg in (
+        TrainConfig(structure="xyz"),
+        TrainConfig(activation="nope"),
+        TrainConfig(optimizer="rmsprop"),
+        TrainConfig(hidden=(0,)),
+        TrainConfig(unroll=0),
+    ):
+        with pytest.raises(ValueError):
+            cfg.validate()
+    with pytest.raises(ValueError):
+        init_emulator(pendulum, dataset, TrainConfig(structure="xyz"), key=jax.random.key(0))
+    with pytest.raises(ValueError):
+        MLP(3, 2, (4,), "nope", key=jax.random.key(0))
+    with pytest.raises(ValueError):
+        na.train(pendulum, dataset, TrainConfig(optimizer="rmsprop"))
+
+
+# ---- rollout ---------------------------------------------------------------------------------
+def test_rollout_shapes_like_simulate(trained, pendulum):
+    emu = trained.emulator
+    s0, u, f = inputs(pendulum, 4, 6, seed=3)
+    ref = pendulum.simulate(s0, u, f)
+    out = emu.rollout(s0, u, f)
+    assert isinstance(out, np.ndarray) and out.shape == ref.shape and out.dtype == np.float64
+    np.testing.assert_allclose(out[:, 0], s0, rtol=1e-6, atol=1e-6)
+    assert np.all(np.isfinite(out))
+    # na.rollout is the same function; f defaults to zero forces
+    np.testing.assert_array_equal(na.rollout(emu, s0, u, f), out)
+    np.testing.assert_array_equal(emu.rollout(s0, u), emu.rollout(s0, u, np.zeros_like(f)))
+    # points of an emulated trajectory, as in the public contract
+    assert pendulum.points(out).shape == ref.shape[:2] + (3, 3)
+
+
+def test_rollout_clips_controls_and_checks_inputs(make_emulator, pendulum):
+    emu = make_emulator("suf")
+    s0, u, f = inputs(pendulum, RB, RT)
+    big = 4 * u
+    np.testing.assert_array_equal(emu.rollout(s0, big, f), emu.rollout(s0, np.clip(big, -1, 1), f))
+    with pytest.raises(na.ModelError):
+        emu.rollout(s0[:, :3], u, f)
+    with pytest.raises(na.ModelError):
+        emu.rollout(s0, u[:1], f)
+    bad = s0.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(na.ModelError):
+        emu.rollout(bad, u, f)
+
+
+def _loop(emu, s0, u, f):
+    step = jax.jit(jax.vmap(emu.step))
+    s = jnp.asarray(s0, jnp.float32)
+    out = [s]
+    for t in range(u.shape[1]):
+        s = step(s, jnp.asarray(u[:, t], jnp.float32), jnp.asarray(f[:, t], jnp.float32))
+        out.append(s)
+    return np.asarray(jnp.stack(out, axis=1))
+
+
+# batch 1 and 5 take the unrolled loop, 20 the rolled one; every structure is covered
+@pytest.mark.parametrize(
+    "structure,batch", [("suf", 1), ("suf", RB), ("suf", 20), ("sf", RB), ("su", 1), ("s", RB)]
+)
+def test_fused_rollout_matches_reference(make_emulator, pendulum, structure, batch):
+    emu = make_emulator(structure)
+    s0, u, f = inputs(pendulum, batch, RT, seed=batch)
+    u = np.clip(u, -1, 1)
+    args = [jnp.asarray(a, jnp.float32) for a in (s0, u, f)]
+    fast = np.asarray(compiled_rollout(emu)(*args))
+    ref = np.asarray(rollout_batch_generic(emu, *args))
+    loop = _loop(emu, s0, u, f)
+    assert fast.shape == ref.shape == loop.shape == (batch, RT + 1, 6)
+    # the random network really moves the state (the comparison is not between constants)
+    assert np.max(np.abs(loop[:, -1] - loop[:, 0])) > 0.1
+    scale = 1e-4 * max(1.0, float(np.max(np.abs(loop))))
+    np.testing.assert_allclose(ref, loop, rtol=1e-4, atol=scale)
+    np.testing.assert_allclose(fast, loop, rtol=1e-4, atol=scale)
+    # the host API goes through the same fast path
+    np.testing.assert_allclose(emu.rollout(s0, u, f), fast, rtol=1e-6, atol=1e-6)
+    if structure == "suf" and batch == RB:
+        np.testing.assert_allclose(
+            np.asarray(rollout_batch(emu, *args)), loop, rtol=1e-4, atol=scale
+        )
+        one = jax.jit(jax.vmap(lambda a, b, c: rollout_jax(emu, a, b, c)))(*args)
+        np.testing.assert_allclose(np.asarray(one), loop, rtol=1e-4, atol=scale)
+
+
+HAS_DELTA = "delta" in {f.name for f in dataclasses.fields(TrainConfig)}
+
+
+@pytest.mark.skipif(not HAS_DELTA, reason="no Δ operators in this version")
+def test_kinematic_delta_fused_matches_loop_and_round_trips(make_emulator, pendulum, tmp_path):
+    from neuroanimator.emulator.transforms import make_delta
+
+    op = make_delta("kinematic", pendulum)
+    rng = np.random.default_rng(0)
+    xs, d = (jnp.asarray(rng.normal(size=6), jnp.float32) for _ in range(2))
+    np.testing.assert_allclose(
+        np.asarray(op.apply(xs, op.residual(xs, d))), np.asarray(d), atol=1e-6
+    )
+    assert not np.allclose(np.asarray(op.apply(xs, d)), np.asarray(d))
+    emu = make_emulator("suf", delta="kinematic")
+    assert emu.delta == "kinematic"
+    s0, u, f = inputs(pendulum, RB, RT, seed=6)
+    args = [jnp.asarray(a, jnp.float32) for a in (s0, u, f)]
+    loop = _loop(emu, s0, u, f)
+    scale = 1e-4 * max(1.0, float(np.max(np.abs(loop))))
+    np.testing.assert_allclose(
+        np.asarray(compiled_rollout(emu)(*args)), loop, rtol=1e-4, atol=scale
+    )
+    plain = make_emulator("suf")  # same network and key, other operator: other motion
+    assert not np.allclose(_loop(plain, s0, u, f), loop, atol=1e-3)
+    na.save(emu, tmp_path / "K")
+    back = na.load(tmp_path / "K")
+    assert back.delta == "kinematic"
+    np.testing.assert_array_equal(back.rollout(s0, u, f), emu.rollout(s0, u, f))
+    with pytest.raises(ValueError):
+        TrainConfig(delta="bogus").validate()
+
+
+@pytest.mark.parametrize("hidden", [(8, 6), ()])
+def test_fused_rollout_other_depths(make_emulator, pendulum, hidden):
+    emu = make_emulator("suf", hidden=hidden, seed=4, activation="tanh")
+    s0, u, f = inputs(pendulum, RB, RT, seed=4)
+    args = [jnp.asarray(a, jnp.float32) for a in (s0, u, f)]
+    fast = np.asarray(compiled_rollout(emu)(*args))
+    loop = _loop(emu, s0, u, f)
+    np.testing.assert_allclose(
+        fast, loop, rtol=1e-4, atol=1e-4 * max(1.0, float(np.max(np.abs(loop))))
+    )
+
+
+def test_compiled_rollout_is_specific_to_the_emulator(make_emulator, pendulum):
+    a, b = make_emulator("suf"), make_emulator("suf", seed=11)
+    s0, u, f = (jnp.asarray(x, jnp.float32) for x in inputs(pendulum, RB, RT))
+    assert compiled_rollout(a) is compiled_rollout(a)
+    ra, rb = np.asarray(compiled_rollout(a)(s0, u, f)), np.asarray(compiled_rollout(b)(s0, u, f))
+    assert not np.allclose(ra, rb)
+    np.testing.assert_allclose(
+        ra, _loop(a, *(np.asarray(x) for x in (s0, u, f))), rtol=1e-4, atol=1e-4
+    )
+
+
+def test_rollout_jax_is_differentiable(make_emulator, pendulum):
+    emu = make_emulator("suf")
+    s0, u, f = inputs(pendulum, 1, 5, seed=8)
+    s0, u, f = (jnp.asarray(a[0], jnp.float32) for a in (s0, u, f))
+
+    def loss(uu):
+        traj = rollout_jax(emu, s0, uu, f)
+        return jnp.sum(jnp.sin(traj[-1, :3])) + 0.1 * jnp.sum(traj[-1, 3:])
+
+    g = np.asarray(jax.grad(loss)(u))
+    assert g.shape == u.shape and np.all(np.isfinite(g))
+    assert np.max(np.abs(g)) > 1e-3
+    t, j = np.unravel_index(np.argmax(np.abs(g[:-1])), g[:-1].shape)  # not the last step only
+    eps = 1e-2
+    up, dn = u.at[t, j].add(eps), u.at[t, j].add(-eps)
+    fd = (float(loss(up)) - float(loss(dn))) / (2 * eps)
+    assert fd == pytest.approx(float(g[t, j]), rel=1e-2, abs=1e-3)
+    # the last control cannot affect the final state through more than one step: still finite
+    # and the gradient w.r.t. the initial state exists too
+    gs = jax.grad(lambda s: jnp.sum(rollout_jax(emu, s, u, f)[-1]))(s0)
+    assert np.all(np.isfinite(np.asarray(gs)))
+
+
+# ---- storage ---------------------------------------------------------------------------------
+def test_save_load_round_trip(trained, pendulum, tmp_path):
+    emu = with_meta(trained.emulator, data_seed=3, note="round trip", nested={"a": [1, 2]})
+    path = na.save(emu, tmp_path / "E")
+    assert (path / "emulator.json").is_file() and (path / "weights.npz").is_file()
+    meta = json.loads((path / "emulator.json").read_text())
+    assert meta["model"] == "pendulum" and meta["structure"] == emu.structure
+    assert meta["network"]["hidden"] == list(emu.net.hidden)
+    assert meta["super_step_s"] == pytest.approx(pendulum.spec.dt_super)
+    assert "jax" in meta["versions"] and "mujoco" in meta["versions"]
+    with np.load(path / "weights.npz", allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+    back = na.load(path)
+    assert back.metadata == emu.metadata
+    assert back.structure == emu.structure and back.net.activation == emu.net.activation
+    for a, b in zip(
+        back.net.weights + back.net.biases, emu.net.weights + emu.net.biases, strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    s0, u, f = inputs(pendulum, 3, 5, seed=1)
+    np.testing.assert_array_equal(back.rollout(s0, u, f), emu.rollout(s0, u, f))
+    # saving over an existing emulator replaces it
+    other = with_meta(trained.emulator, note="second")
+    na.save(other, path)
+    assert na.load(path).metadata == other.metadata
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["E"]  # no temporary leftovers
+
+
+def test_with_metadata(trained):
+    emu = trained.emulator.with_metadata(data_seed=5, note="x")
+    assert emu.metadata["data_seed"] == 5 and emu.metadata["note"] == "x"
+    emu2 = emu.with_metadata(note="y")
+    assert emu2.metadata == {**emu.metadata, "note": "y"}
+    assert trained.emulator.metadata.get("note") is None  # the original is unchanged
+
+
+def test_save_load_no_skip_random(make_emulator, pendulum, tmp_path):
+    emu = make_emulator("suf", hidden=(8, 6), seed=4, activation="tanh")
+    emu = eqx.tree_at(lambda e: e.net.skip, emu, None, is_leaf=lambda x: x is None)
+    na.save(emu, tmp_path / "R")
+    back = na.load(tmp_path / "R")
+    assert back.net.skip is None and back.net.hidden == (8, 6)
+    s0, u, f = inputs(pendulum, RB, RT)
+    np.testing.assert_array_equal(back.rollout(s0, u, f), emu.rollout(s0, u, f))
+
+
+@pytest.fixture
+def saved(emulator_dir, tmp_path):
+    p = tmp_path / "E"
+    shutil.copytree(emulator_dir, p)
+    return p
+
+
+def test_load_missing_directory(tmp_path):
+    with pytest.raises(na.EmulatorError):
+        na.load(tmp_path / "nothing")
+    with pytest.raises(na.EmulatorError):
+        na.load("no-such-shipped-model")
+
+
+def test_load_missing_json(saved):
+    (saved / "emulator.json").unlink()
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_truncated_json(saved):
+    text = (saved / "emulator.json").read_text()
+    (saved / "emulator.json").write_text(text[: len(text) // 2])
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_json_not_an_emulator(saved):
+    (saved / "emulator.json").write_text('{"hello": 1}')
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+    (saved / "emulator.json").write_text("[1, 2]")
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_json_missing_key(saved):
+    meta = json.loads((saved / "emulator.json").read_text())
+    del meta["normalizers"]
+    (saved / "emulator.json").write_text(json.dumps(meta))
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_missing_weights(saved):
+    (saved / "weights.npz").unlink()
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_wrong_shaped_weights(saved):
+    with np.load(saved / "weights.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["w0"] = np.concatenate([arrays["w0"], arrays["w0"][:, :1]], axis=1)
+    np.savez(saved / "weights.npz", **arrays)
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_weights_missing_array(saved):
+    with np.load(saved / "weights.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "b0"}
+    np.savez(saved / "weights.npz", **arrays)
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_pickled_weights_refused(saved):
+    with np.load(saved / "weights.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["w0"] = np.array([object()], dtype=object)
+    np.savez(saved / "weights.npz", **arrays)
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_truncated_weights(saved):
+    data = (saved / "weights.npz").read_bytes()
+    (saved / "weights.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_wrong_normalizer_size(saved):
+    meta = json.loads((saved / "emulator.json").read_text())
+    meta["normalizers"]["input"]["mean"] = meta["normalizers"]["input"]["mean"][:-1]
+    (saved / "emulator.json").write_text(json.dumps(meta))
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_other_super_step_refused(saved):
+    meta = json.loads((saved / "emulator.json").read_text())
+    meta["spec"]["n"] = 2 * meta["spec"]["n"]
+    (saved / "emulator.json").write_text(json.dumps(meta))
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_load_unknown_model(saved):
+    meta = json.loads((saved / "emulator.json").read_text())
+    meta["model"] = "nope"
+    (saved / "emulator.json").write_text(json.dumps(meta))
+    with pytest.raises(na.EmulatorError):
+        na.load(saved)
+
+
+def test_failed_save_keeps_old_emulator(saved, trained, monkeypatch):
+    before = dir_bytes(saved)
+    old = na.load(saved)
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", boom)
+    with pytest.raises(OSError, match="disk full"):
+        na.save(with_meta(trained.emulator, note="new"), saved)
+    monkeypatch.undo()
+    assert dir_bytes(saved) == before
+    assert sorted(p.name for p in saved.parent.iterdir()) == ["E"]  # temporary dir cleaned up
+    back = na.load(saved)
+    assert back.metadata == old.metadata
+
+
+def test_failed_json_write_keeps_old_emulator(saved, trained, monkeypatch):
+    import pathlib
+
+    before = dir_bytes(saved)
+    real = pathlib.Path.write_text
+
+    def boom(self, *a, **k):
+        if self.name == "emulator.json":
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(pathlib.Path, "write_text", boom)
+    with pytest.raises(KeyboardInterrupt):
+        na.save(with_meta(trained.emulator, note="new"), saved)
+    monkeypatch.undo()
+    assert dir_bytes(saved) == before
+    assert sorted(p.name for p in saved.parent.iterdir()) == ["E"]
+
+
+def test_load_shipped_pendulum(pendulum):
+    if not (zoo_path("pendulum") / "emulator.json").is_file():
+        pytest.skip("no shipped pendulum emulator yet")
+    emu = na.load("pendulum")
+    assert emu.spec.name == "pendulum"
+    s0, u, f = inputs(pendulum, 2, 4)
+    out = emu.rollout(s0, u, f)
+    assert out.shape == (2, 5, 6) and np.all(np.isfinite(out))

@@ -1,0 +1,333 @@
+"""Teachers: one conformance suite over every registered model, then pendulum oracles."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import neuroanimator as na
+from neuroanimator.evaluate import point_error
+
+B, T = 5, 4
+
+
+@pytest.fixture(scope="module", params=na.models.names())
+def teacher(request):
+    return na.models.make(request.param)
+
+
+def _inputs(t, seed=0, batch=B, steps=T):
+    rng = np.random.default_rng(seed)
+    return (
+        t.sample_states(rng, batch),
+        t.sample_controls(rng, batch, steps),
+        t.sample_forces(rng, batch, steps),
+    )
+
+
+# ---- conformance (every registered teacher) -------------------------------------------------
+def test_registry_make_is_shared_and_named(teacher):
+    assert na.models.make(teacher.spec.name) is teacher
+    assert teacher.spec.name in na.models.names()
+
+
+def test_unknown_model_raises():
+    with pytest.raises(na.ModelError, match="nope"):
+        na.models.make("nope")
+
+
+def test_spec_sizes_consistent(teacher):
+    sp = teacher.spec
+    assert sp.nstate == len(sp.state_names) > 0
+    assert sp.ncontrol == len(sp.control_names) == len(sp.control_low) == len(sp.control_high)
+    assert sp.nforce == len(sp.force_names) == len(sp.force_scale)
+    assert all(lo < hi for lo, hi in zip(sp.control_low, sp.control_high, strict=True))
+    assert all(0 <= i < sp.nstate for i in sp.angle_state)
+    assert len(set(sp.state_names)) == sp.nstate
+    assert sp.dt > 0 and sp.n >= 1 and sp.length > 0
+    assert sp.dt_super == pytest.approx(sp.dt * sp.n)
+    # the spec survives its JSON form
+    assert na.models.ModelSpec.from_dict(__import__("json").loads(sp.to_json())) == sp
+    for i, j in teacher.velocity_pairs():
+        assert 0 <= i < sp.nstate and 0 <= j < sp.nstate and i != j
+
+
+def test_samples_shapes_finite_bounded(teacher):
+    sp = teacher.spec
+    s0, u, f = _inputs(teacher, batch=7, steps=9)
+    assert s0.shape == (7, sp.nstate)
+    assert u.shape == (7, 9, sp.ncontrol)
+    assert f.shape == (7, 9, sp.nforce)
+    for a in (s0, u, f):
+        assert isinstance(a, np.ndarray) and np.all(np.isfinite(a))
+    assert np.all(u >= np.asarray(sp.control_low)) and np.all(u <= np.asarray(sp.control_high))
+    # not degenerate: a typical-use distribution varies
+    assert np.std(s0) > 0 and np.std(u) > 0
+
+
+def test_samples_deterministic(teacher):
+    a, b = _inputs(teacher, seed=11), _inputs(teacher, seed=11)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    c = _inputs(teacher, seed=12)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_simulate_shape_row0_deterministic(teacher):
+    s0, u, f = _inputs(teacher)
+    s = teacher.simulate(s0, u, f)
+    assert s.shape == (B, T + 1, teacher.spec.nstate)
+    assert np.all(np.isfinite(s))
+    np.testing.assert_array_equal(s[:, 0], s0)
+    np.testing.assert_array_equal(teacher.simulate(s0, u, f), s)
+    # the motion is not trivial
+    assert not np.allclose(s[:, -1], s0)
+
+
+def test_simulate_batch_independent(teacher):
+    """Rows do not depend on the batch they are in (threaded and single-thread paths agree)."""
+    s0, u, f = _inputs(teacher, batch=9)
+    whole = teacher.simulate(s0, u, f)
+    for i in (0, 4, 8):
+        np.testing.assert_allclose(
+            teacher.simulate(s0[i : i + 1], u[i : i + 1], f[i : i + 1])[0],
+            whole[i],
+            rtol=0,
+            atol=1e-12,
+        )
+
+
+def test_simulate_forces_default_zero_and_controls_clipped(teacher):
+    sp = teacher.spec
+    s0, u, f = _inputs(teacher)
+    np.testing.assert_array_equal(
+        teacher.simulate(s0, u), teacher.simulate(s0, u, np.zeros_like(f))
+    )
+    big = u * 5 + np.sign(u) * 3
+    lo, hi = np.asarray(sp.control_low), np.asarray(sp.control_high)
+    np.testing.assert_array_equal(
+        teacher.simulate(s0, big, f), teacher.simulate(s0, np.clip(big, lo, hi), f)
+    )
+
+
+def test_simulate_super_step_composition(teacher):
+    """n=2k from s0 equals two super steps of n=k with the inputs held (controls held over each
+    super step, so one super step of 2k == two of k with the same input)."""
+    s0, u, f = _inputs(teacher, steps=1)
+    n = teacher.spec.n
+    one = teacher.simulate(s0, u, f, n=2 * n)
+    two = teacher.simulate(s0, np.repeat(u, 2, axis=1), np.repeat(f, 2, axis=1), n=n)
+    np.testing.assert_allclose(one[:, 1], two[:, 2], rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        "s0_1d",
+        "s0_wrong_width",
+        "u_wrong_batch",
+        "u_wrong_width",
+        "u_2d",
+        "f_wrong_shape",
+        "nan_s0",
+        "inf_u",
+        "nan_f",
+        "n_zero",
+    ],
+)
+def test_simulate_bad_inputs_raise(teacher, case):
+    s0, u, f = _inputs(teacher)
+    kw = {}
+    if case == "s0_1d":
+        s0 = s0[0]
+    elif case == "s0_wrong_width":
+        s0 = np.concatenate([s0, s0[:, :1]], axis=1)
+    elif case == "u_wrong_batch":
+        u = u[:-1]
+    elif case == "u_wrong_width":
+        u = np.concatenate([u, u[..., :1]], axis=-1)
+    elif case == "u_2d":
+        u = u[:, 0]
+    elif case == "f_wrong_shape":
+        f = f[:, :-1]
+    elif case == "nan_s0":
+        s0 = s0.copy()
+        s0[1, 0] = np.nan
+    elif case == "inf_u":
+        u = u.copy()
+        u[2, 1, 0] = np.inf
+    elif case == "nan_f":
+        f = f.copy()
+        f[0, -1, -1] = np.nan
+    elif case == "n_zero":
+        kw["n"] = 0
+    with pytest.raises(na.ModelError):
+        teacher.simulate(s0, u, f, **kw)
+
+
+def test_points_numpy_and_jax_agree(teacher):
+    s0, u, f = _inputs(teacher)
+    s = teacher.simulate(s0, u, f)  # (B, T+1, S)
+    p = teacher.points(s)
+    assert isinstance(p, np.ndarray)
+    assert p.ndim == 4 and p.shape[:2] == (B, T + 1) and p.shape[-1] == 3 and p.shape[2] >= 1
+    assert np.all(np.isfinite(p))
+    pj = teacher.points(jnp.asarray(s, jnp.float32))
+    assert not isinstance(pj, np.ndarray)
+    np.testing.assert_allclose(np.asarray(pj), p, atol=1e-4 * teacher.spec.length)
+    # any leading batch shape
+    assert teacher.points(s[0, 0]).shape == p.shape[2:]
+    np.testing.assert_allclose(teacher.points(s[1]), p[1], rtol=0, atol=1e-12)
+
+
+def test_frame_round_trip(teacher):
+    s0, u, f = _inputs(teacher, steps=1)
+    y = teacher.simulate(s0, u, f)[:, 1]
+    for i in range(B):
+        s, ui, fi = jnp.asarray(s0[i]), jnp.asarray(u[i, 0]), jnp.asarray(f[i, 0])
+        xs, xu, xf = teacher.to_local(s, ui, fi)
+        assert xs.shape == s.shape and xu.shape == ui.shape and xf.shape == fi.shape
+        np.testing.assert_allclose(np.asarray(teacher.to_global(s, xs)), s0[i], atol=1e-5)
+        yi = jnp.asarray(y[i])
+        np.testing.assert_allclose(
+            np.asarray(teacher.to_local_next(s, teacher.to_global(s, yi))), y[i], atol=1e-5
+        )
+
+
+def test_features_finite_and_backend_independent(teacher):
+    s0, _, _ = _inputs(teacher, batch=16)
+    x = teacher.features(s0)
+    assert x.shape[0] == 16 and x.ndim == 2 and np.all(np.isfinite(x))
+    xj = teacher.features(jnp.asarray(s0, jnp.float32))
+    np.testing.assert_allclose(np.asarray(xj), x, atol=1e-4)
+    # angles enter only through periodic functions: a full turn changes nothing
+    if teacher.spec.angle_state:
+        turned = s0.copy()
+        turned[:, list(teacher.spec.angle_state)] += 2 * np.pi
+        np.testing.assert_allclose(teacher.features(turned), x, atol=1e-9)
+
+
+def test_perturb_moves_positions_only(teacher):
+    s0, _, _ = _inputs(teacher)
+    p = teacher.perturb(s0, 1e-3)
+    ang = list(teacher.spec.angle_state)
+    np.testing.assert_allclose(p[:, ang] - s0[:, ang], 1e-3)
+    rest = [i for i in range(teacher.spec.nstate) if i not in ang]
+    np.testing.assert_array_equal(p[:, rest], s0[:, rest])
+    assert not np.shares_memory(p, s0)
+
+
+def test_describe_is_text(teacher):
+    assert isinstance(teacher.describe(), str) and teacher.describe()
+
+
+# ---- pendulum oracles ------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def pend():
+    return na.models.make("pendulum")
+
+
+def test_pendulum_points_match_mujoco_sites(pend):
+    rng = np.random.default_rng(5)
+    s = pend.sample_states(rng, 20)
+    m = pend.model
+    d = mujoco.MjData(m)
+    sites = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"tip{k}") for k in (1, 2, 3)]
+    assert min(sites) >= 0
+    p = pend.points(s)
+    assert p.shape == (20, 3, 3)
+    for i in range(20):
+        d.qpos[:] = s[i, :3]
+        d.qvel[:] = s[i, 3:]
+        mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(p[i], d.site_xpos[sites], atol=1e-9)
+
+
+def test_pendulum_simulate_matches_mj_step_loop(pend):
+    """simulate (mujoco.rollout, inputs held, subsampled) == a plain mj_step loop with ctrl and
+    xfrc_applied set by hand."""
+    m = pend.model
+    s0, u, f = _inputs(pend, seed=9, batch=3, steps=4)
+    u = u * 1.7  # some out of bounds: simulate clips them, as MuJoCo's ctrlrange does
+    out = pend.simulate(s0, u, f)
+    bodies = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"link{k}") for k in (1, 2, 3)]
+    for b in range(3):
+        d = mujoco.MjData(m)
+        d.qpos[:] = s0[b, :3]
+        d.qvel[:] = s0[b, 3:]
+        for t in range(4):
+            d.ctrl[:] = np.clip(u[b, t], -1, 1)
+            d.xfrc_applied[:] = 0
+            for k, body in enumerate(bodies):
+                d.xfrc_applied[body, 0] = f[b, t, 2 * k]
+                d.xfrc_applied[body, 2] = f[b, t, 2 * k + 1]
+            for _ in range(pend.spec.n):
+                mujoco.mj_step(m, d)
+            np.testing.assert_allclose(
+                out[b, t + 1], np.concatenate([d.qpos, d.qvel]), rtol=1e-9, atol=1e-9
+            )
+
+
+def test_pendulum_default_teacher_is_converged(pend):
+    """The default configuration vs RK4 at 2.5 ms (at least 4x finer) over 2 s from typical-use
+    inputs: within 1 % of the length at the median and the 90th percentile."""
+    assert pend.spec.dt >= 4 * 0.0025 - 1e-12
+    assert pend.model.opt.timestep == pytest.approx(pend.spec.dt)
+    fine = pend.variant(0.0025, "RK4")
+    assert fine.spec.n == round(pend.spec.dt_super / 0.0025)
+    assert fine.spec.dt_super == pytest.approx(pend.spec.dt_super)
+    steps = round(2.0 / pend.spec.dt_super)
+    assert steps * pend.spec.dt_super == pytest.approx(2.0)
+    s0, u, f = _inputs(pend, seed=2024, batch=64, steps=steps)
+    a = pend.simulate(s0, u, f)
+    b = fine.simulate(s0, u, f)
+    err = point_error(pend, a[:, -1], b[:, -1])
+    assert np.median(err) < 0.01
+    assert np.quantile(err, 0.9) < 0.01
+    # the reference is really a different simulation (the check is not vacuous)
+    assert np.max(err) > 0
+
+
+def test_pendulum_variant_leaves_original_untouched(pend):
+    before = (pend.model.opt.timestep, pend.model.opt.integrator, pend.spec)
+    v = pend.variant(0.005, "Euler")
+    assert v.model.opt.timestep == pytest.approx(0.005)
+    assert v.spec.n == round(pend.spec.dt_super / 0.005) and v.spec.integrator == "EULER"
+    assert (pend.model.opt.timestep, pend.model.opt.integrator, pend.spec) == before
+    with pytest.raises(na.ModelError):
+        pend.variant(0.003, "RK4")  # does not divide the 50 ms super step
+
+
+def test_pendulum_rest_stays_at_rest(pend):
+    s0 = np.zeros((2, 6))
+    u = np.zeros((2, 20, 3))
+    s = pend.simulate(s0, u, np.zeros((2, 20, 6)))
+    np.testing.assert_allclose(s, 0.0, atol=1e-10)
+
+
+def test_pendulum_gravity_swings_horizontal_link_down(pend):
+    for q1 in (np.pi / 2, -np.pi / 2):
+        s0 = np.array([[q1, 0, 0, 0, 0, 0]], dtype=float)
+        s = pend.simulate(s0, np.zeros((1, 4, 3)), np.zeros((1, 4, 6)))
+        angle = np.abs(s[0, :, 0])
+        assert np.all(np.diff(angle) < 0), angle  # falls toward hanging straight down
+        assert np.sign(s[0, 1, 3]) == -np.sign(q1)  # velocity points toward 0
+        tip_z = pend.points(s[0])[:, 2, 2]
+        assert tip_z[-1] < tip_z[0] - 1e-3  # and the chain's end drops
+        assert np.isclose(tip_z[0], 0.0, atol=1e-12)  # horizontal: the end starts at hinge height
+
+
+def test_pendulum_motor_turns_joint_its_way(pend):
+    """A positive torque on joint 1 at rest accelerates q1 positively (and forces too)."""
+    s0 = np.zeros((1, 6))
+    s = pend.simulate(s0, np.tile([1.0, 0.0, 0.0], (1, 1, 1)), np.zeros((1, 1, 6)))
+    assert s[0, 1, 3] > 0
+    s = pend.simulate(s0, np.tile([-1.0, 0.0, 0.0], (1, 1, 1)), np.zeros((1, 1, 6)))
+    assert s[0, 1, 3] < 0
+    # a push in +x on link 3 swings the chain toward +x: the tip moves right
+    f = np.zeros((1, 1, 6))
+    f[0, 0, 4] = 10.0
+    s = pend.simulate(s0, np.zeros((1, 1, 3)), f)
+    assert pend.points(s[0, 1])[2, 0] > 1e-3
