@@ -21,8 +21,12 @@ from .evaluate import HELD_OUT_SEED, held_out
 from .models.base import AbstractTeacher
 
 
-def _time(fn, min_seconds: float = 0.02) -> float:
-    """Seconds per call of ``fn``, calling it enough times to last ``min_seconds``."""
+def _time(fn, min_seconds: float = 0.05, warmup: int = 3) -> float:
+    """Seconds per call of ``fn``, calling it enough times to last ``min_seconds``, after
+    ``warmup`` untimed calls (the other side's run in between leaves caches and idle worker
+    threads cold; measured here, that alone can triple a batch-1 timing)."""
+    for _ in range(warmup):
+        fn()
     t0 = time.perf_counter()
     fn()
     once = time.perf_counter() - t0

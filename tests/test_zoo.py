@@ -1,0 +1,27 @@
+"""The shipped emulators: reproducible from their metadata and accurate on unseen data."""
+
+from __future__ import annotations
+
+import pytest
+
+import neuroanimator as na
+from neuroanimator.demo import shipped
+
+
+@pytest.mark.parametrize("name", shipped())
+def test_metadata_records_how_to_retrain(name):
+    md = na.load(name).metadata
+    assert md["command"].startswith(f"neuroanimator train {name} ")
+    assert isinstance(md["data_seed"], int)
+    assert md["data_settings"]["model"] == name
+
+
+@pytest.mark.parametrize("name", shipped())
+def test_accurate_on_unseen_rollouts(name):
+    """A regression guard well above the measured figures (see README): far better than
+    holding the state still, and finite over 2 s."""
+    emu = na.load(name)
+    res = na.evaluate(emu, n_trajectories=48, seed=424242, horizons_s=(0.25, 0.5, 2.0))
+    assert res["median"][0] < 0.04
+    assert res["median"][1] < 0.08
+    assert all(m < float("inf") for m in res["median"])
