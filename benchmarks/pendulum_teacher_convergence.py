@@ -34,15 +34,17 @@ def main() -> None:
             t0 = time.perf_counter()
             v.simulate(s0[:1], u[:1], f[:1])
             ts.append(time.perf_counter() - t0)
-        rows.append({
-            "integrator": "RK4",
-            "dt_ms": dt * 1e3,
-            "median_2s": float(np.median(e[:, T])),
-            "p90_2s": float(np.quantile(e[:, T], 0.9)),
-            "median_1s": float(np.median(e[:, T // 2])),
-            "us_per_super_step_batch1": float(np.median(ts)) / T * 1e6,
-            "converged": bool(np.median(e[:, T]) < 0.01 and np.quantile(e[:, T], 0.9) < 0.01),
-        })
+        rows.append(
+            {
+                "integrator": "RK4",
+                "dt_ms": dt * 1e3,
+                "median_2s": float(np.median(e[:, T])),
+                "p90_2s": float(np.quantile(e[:, T], 0.9)),
+                "median_1s": float(np.median(e[:, T // 2])),
+                "us_per_super_step_batch1": float(np.median(ts)) / T * 1e6,
+                "converged": bool(np.median(e[:, T]) < 0.01 and np.quantile(e[:, T], 0.9) < 0.01),
+            }
+        )
     default = t.spec.dt * 1e3
     print(json.dumps({"reference": "RK4 2.5 ms", "default_dt_ms": default, "rows": rows}, indent=1))
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .bench import bench
+from .emulator.interpolate import interpolate
 from .emulator.io import load, zoo_path
 from .evaluate import HELD_OUT_SEED, evaluate, held_out
 from .models import names
@@ -21,7 +22,7 @@ def shipped() -> list[str]:
 def run_demo(
     out_dir: str | Path = "demo-output",
     console=None,
-    seconds: float = 3.0,
+    seconds: float = 2.0,
     n_trajectories: int = 128,
     repeats: int = 3,
 ) -> dict:
@@ -37,12 +38,18 @@ def run_demo(
         s0, u, f = held_out(t, 1, T, HELD_OUT_SEED + 17)
         ref = t.simulate(s0, u, f)
         out = emu.rollout(s0, u, f)
+        # paths drawn at 60 frames/s from the super steps (cubic Hermite on the velocities)
+        frames = [
+            interpolate(x[0], t.spec.dt_super, 60.0, "cubic", t.velocity_pairs())[1]
+            for x in (ref, out)
+        ]
         png = plot_point_paths(
-            np.asarray(t.points(ref[0])),
-            np.asarray(t.points(out[0])),
+            np.asarray(t.points(frames[0])),
+            np.asarray(t.points(frames[1])),
             out_dir / f"{name}_paths.png",
-            title=f"{name}: {seconds:g} s held-out rollout",
-            dt=t.spec.dt_super,
+            title=f"{name}: {seconds:g} s held-out rollout, 60 fps",
+            labels=getattr(t, "point_names", None),
+            dt=1 / 60,
         )
         acc = evaluate(emu, n_trajectories=n_trajectories)
         spd = bench(emu, repeats=repeats)

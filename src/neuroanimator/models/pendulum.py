@@ -51,6 +51,7 @@ class Pendulum(MjcfTeacher):
     """
 
     VEL_STD = (3.0, 4.0, 4.0)
+    point_names = ("tip of link 1", "tip of link 2", "tip of link 3")
     FORCE_STD = 8.0
 
     def __init__(self, nthread: int | None = None):
