@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test test-slow lint bench zoo system clean
 
 # System libraries for MuJoCo's offscreen renderer (EGL/Mesa) and video; installed when missing.
-SYSTEM_PKGS := libegl1 libgl1 libgles2 libosmesa6 libglfw3 ffmpeg
+SYSTEM_PKGS := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 libosmesa6 libglfw3 ffmpeg
 system:
 	@missing=""; for p in $(SYSTEM_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \

@@ -238,6 +238,10 @@ def train(
         "epochs": res.epochs,
         "train_seconds": res.seconds,
         "stopped_because": res.stopped_because,
+        "history": [
+            {k: (round(v, 7) if isinstance(v, float) else v) for k, v in r.items()}
+            for r in res.history
+        ],
     }
     save(res.emulator.with_metadata(**final), out_dir)
     summary = {
@@ -387,11 +391,85 @@ def emulate(
 
 
 @app.command()
+def render(
+    emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
+    out_path: Annotated[
+        Path, typer.Option("--out", help="Video file to write: .mp4 (H.264) or .gif.")
+    ],
+    teacher: Annotated[
+        bool,
+        typer.Option(
+            "--teacher/--no-teacher",
+            help="With --teacher (default): teacher and emulator side by side, from the same "
+            "held-out initial state, controls and forces, the teacher's pose overlaid in grey on "
+            "the emulator's panel and the current point error in the caption. With --no-teacher: "
+            "the emulator alone (the teacher is not simulated; no error shown).",
+        ),
+    ] = True,
+    seconds: Annotated[float, typer.Option(help="Simulated seconds.")] = 2.0,
+    fps: Annotated[
+        float, typer.Option(help="Frames per second (interpolated super steps).")
+    ] = 30.0,
+    width: Annotated[int, typer.Option(help="Width of one panel in pixels.")] = 400,
+    height: Annotated[int, typer.Option(help="Height of one panel in pixels.")] = 400,
+    method: Annotated[str, typer.Option(help="Interpolation: linear or cubic.")] = "cubic",
+    seed: Annotated[
+        int | None,
+        typer.Option(help="Seed of the held-out start and inputs (never a training seed)."),
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Render a video of the emulator beside its teacher (MuJoCo offscreen, MUJOCO_GL=egl)."""
+    from neuroanimator.render.video import check_video_path
+
+    check_video_path(out_path)  # before the slow part
+    import neuroanimator as na
+    from neuroanimator.errors import ConfigError
+    from neuroanimator.evaluate import HELD_OUT_SEED
+    from neuroanimator.render.video import render_comparison
+
+    if method not in ("linear", "cubic"):
+        raise ConfigError(f"unknown interpolation {method!r}; choose linear or cubic")
+    if fps <= 0 or seconds <= 0:
+        raise ConfigError("--fps and --seconds must be positive")
+    emu = na.load(emulator)
+    with _progress(as_json) as prog:
+        tasks: list = []
+
+        def on_frame(done: int, total: int) -> None:
+            if not tasks:
+                tasks.append(prog.add_task(f"rendering {emu.spec.name}", total=total, info=""))
+            prog.update(tasks[0], completed=done)
+
+        res = render_comparison(
+            emu,
+            out_path,
+            seconds=seconds,
+            fps=fps,
+            with_teacher=teacher,
+            seed=HELD_OUT_SEED if seed is None else seed,
+            width=width,
+            height=height,
+            method=method,
+            progress_fn=on_frame,
+        )
+    if as_json:
+        _emit(res)
+    else:
+        out.print(
+            f"wrote {res['frames']} frames ({res['width']}×{res['height']}, {fps:g} fps, "
+            f"{res['seconds']:.2f} s) to {res['path']}; rendered at "
+            f"{res['frames_per_second']:.1f} frames/s"
+        )
+
+
+@app.command()
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo-output"),
     as_json: JsonOpt = False,
 ) -> None:
-    """The main job: shipped emulator vs teacher, speed and error table, and a plot."""
+    """The main job: every shipped emulator vs its teacher — side-by-side video, plots, speed
+    and accuracy tables — gathered in OUT/index.html."""
     from neuroanimator.demo import run_demo
 
     res = run_demo(out_dir, console=None if as_json else out)

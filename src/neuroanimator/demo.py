@@ -1,17 +1,24 @@
-"""The main job: every shipped emulator against its teacher — speed, error, and a picture."""
+"""The main job: every shipped emulator against its teacher — speed, error, pictures, a video,
+and a page (``index.html``) that shows them all."""
 
 from __future__ import annotations
 
+import datetime
+import html
+import os
+import platform
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .bench import bench
 from .emulator.interpolate import interpolate
-from .emulator.io import load, zoo_path
+from .emulator.io import library_versions, load, zoo_path
 from .evaluate import HELD_OUT_SEED, evaluate, held_out
 from .models import names
-from .render.plots import plot_point_paths
+from .render.errors import RenderError
+from .render.plots import plot_error_vs_horizon, plot_point_paths, plot_training_curves
 
 
 def shipped() -> list[str]:
@@ -19,22 +26,49 @@ def shipped() -> list[str]:
     return [n for n in names() if (zoo_path(n) / "emulator.json").is_file()]
 
 
+def training_histories(metadata: dict) -> list[tuple[str, list[dict]]]:
+    """Per-epoch training records of an emulator and of the runs it was fine-tuned from
+    (earliest first), where its metadata holds them (``history`` lists); often none."""
+    stages, md = [], metadata
+    while isinstance(md, dict):
+        h = md.get("history")
+        if isinstance(h, list) and h and all(isinstance(r, dict) and "val_loss" in r for r in h):
+            stages.append(h)
+        md = md.get("previous_training")
+    stages.reverse()
+    return [(f"stage {i + 1}" if len(stages) > 1 else "training", h) for i, h in enumerate(stages)]
+
+
 def run_demo(
-    out_dir: str | Path = "demo-output",
+    out_dir: str | os.PathLike = "demo-output",
     console=None,
     seconds: float = 2.0,
     n_trajectories: int = 128,
     repeats: int = 3,
+    *,
+    video: bool = True,
+    fps: float = 30.0,
+    video_size: tuple[int, int] = (400, 400),
 ) -> dict:
-    """For each shipped emulator: one held-out rollout by teacher and emulator, plotted; the
-    accuracy protocol on ``n_trajectories`` held-out rollouts; the speed protocol."""
+    """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
+    rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
+    (width, height) pixels); the accuracy protocol on ``n_trajectories`` held-out rollouts,
+    plotted against the horizon; the speed protocol; training curves where the emulator's
+    metadata has them; and ``out_dir/index.html`` showing it all.
+
+    Returns:
+        {model name: {"plot", "error_plot", "training_plot", "video", "accuracy", "speed",
+        "page"}}: paths of the files written (None where there is nothing), the video's
+        ``render_trajectories`` dict (or {"error": message} where rendering is not possible),
+        ``evaluate``'s and ``bench``'s dicts, and the path of the page.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = {}
+    results: dict[str, dict] = {}
     for name in shipped():
         emu = load(name)
         t = emu.teacher
-        T = round(seconds / t.spec.dt_super)
+        T = max(1, round(seconds / t.spec.dt_super))
         s0, u, f = held_out(t, 1, T, HELD_OUT_SEED + 17)
         ref = t.simulate(s0, u, f)
         out = emu.rollout(s0, u, f)
@@ -51,9 +85,43 @@ def run_demo(
             labels=getattr(t, "point_names", None),
             dt=1 / 60,
         )
+        vid: dict | None = None
+        if video:
+            from .render.video import render_trajectories
+
+            try:
+                vid = render_trajectories(
+                    t,
+                    [ref[0], np.asarray(out)[0]],
+                    ["teacher", "emulator"],
+                    out_dir / f"{name}.mp4",
+                    fps=fps,
+                    width=video_size[0],
+                    height=video_size[1],
+                )
+            except RenderError as e:  # no OpenGL here, or a model that cannot be drawn yet
+                vid = {"error": str(e)}
+                if console is not None:
+                    console.print(f"[yellow]no video of {name}:[/] {e}", highlight=False)
         acc = evaluate(emu, n_trajectories=n_trajectories)
+        err_png = plot_error_vs_horizon(acc, out_dir / f"{name}_error.png")
+        hist = training_histories(emu.metadata)
+        curves = (
+            plot_training_curves(hist, out_dir / f"{name}_training.png", title=f"{name}: training")
+            if hist
+            else None
+        )
         spd = bench(emu, repeats=repeats)
-        results[name] = {"plot": str(png), "accuracy": acc, "speed": spd}
+        results[name] = {
+            "plot": str(png),
+            "error_plot": str(err_png),
+            "training_plot": str(curves) if curves else None,
+            "video": vid,
+            "accuracy": acc,
+            "speed": spd,
+            "emulator": _emulator_info(emu),
+            "description": t.describe(),
+        }
         if console is not None:
             from rich.table import Table
 
@@ -67,5 +135,180 @@ def run_demo(
                     f"point error at {h:g} s (median / p90)", f"{100 * m:.1f} % / {100 * p:.1f} %"
                 )
             console.print(tab)
-            console.print(f"plot: {png}")
+            files = [png, err_png] + ([curves] if curves else [])
+            if vid and "path" in vid:
+                files.append(vid["path"])
+            console.print("files: " + ", ".join(str(p) for p in files), highlight=False)
+    page = write_index(out_dir, results)
+    for r in results.values():
+        r["page"] = str(page)
+    if console is not None:
+        console.print(f"demo page: {page.resolve()}", highlight=False)
     return results
+
+
+def _emulator_info(emu) -> dict:
+    md = emu.metadata
+    return {
+        "hidden": list(emu.net.hidden),
+        "activation": emu.net.activation,
+        "n_params": int(emu.net.n_params),
+        "structure": emu.structure,
+        "super_step_s": emu.spec.dt_super,
+        "train_seconds": md.get("train_seconds"),
+        "command": md.get("command"),
+    }
+
+
+# ---- the page --------------------------------------------------------------------------------
+_CSS = """
+body { font: 15px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 980px;
+       padding: 0 1em; color: #1d2026; }
+h1 { font-size: 1.6em; margin-bottom: .2em; } h2 { margin-top: 2em; border-bottom: 1px solid #ccc; }
+.sub { color: #555; } video, img { max-width: 100%; border: 1px solid #ddd; }
+table { border-collapse: collapse; margin: .6em 0 1.2em; }
+td, th { border: 1px solid #ccc; padding: .25em .7em; text-align: right; }
+th { background: #f1f3f6; } td:first-child, th:first-child { text-align: left; }
+.note { color: #555; font-size: .9em; } code { background: #f1f3f6; padding: 0 .2em; }
+.figs { display: flex; flex-wrap: wrap; gap: 1em; } .figs img { flex: 1 1 440px; }
+"""
+
+
+def _rel(path: str | os.PathLike, base: Path) -> str:
+    return html.escape(os.path.relpath(Path(path).resolve(), base.resolve()).replace(os.sep, "/"))
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    h = "".join(f"<th>{html.escape(c)}</th>" for c in head)
+    b = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{b}</table>"
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.3g} %" if np.isfinite(x) else "diverged"
+
+
+def _section(name: str, r: dict, base: Path) -> str:
+    acc, spd, emu = r["accuracy"], r["speed"], r["emulator"]
+    e = html.escape
+    parts = [f'<h2 id="{e(name)}">{e(name)}</h2>', f"<p>{e(r['description'])}</p>"]
+    vid = r.get("video")
+    if vid and "path" in vid:
+        cap = (
+            f"Teacher (left) and emulator (right) from the same held-out initial state, controls "
+            f"and forces, {vid['seconds']:g} s at {vid['fps']:g} frames/s from cubic-interpolated "
+            f"super steps; the teacher's pose in grey on the emulator's panel, key points in "
+            f"orange. Rendered at {vid['frames_per_second']:.0f} frames/s (MuJoCo, offscreen)."
+        )
+        parts.append(
+            f'<video controls loop muted autoplay playsinline width="{vid["width"]}" '
+            f'src="{_rel(vid["path"], base)}"></video><p class="note">{e(cap)}</p>'
+        )
+    elif vid and "error" in vid:
+        parts.append(f'<p class="note">No video: {e(vid["error"])}</p>')
+    parts.append("<h3>Speed</h3>")
+    rows = []
+    for b in spd["batches"]:
+        x = spd["by_batch"][str(b)]
+        rows.append(
+            [
+                str(b),
+                f"{x['teacher_s_per_sim_s']:.3g}",
+                f"{x['emulator_s_per_sim_s']:.3g}",
+                f"{x['speedup']:.1f}×",
+            ]
+        )
+    parts.append(
+        _table(
+            ["batch", "teacher (s per simulated s)", "emulator (s per simulated s)", "speedup"],
+            rows,
+        )
+    )
+    parts.append(
+        f'<p class="note">Teacher: {e(spd["teacher_config"])}. Wall time per simulated second '
+        f"of one trajectory, medians of {spd['repeats']} alternating repeats in one process. "
+        f"One Python call per super step (batch 1): emulator "
+        f"{spd['python_call_latency_us']:.1f} µs, teacher {spd['teacher_call_latency_us']:.1f} "
+        "µs.</p>"
+    )
+    parts.append("<h3>Accuracy</h3>")
+    rows = [
+        [f"{h:g} s", _pct(m), _pct(p), _pct(sm), _pct(sp)]
+        for h, m, p, sm, sp in zip(
+            acc["horizons_s"],
+            acc["median"],
+            acc["p90"],
+            acc["teacher_sensitivity_median"],
+            acc["teacher_sensitivity_p90"],
+            strict=True,
+        )
+    ]
+    parts.append(
+        _table(
+            ["horizon", "median", "90th percentile", "teacher sens. median", "teacher sens. p90"],
+            rows,
+        )
+    )
+    parts.append(
+        f'<p class="note">Point error: mean distance between the key points of emulator and '
+        f"teacher, in % of the model's length, on {acc['n_trajectories']} held-out rollouts "
+        f"(seed {acc['seed']}, never used in training). Teacher sensitivity: the teacher from "
+        f"an initial state moved by {acc['perturbation']:g} — what no emulator can beat.</p>"
+    )
+    figs = [r["error_plot"], r["plot"]] + ([r["training_plot"]] if r.get("training_plot") else [])
+    parts.append(
+        '<div class="figs">'
+        + "".join(f'<a href="{_rel(p, base)}"><img src="{_rel(p, base)}" alt=""></a>' for p in figs)
+        + "</div>"
+    )
+    net = (
+        f"MLP {'×'.join(str(h) for h in emu['hidden'])} {emu['activation']}, "
+        f"{emu['n_params']} parameters, inputs {emu['structure']}, super step "
+        f"{emu['super_step_s'] * 1e3:g} ms"
+    )
+    if emu.get("train_seconds"):
+        net += f", last training stage {emu['train_seconds']:.0f} s"
+    parts.append(f'<p class="note">Emulator: {e(net)}.</p>')
+    if emu.get("command"):
+        parts.append(f'<p class="note">Trained by <code>{e(emu["command"])}</code></p>')
+    return "\n".join(parts)
+
+
+def write_index(out_dir: str | os.PathLike, results: dict) -> Path:
+    """Write ``out_dir/index.html`` (self-contained, relative links) for ``run_demo``'s results,
+    atomically."""
+    out_dir = Path(out_dir)
+    v = library_versions()
+    when = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
+    head = (
+        f"neuroanimator {v['neuroanimator']}, MuJoCo {v['mujoco']}, JAX {v['jax']}, "
+        f"Python {v['python']}; {platform.machine()} with {os.cpu_count()} cores; {when}"
+    )
+    toc = " · ".join(f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in results)
+    body = "\n".join(_section(n, r, out_dir) for n, r in results.items())
+    if not results:
+        body = "<p>No shipped emulator in the zoo.</p>"
+    page = f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>neuroanimator demo</title><style>{_CSS}</style></head>
+<body>
+<h1>NeuroAnimator: neural emulators against their physics</h1>
+<p class="sub">{html.escape(head)}</p>
+<p>Each shipped emulator (a neural network trained to predict its teacher's state one super step
+ahead) against its teacher (the MuJoCo simulation it learned): a side-by-side video, speed and
+accuracy. Made by <code>neuroanimator demo</code>. Models: {toc}</p>
+{body}
+</body></html>
+"""
+    path = out_dir / "index.html"
+    fd, tmp = tempfile.mkstemp(prefix=".index.", suffix=".html", dir=out_dir)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(page)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

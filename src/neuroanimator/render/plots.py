@@ -20,6 +20,7 @@ def _save(fig, path: str | os.PathLike) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         plt.close(fig)
@@ -81,5 +82,96 @@ def plot_point_paths(
     ax.set_ylabel("distance teacher-emulator (m)")
     ax.set_title("error along the rollout")
     ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_error_vs_horizon(acc: dict, path: str | os.PathLike, *, title: str = "") -> Path:
+    """Point error against horizon: the emulator's median and 90th percentile beside the
+    teacher's own sensitivity (the teacher from a perturbed initial state), log scale.
+
+    Args:
+        acc: ``evaluate()``'s dict (horizons_s, median, p90, teacher_sensitivity_median,
+            teacher_sensitivity_p90, n_trajectories, perturbation, model).
+    """
+    h = np.asarray(acc["horizons_s"], dtype=float)
+    pct = lambda k: 100 * np.asarray(acc[k], dtype=float)  # noqa: E731
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.fill_between(h, pct("median"), pct("p90"), color="C0", alpha=0.15, lw=0)
+    ax.plot(h, pct("median"), "o-", color="C0", lw=1.8, label="emulator, median")
+    ax.plot(h, pct("p90"), "s--", color="C0", lw=1.4, label="emulator, 90th percentile")
+    ax.fill_between(
+        h,
+        pct("teacher_sensitivity_median"),
+        pct("teacher_sensitivity_p90"),
+        color="0.5",
+        alpha=0.15,
+        lw=0,
+    )
+    eps = acc.get("perturbation")
+    what = f"teacher from a start moved by {eps:g}" if eps else "teacher sensitivity"
+    ax.plot(
+        h, pct("teacher_sensitivity_median"), "o-", color="0.35", lw=1.4, label=f"{what}, median"
+    )
+    ax.plot(
+        h, pct("teacher_sensitivity_p90"), "s--", color="0.35", lw=1.2, label=f"{what}, 90th pct."
+    )
+    ax.set_yscale("log")
+    ax.set_xlabel("horizon (s)")
+    ax.set_ylabel("point error (% of length)")
+    ax.set_xticks(h)
+    ax.set_xticklabels([f"{x:g}" for x in h])
+    ax.grid(True, which="both", alpha=0.25)
+    n = acc.get("n_trajectories")
+    ax.set_title(
+        title
+        or f"{acc.get('model', '')}: error against horizon"
+        + (f" ({n} held-out rollouts)" if n else "")
+    )
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_training_curves(
+    histories: list[tuple[str, list[dict]]], path: str | os.PathLike, *, title: str = ""
+) -> Path:
+    """Training and validation loss per epoch, one pair of curves per training stage.
+
+    Args:
+        histories: (stage label, records) pairs; a record has ``epoch``, ``val_loss`` and
+            optionally ``train_loss`` (what ``train``'s progress_fn receives).
+    """
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    offset = 0
+    for k, (label, recs) in enumerate(histories):
+        if not recs:
+            continue
+        ep = offset + np.array([r["epoch"] for r in recs], dtype=float)
+        if all("train_loss" in r for r in recs):
+            ax.plot(
+                ep,
+                [r["train_loss"] for r in recs],
+                "-",
+                color=f"C{k}",
+                lw=1.0,
+                alpha=0.6,
+                label=f"{label}: training",
+            )
+        ax.plot(
+            ep,
+            [r["val_loss"] for r in recs],
+            "-",
+            color=f"C{k}",
+            lw=1.8,
+            label=f"{label}: validation",
+        )
+        offset = ep[-1]
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss (normalized Δ, mean squared)")
+    ax.grid(True, which="both", alpha=0.25)
+    ax.set_title(title or "training curves")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
