@@ -7,7 +7,6 @@ import datetime
 import html
 import os
 import platform
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from .emulator.io import library_versions, load, zoo_path
 from .evaluate import HELD_OUT_SEED, evaluate, held_out
 from .models import names
 from .render.errors import RenderError
+from .render.frames import atomic_output
 from .render.plots import plot_error_vs_horizon, plot_point_paths, plot_training_curves
 
 
@@ -302,13 +302,6 @@ accuracy. Made by <code>neuroanimator demo</code>. Models: {toc}</p>
 </body></html>
 """
     path = out_dir / "index.html"
-    fd, tmp = tempfile.mkstemp(prefix=".index.", suffix=".html", dir=out_dir)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(page)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path, ".html") as tmp:
+        tmp.write_text(page, encoding="utf-8")
     return path

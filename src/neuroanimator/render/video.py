@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -27,6 +26,7 @@ from ..emulator.interpolate import interpolate  # noqa: E402
 from ..evaluate import HELD_OUT_SEED, held_out, point_error  # noqa: E402
 from ..models.base import AbstractTeacher  # noqa: E402
 from .errors import RenderError  # noqa: E402
+from .frames import atomic_output
 from .scene import Camera, Marker, SceneRenderer, check_renderable, fit_camera  # noqa: E402
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -109,24 +109,14 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: floa
     suffix = check_video_path(path)
     if fps <= 0:
         raise RenderError("fps must be positive")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        it = iter(frames)
+    with atomic_output(path, suffix) as tmp:
         try:
-            n = (_write_mp4 if suffix == ".mp4" else _write_gif)(it, tmp, fps)
+            n = (_write_mp4 if suffix == ".mp4" else _write_gif)(iter(frames), str(tmp), fps)
         except StopIteration:
             raise RenderError("no frames to write") from None
         if n == 0:
             raise RenderError("no frames to write")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return Path(path)
 
 
 # ---- composing -------------------------------------------------------------------------------
