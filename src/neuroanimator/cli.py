@@ -41,6 +41,19 @@ def _progress(quiet: bool = False) -> Progress:
     )
 
 
+def _lazy_bar(prog: Progress, description: str):
+    """A ``progress_fn(done, total)`` whose bar appears at its first call, that is once the
+    library has accepted the inputs (a refused run prints its error and no empty bar)."""
+    tasks: list = []
+
+    def update(done: int, total: int) -> None:
+        if not tasks:
+            tasks.append(prog.add_task(description, total=total, info=""))
+        prog.update(tasks[0], completed=done)
+
+    return update
+
+
 def _emit(obj: dict) -> None:
     sys.stdout.write(json.dumps(obj, indent=1) + "\n")
 
@@ -106,13 +119,7 @@ def generate(
 
     teacher = na.models.make(model)
     with _progress(as_json) as prog:
-        tasks: list = []
-
-        def on_chunk(done: int, total: int) -> None:
-            if not tasks:  # the bar appears once the inputs have been accepted
-                tasks.append(prog.add_task(f"simulating {model}", total=total, info=""))
-            prog.update(tasks[0], completed=done)
-
+        on_chunk = _lazy_bar(prog, f"simulating {model}")
         path = gen(
             teacher,
             out_path,
@@ -434,12 +441,7 @@ def render(
         raise ConfigError("--fps and --seconds must be positive")
     emu = na.load(emulator)
     with _progress(as_json) as prog:
-        tasks: list = []
-
-        def on_frame(done: int, total: int) -> None:
-            if not tasks:
-                tasks.append(prog.add_task(f"rendering {emu.spec.name}", total=total, info=""))
-            prog.update(tasks[0], completed=done)
+        on_frame = _lazy_bar(prog, f"rendering {emu.spec.name}")
 
         res = render_comparison(
             emu,
