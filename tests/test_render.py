@@ -6,9 +6,6 @@ from __future__ import annotations
 
 import html.parser
 import json
-import os
-import subprocess
-import sys
 import types
 from pathlib import Path
 
@@ -16,6 +13,7 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 from PIL import Image
+from test_cli import cli  # the one subprocess runner of the CLI tests
 
 import neuroanimator as na
 from neuroanimator.demo import run_demo, shipped
@@ -126,18 +124,6 @@ def test_bad_file_name_and_unrenderable_models(tmp_path, monkeypatch):
         gl_context(8, 8)
     assert "\n" not in str(e.value)
     assert list(tmp_path.iterdir()) == []
-
-
-def cli(*args, cwd):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "COLUMNS": "200"}
-    return subprocess.run(
-        [sys.executable, "-m", "neuroanimator.cli", *map(str, args)],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
 
 
 @needs_zoo

@@ -25,6 +25,13 @@ def point_error(teacher: AbstractTeacher, a: np.ndarray, b: np.ndarray) -> np.nd
     return np.linalg.norm(pa - pb, axis=-1).mean(axis=-1) / teacher.spec.length
 
 
+def check_held_out_seed(emulator: Emulator, seed: int) -> None:
+    """Refuse a "held-out" seed that generated the emulator's training data."""
+    train_seed = emulator.metadata.get("data_seed")
+    if train_seed is not None and int(train_seed) == int(seed):
+        raise NeuroAnimatorError(f"seed {seed} generated the training data: pick another")
+
+
 def held_out(teacher: AbstractTeacher, n: int, steps: int, seed: int):
     rng = np.random.default_rng(seed)
     return (
@@ -50,9 +57,7 @@ def evaluate(
     ``horizons_s``), ``n_trajectories``, ``seed`` and the model name.
     """
     teacher = emulator.teacher if teacher is None else teacher
-    train_seed = emulator.metadata.get("data_seed")
-    if train_seed is not None and int(train_seed) == int(seed):
-        raise NeuroAnimatorError(f"seed {seed} generated the training data: pick another")
+    check_held_out_seed(emulator, seed)
     dts = teacher.spec.dt_super
     steps = [max(1, round(h / dts)) for h in horizons_s]
     H = max(steps)

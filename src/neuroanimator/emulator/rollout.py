@@ -98,21 +98,23 @@ def _fusable(emulator: Emulator) -> bool:
     return emulator.teacher.fixed_frame and len(emulator.net.weights) > 1
 
 
+def _states(emulator: Emulator, s0, u, f, fused: bool):
+    """(B, T+1, S) states: s0 followed by the rolled-out trajectory."""
+    run = _fused if fused and _fusable(emulator) else _generic
+    return jnp.concatenate([s0[:, None], jnp.swapaxes(run(emulator, s0, u, f), 0, 1)], axis=1)
+
+
 @eqx.filter_jit
 def rollout_batch(emulator: Emulator, s0, u, f):
-    """Batched, jitted rollout: s0 (B, S), u (B, T, U), f (B, T, F) -> (B, T+1, S)."""
-    if _fusable(emulator):
-        traj = _fused(emulator, s0, u, f)
-    else:
-        traj = _generic(emulator, s0, u, f)
-    return jnp.concatenate([s0[:, None], jnp.swapaxes(traj, 0, 1)], axis=1)
+    """Batched, jitted rollout: s0 (B, S), u (B, T, U), f (B, T, F) -> (B, T+1, S), taking the
+    emulator as an argument (to differentiate with respect to its weights, for instance)."""
+    return _states(emulator, s0, u, f, fused=True)
 
 
 @eqx.filter_jit
 def rollout_batch_generic(emulator: Emulator, s0, u, f):
     """The unfused chain, step by step (the reference the fused path is tested against)."""
-    traj = _generic(emulator, s0, u, f)
-    return jnp.concatenate([s0[:, None], jnp.swapaxes(traj, 0, 1)], axis=1)
+    return _states(emulator, s0, u, f, fused=False)
 
 
 _COMPILED: dict[int, tuple[Emulator, object]] = {}
@@ -128,12 +130,7 @@ def compiled_rollout(emulator: Emulator):
     hit = _COMPILED.get(key)
     if hit is not None and hit[0] is emulator:
         return hit[1]
-
-    def fn(s0, u, f):
-        traj = _fused(emulator, s0, u, f) if _fusable(emulator) else _generic(emulator, s0, u, f)
-        return jnp.concatenate([s0[:, None], jnp.swapaxes(traj, 0, 1)], axis=1)
-
-    jitted = jax.jit(fn)
+    jitted = jax.jit(lambda s0, u, f: _states(emulator, s0, u, f, fused=True))
     if len(_COMPILED) >= 16:
         _COMPILED.pop(next(iter(_COMPILED)))
     _COMPILED[key] = (emulator, jitted)

@@ -102,26 +102,33 @@ class TrainResult:
     stopped_because: str
 
 
-def _pairs(teacher: AbstractTeacher, data: Dataset, structure: str, delta: str = "plain"):
-    """Network inputs x and network targets (local Δ, through the inverse of T_y^Δ) for every
-    (trajectory, step) pair, numpy."""
+def _pairs(teacher: AbstractTeacher, data: Dataset, structure: str):
+    """For every (trajectory, step) pair: the network input x, the local state x_s and its
+    observed local change Δ (before T_y^Δ's inverse), as jnp arrays."""
     dummy = Emulator(None, None, None, teacher, structure)  # type: ignore[arg-type]
     s = jnp.asarray(data.states[:, :-1].reshape(-1, data.states.shape[-1]))
     s1 = jnp.asarray(data.states[:, 1:].reshape(-1, data.states.shape[-1]))
     u = jnp.asarray(data.controls.reshape(-1, data.controls.shape[-1]))
     f = jnp.asarray(data.forces.reshape(-1, data.forces.shape[-1]))
     x, xs = jax.vmap(dummy.inputs)(s, u, f)
-    d = jax.vmap(teacher.to_local_next)(s, s1) - xs
-    d = make_delta(delta, teacher).residual(xs, d)
-    return np.asarray(x), np.asarray(d)
+    return x, xs, jax.vmap(teacher.to_local_next)(s, s1) - xs
 
 
-def init_emulator(teacher: AbstractTeacher, data: Dataset, config: TrainConfig, *, key) -> Emulator:
-    """An untrained emulator whose normalizers are fitted on ``data``."""
-    x, d = _pairs(teacher, data, config.structure, config.delta)
+def init_emulator(
+    teacher: AbstractTeacher, data: Dataset, config: TrainConfig, *, key, pairs=None
+) -> Emulator:
+    """An untrained emulator whose normalizers are fitted on ``data`` (or on its ``_pairs``,
+    where the caller has them already)."""
+    x, xs, d = _pairs(teacher, data, config.structure) if pairs is None else pairs
+    d = make_delta(config.delta, teacher).residual(xs, d)  # the network's targets
     net = MLP(x.shape[-1], d.shape[-1], config.hidden, config.activation, config.skip, key=key)
     return Emulator(
-        net, Normalizer.fit(x), Normalizer.fit(d), teacher, config.structure, delta=config.delta
+        net,
+        Normalizer.fit(np.asarray(x)),
+        Normalizer.fit(np.asarray(d)),
+        teacher,
+        config.structure,
+        delta=config.delta,
     )
 
 
@@ -191,15 +198,17 @@ def train(
     key = jax.random.key(config.seed) if key is None else key
     k_init, k_train = jax.random.split(key)
     train_set, val_set = data.split(config.val_fraction, seed=config.seed)
+    if init is not None and init.teacher.spec.name != teacher.spec.name:
+        raise DatasetError(
+            f"cannot continue a {init.teacher.spec.name!r} emulator on {teacher.spec.name!r}"
+        )
+    pairs = _pairs(teacher, train_set, init.structure if init is not None else config.structure)
+    # the loss divides each local component by the spread of its one-step change
+    scale = Normalizer.fit(np.asarray(pairs[2])).std
     if init is not None:
-        if init.teacher.spec.name != teacher.spec.name:
-            raise DatasetError(
-                f"cannot continue a {init.teacher.spec.name!r} emulator on {teacher.spec.name!r}"
-            )
         emu = dataclasses.replace(init, teacher=teacher)
     else:
-        emu = init_emulator(teacher, train_set, config, key=k_init)
-    scale = jnp.asarray(Normalizer.fit(_pairs(teacher, train_set, config.structure)[1]).std)
+        emu = init_emulator(teacher, train_set, config, key=k_init, pairs=pairs)
     params, static = _trainable(emu)
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731

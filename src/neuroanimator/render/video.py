@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
 from ..emulator.interpolate import interpolate  # noqa: E402
-from ..evaluate import HELD_OUT_SEED, held_out, point_error  # noqa: E402
+from ..evaluate import HELD_OUT_SEED, check_held_out_seed, held_out, point_error  # noqa: E402
 from ..models.base import AbstractTeacher  # noqa: E402
 from .errors import RenderError  # noqa: E402
 from .frames import atomic_output
@@ -332,9 +332,7 @@ def render_comparison(
         raise RenderError(f"panel size must be at least 16×16 pixels, got {width}×{height}")
     t = emulator.teacher
     check_renderable(t)
-    train_seed = emulator.metadata.get("data_seed")
-    if train_seed is not None and int(train_seed) == int(seed):
-        raise RenderError(f"seed {seed} generated the training data: pick another")
+    check_held_out_seed(emulator, seed)
     T = max(1, round(seconds / t.spec.dt_super))
     s0, u, f = held_out(t, 1, T, seed)
     out = np.asarray(emulator.rollout(s0, u, f))[0]
