@@ -210,11 +210,14 @@ def test_features_finite_and_backend_independent(teacher):
 
 
 def test_perturb_moves_positions_only(teacher):
+    """Every position coordinate (angles, and the positions paired with a velocity) moves by
+    eps; nothing else changes."""
     s0, _, _ = _inputs(teacher)
     p = teacher.perturb(s0, 1e-3)
-    ang = list(teacher.spec.angle_state)
-    np.testing.assert_allclose(p[:, ang] - s0[:, ang], 1e-3)
-    rest = [i for i in range(teacher.spec.nstate) if i not in ang]
+    pos = sorted(set(teacher.spec.angle_state) | {i for i, _ in teacher.velocity_pairs()})
+    assert pos, "a teacher has positions to perturb"
+    np.testing.assert_allclose(p[:, pos] - s0[:, pos], 1e-3, rtol=1e-6)
+    rest = [i for i in range(teacher.spec.nstate) if i not in pos]
     np.testing.assert_array_equal(p[:, rest], s0[:, rest])
     assert not np.shares_memory(p, s0)
 

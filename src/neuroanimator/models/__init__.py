@@ -40,6 +40,20 @@ def _pendulum() -> AbstractTeacher:
     return Pendulum()
 
 
+def _truck() -> AbstractTeacher:
+    from .truck import Truck
+
+    return Truck()
+
+
+def _lander() -> AbstractTeacher:
+    from .lander import Lander
+
+    return Lander()
+
+
 register("pendulum", _pendulum)
+register("truck", _truck)
+register("lander", _lander)
 
 __all__ = ["AbstractTeacher", "ModelError", "ModelSpec", "make", "names", "register"]

@@ -1,6 +1,9 @@
 """Teachers backed by MuJoCo: an MJCF model simulated with ``mujoco.rollout``.
 
-The state is ``qpos ⊕ qvel``; controls are the actuators' ``ctrl``; external forces are chosen
+The state is ``qpos[keep] ⊕ qvel``: every velocity, and the positions that change the dynamics
+(a wheel's spin angle, for one, does not and can be left out; left-out positions start every
+simulation at their reference value). Free and ball joints keep their quaternions in ``qpos``
+(normalized on the way in). Controls are the actuators' ``ctrl``; external forces are chosen
 components of ``xfrc_applied`` (a force or torque on a body's centre of mass, world frame).
 Controls and forces are repeated ``n`` times so that they are held over each super step, and the
 rollout's per-step output is subsampled at the super-step boundaries.
@@ -47,6 +50,8 @@ class MjcfTeacher(AbstractTeacher):
         force_bodies: (body name, component) pairs; component 0..5 indexes xfrc_applied
             (force x, y, z, torque x, y, z). One force input per pair.
         nthread: threads for batched rollouts (default: all cores).
+        qpos_keep: indices of the ``qpos`` entries in the state (default: all); a free or
+            ball joint's entries must be kept or left out together.
     """
 
     def __init__(
@@ -54,10 +59,11 @@ class MjcfTeacher(AbstractTeacher):
         model: mujoco.MjModel,
         force_bodies: tuple[tuple[str, int], ...] = (),
         nthread: int | None = None,
+        qpos_keep: tuple[int, ...] | None = None,
     ):
-        if model.nq != model.nv:
-            raise ModelError("MjcfTeacher supports models with nq == nv (hinge and slide joints)")
         self.model = model
+        self.qpos_keep = np.arange(model.nq) if qpos_keep is None else np.asarray(qpos_keep)
+        self._quat_adr = self._quaternions()
         self.nthread = max(1, nthread or os.cpu_count() or 1)
         self._force_index = np.array(
             [6 * self._body_id(b) + c for b, c in force_bodies], dtype=np.int64
@@ -79,6 +85,40 @@ class MjcfTeacher(AbstractTeacher):
             raise ModelError(f"no body named {name!r} in the model")
         return i
 
+    def _quaternions(self) -> np.ndarray:
+        """State indices of the first (w) entry of every kept free/ball joint quaternion."""
+        keep = {int(q): i for i, q in enumerate(self.qpos_keep)}
+        out = []
+        J = mujoco.mjtJoint
+        for j in range(self.model.njnt):
+            typ, adr = int(self.model.jnt_type[j]), int(self.model.jnt_qposadr[j])
+            if typ not in (J.mjJNT_FREE, J.mjJNT_BALL):
+                continue
+            qa = adr + (3 if typ == J.mjJNT_FREE else 0)
+            span = range(adr, qa + 4)
+            kept = [k in keep for k in span]
+            if any(kept) and not all(kept):
+                raise ModelError("qpos_keep must keep a free or ball joint whole or not at all")
+            if all(kept):
+                out.append(keep[qa])
+        return np.asarray(out, dtype=np.int64)
+
+    @property
+    def npos(self) -> int:
+        """Number of position entries at the front of the state."""
+        return len(self.qpos_keep)
+
+    def qpos_of(self, s: np.ndarray) -> np.ndarray:
+        """(..., nstate) states -> (..., nq) MuJoCo positions, left-out entries at qpos0."""
+        s = np.asarray(s, dtype=np.float64)
+        qpos = np.broadcast_to(self.model.qpos0, s.shape[:-1] + (self.model.nq,)).copy()
+        qpos[..., self.qpos_keep] = s[..., : self.npos]
+        for a in self._quat_adr:
+            qa = int(self.qpos_keep[a])
+            q = qpos[..., qa : qa + 4]
+            qpos[..., qa : qa + 4] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        return qpos
+
     def _pool(self, nthread: int):
         if nthread not in self._pools:
             datas = [mujoco.MjData(self.model) for _ in range(max(1, nthread))]
@@ -90,15 +130,15 @@ class MjcfTeacher(AbstractTeacher):
 
     def full_states(self, s: np.ndarray) -> np.ndarray:
         """(B, nstate) states -> (B, nfullphysics) MuJoCo full-physics state vectors."""
-        nq = self.model.nq
+        nq, nv = self.model.nq, self.model.nv
         full = np.tile(self._template, (s.shape[0], 1))
-        full[:, self._qpos0 : self._qpos0 + nq] = s[:, :nq]
-        full[:, self._qvel0 : self._qvel0 + nq] = s[:, nq:]
+        full[:, self._qpos0 : self._qpos0 + nq] = self.qpos_of(s)
+        full[:, self._qvel0 : self._qvel0 + nv] = s[:, self.npos :]
         return full
 
     def _simulate(self, s0, u, f, n):
         B, T, _ = u.shape
-        nq = self.model.nq
+        nv, npos = self.model.nv, self.npos
         ctrl = np.zeros((B, T, self._ncontrol_full))
         ctrl[..., : self.model.nu] = u
         if self._force_index.size:
@@ -114,16 +154,34 @@ class MjcfTeacher(AbstractTeacher):
                 ctrl,
                 control_spec=_CTRL_XFRC,
             )
-        out = np.empty((B, T + 1, 2 * nq))
+        out = np.empty((B, T + 1, npos + nv))
         out[:, 0] = s0
         sub = state[:, n - 1 :: n]
-        out[:, 1:, :nq] = sub[..., self._qpos0 : self._qpos0 + nq]
-        out[:, 1:, nq:] = sub[..., self._qvel0 : self._qvel0 + nq]
+        out[:, 1:, :npos] = sub[..., self._qpos0 + self.qpos_keep]
+        out[:, 1:, npos:] = sub[..., self._qvel0 : self._qvel0 + nv]
         return out
 
     def velocity_pairs(self) -> tuple[tuple[int, int], ...]:
-        nq = self.model.nq
-        return tuple((i, nq + i) for i in range(nq))
+        """(state index of a position, of its velocity) for every kept hinge, slide and free-
+        joint translation (whose qvel is the world velocity); quaternions have none."""
+        keep = {int(q): i for i, q in enumerate(self.qpos_keep)}
+        J = mujoco.mjtJoint
+        pairs = []
+        for j in range(self.model.njnt):
+            typ = int(self.model.jnt_type[j])  # numpy ints do not match the enum with `in`
+            qa, va = int(self.model.jnt_qposadr[j]), int(self.model.jnt_dofadr[j])
+            span = 3 if typ == J.mjJNT_FREE else (1 if typ in (J.mjJNT_HINGE, J.mjJNT_SLIDE) else 0)
+            for k in range(span):
+                if qa + k in keep:
+                    pairs.append((keep[qa + k], self.npos + va + k))
+        return tuple(pairs)
+
+    def perturb(self, s: np.ndarray, eps: float) -> np.ndarray:
+        """A copy of states ``s`` moved by ``eps`` in every position with a velocity (hinge and
+        slide angles, free-body translations): the teacher-sensitivity probe."""
+        out = np.array(s, dtype=np.float64, copy=True)
+        out[..., [i for i, _ in self.velocity_pairs()]] += eps
+        return out
 
     def variant(self, dt: float, integrator: str) -> MjcfTeacher:
         """A copy of this teacher simulated with another timestep and integrator, the super step

@@ -8,26 +8,9 @@ import numpy as np
 
 from .base import ModelSpec, _xp
 from .mjcf import MjcfTeacher, load_mjcf
+from .sampling import held_pushes, held_values
 
 LINK = 0.5  # m, each link (see assets/pendulum.xml)
-
-
-def piecewise_constant(
-    rng: np.random.Generator, batch: int, steps: int, dim: int, max_hold: int
-) -> np.ndarray:
-    """(batch, steps, dim) integer segment ids: each component changes value after a hold of
-    1..max_hold super steps, drawn independently per trajectory and component."""
-    hold = rng.integers(1, max_hold + 1, size=(batch, steps, dim))
-    change = np.zeros((batch, steps, dim), dtype=bool)
-    change[:, 0] = True
-    # a new segment starts where the running count of holds exceeds the step index
-    for b in range(batch):
-        for d in range(dim):
-            t = 0
-            while t < steps:
-                change[b, t, d] = True
-                t += int(hold[b, t, d])
-    return np.cumsum(change, axis=1) - 1
 
 
 class Pendulum(MjcfTeacher):
@@ -86,21 +69,10 @@ class Pendulum(MjcfTeacher):
         return s
 
     def sample_controls(self, rng, batch, steps):
-        seg = piecewise_constant(rng, batch, steps, 3, 8)
-        kind = rng.choice(3, size=(batch, steps, 3), p=(0.5, 0.2, 0.3))
-        val = np.where(
-            kind == 0,
-            rng.uniform(-1, 1, size=kind.shape),
-            np.where(kind == 1, rng.choice([-1.0, 1.0], size=kind.shape), 0.0),
-        )
-        return np.take_along_axis(val, seg, axis=1)
+        return held_values(rng, batch, steps, 3, 8)
 
     def sample_forces(self, rng, batch, steps):
-        seg = piecewise_constant(rng, batch, steps, 3, 6)
-        on = rng.random((batch, steps, 3)) < 0.3
-        val = rng.normal(scale=self.FORCE_STD, size=(batch, steps, 3, 2)) * on[..., None]
-        seg = np.repeat(seg[..., None], 2, axis=-1)
-        return np.take_along_axis(val, seg, axis=1).reshape(batch, steps, 6)
+        return held_pushes(rng, batch, steps, 3, 2, self.FORCE_STD, 0.3, 6)
 
     # ---- encodings and points ---------------------------------------------------------------
     def features(self, x):

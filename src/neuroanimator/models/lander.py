@@ -1,0 +1,123 @@
+"""The paper's lunar lander: a rigid body with a main thruster and attitude jets."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import numpy as np
+
+from .base import ModelSpec
+from .freebody import FreeBodyFrame, FreeBodyLayout, random_quat_tilt
+from .mjcf import MjcfTeacher, load_mjcf
+from .sampling import held_pushes, held_values
+
+GRAVITY = 1.62  # m/s², lunar
+REST_HEIGHT = 1.22  # m, hull centre above the ground standing on its feet
+MAX_THRUST = 2430.0  # N (assets/lander.xml)
+MASS = 560.0  # kg
+HOVER = MASS * GRAVITY / MAX_THRUST  # throttle that balances the weight, ≈ 0.37
+#: hull box corners and the four feet, body frame (m): the key points of the error metric
+POINTS = np.array(
+    [[x, y, z] for x in (-0.6, 0.6) for y in (-0.6, 0.6) for z in (-0.5, 0.5)]
+    + [[x, y, -1.1] for x in (-1.1, 1.1) for y in (-1.1, 1.1)],
+    dtype=np.float64,
+)
+
+
+class Lander(FreeBodyFrame, MjcfTeacher):
+    """Lunar lander: a 560 kg rigid body (a 1.2 m × 1.2 m × 1 m hull on four splayed legs with
+    round feet, 2.4 m across) in lunar gravity, 1.62 m/s². A main thruster along the body axis
+    (throttle in [0, 1] × 2430 N, 2.5 × the weight; hover at ≈ 0.37) and three attitude jets,
+    one per body axis, each pushing both ways (in [-1, 1] × 300 N·m). The feet and hull touch
+    down on flat ground with Coulomb friction (μ = 0.8) and compliant contacts standing in for
+    the legs' shock absorbers. Forces: a push (x, y, z) on the hull.
+    State (13): position, quaternion (renormalized after every emulated step), world linear
+    velocity, body angular velocity. Simulator: MuJoCo implicitfast at 2.5 ms (2 s rollouts stay
+    within 1 % of the length of 0.625 ms, median and 90th percentile; 5 ms misses the 90th
+    percentile); super step 50 steps = 0.125 s.
+
+    Typical use, as sampled: 35 % standing on or just above the ground (up to 1 m, slow), 65 %
+    in flight at 1-30 m; anywhere within ±50 m, heading uniform, tilt normal with standard
+    deviation 0.2 rad; horizontal velocity normal (2 m/s), vertical velocity normal around a
+    descent of 1.5 m/s, angular velocity normal (0.3 rad/s). Throttle piecewise constant over
+    1-6 super steps: near hover (30 %), uniform (40 %), off or full (30 %); attitude jets
+    uniform (35 %), full either way (15 %) or idle (50 %); so descents, hovering, attitude
+    manoeuvres, touch-downs and hard landings all occur. Pushes of standard deviation 150 N act
+    20 % of the time.
+    """
+
+    point_names = tuple(f"hull corner {i + 1}" for i in range(8)) + tuple(
+        f"foot {i + 1}" for i in range(4)
+    )
+    frame_layout = FreeBodyLayout(pos=0, quat=3, linvel=7, angvel=10, force_vectors=((0, 3),))
+    FORCE_STD = 150.0
+
+    def __init__(self, nthread: int | None = None):
+        xml = resources.files("neuroanimator.models") / "assets" / "lander.xml"
+        model = load_mjcf(str(xml))
+        super().__init__(model, force_bodies=tuple(("hull", c) for c in range(3)), nthread=nthread)
+        self.spec = ModelSpec(
+            name="lander",
+            state_names=(
+                "x",
+                "y",
+                "z",
+                "qw",
+                "qx",
+                "qy",
+                "qz",
+                "vx",
+                "vy",
+                "vz",
+                "wx",
+                "wy",
+                "wz",
+            ),  # fmt: skip
+            control_names=("main", "jet_roll", "jet_pitch", "jet_yaw"),
+            force_names=("push_x", "push_y", "push_z"),
+            control_low=(0.0, -1.0, -1.0, -1.0),
+            control_high=(1.0, 1.0, 1.0, 1.0),
+            force_scale=(self.FORCE_STD,) * 3,
+            angle_state=(),
+            dt=float(model.opt.timestep),
+            n=50,
+            length=2.4,
+            integrator="IMPLICITFAST",
+        )
+
+    # ---- typical use ------------------------------------------------------------------------
+    def sample_states(self, rng, batch):
+        s = np.zeros((batch, 13))
+        ground = rng.random(batch) < 0.35
+        psi = rng.uniform(-np.pi, np.pi, batch)
+        s[:, 0:2] = rng.uniform(-50, 50, size=(batch, 2))
+        s[:, 2] = np.where(
+            ground, REST_HEIGHT + rng.uniform(0, 1.0, batch), rng.uniform(1.0, 30.0, batch)
+        )
+        tilt = np.where(ground, 0.05, 0.2)
+        s[:, 3:7] = random_quat_tilt(rng, psi, tilt)
+        vscale = np.where(ground, 0.3, 1.0)[:, None]
+        s[:, 7:9] = rng.normal(scale=2.0, size=(batch, 2)) * vscale
+        s[:, 9] = (rng.normal(-1.5, 1.5, batch)) * vscale[:, 0]
+        s[:, 10:13] = rng.normal(scale=0.3, size=(batch, 3)) * vscale * tilt[:, None] / 0.2
+        return s
+
+    def sample_controls(self, rng, batch, steps):
+        main = held_values(rng, batch, steps, 1, 6, 0.0, 1.0, p=(0.4, 0.3, 0.3), rest=HOVER)
+        near = rng.normal(HOVER, 0.08, size=main.shape)
+        main = np.where(main == HOVER, np.clip(near, 0.0, 1.0), main)
+        jets = held_values(rng, batch, steps, 3, 6, -1.0, 1.0, p=(0.35, 0.15, 0.5))
+        return np.concatenate([main, jets], axis=-1)
+
+    def sample_forces(self, rng, batch, steps):
+        return held_pushes(rng, batch, steps, 1, 3, self.FORCE_STD, 0.2, 6)
+
+    # ---- encodings and points ---------------------------------------------------------------
+    def features(self, x):
+        """Height, tilt (rotation matrix of the heading-free quaternion), heading-frame velocity,
+        body angular velocity: (..., 13) -> (..., 16)."""
+        return self.free_features(x)
+
+    def points(self, s):
+        """Hull corners and feet: (..., 13) -> (..., 12, 3)."""
+        return self.body_points(s, POINTS)
