@@ -53,6 +53,15 @@ def _lander() -> AbstractTeacher:
 
 
 register("pendulum", _pendulum)
+
+
+def _dolphin() -> AbstractTeacher:
+    from .dolphin import Dolphin
+
+    return Dolphin()
+
+
+register("dolphin", _dolphin)
 register("truck", _truck)
 register("lander", _lander)
 

@@ -1,0 +1,567 @@
+"""The paper's hardest model: a mass-spring-damper dolphin that swims by muscle contraction.
+
+After Tu & Terzopoulos' artificial fishes, as used by Grzeszczuk, Terzopoulos & Hinton: nodal
+point masses joined by Voigt spring-dampers, muscle springs whose rest lengths the controls
+shorten, a quadratic pressure-drag model of the water on the surface faces, and a semi-implicit
+(backward) Euler step whose dense linear solve makes the teacher cost grow as O(N³).
+
+Everything is built from the ``refine`` parameter (``build_body``), so the same body can be
+made with about 2× and 4× the nodes for the scaling benchmark.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.scipy.linalg import cho_factor, cho_solve
+
+from .base import AbstractTeacher, ModelSpec, _xp
+
+#: Node order inside a ring: dorsal (+z), left (+y), ventral (-z), right (-y).
+TOP, LEFT, BOTTOM, RIGHT = 0, 1, 2, 3
+MUSCLES = ("front_left", "front_right", "mid_dorsal", "mid_ventral", "rear_dorsal", "rear_ventral")
+
+
+@dataclasses.dataclass(frozen=True)
+class Body:
+    """The dolphin's topology and rest geometry (numpy, float64).
+
+    Attributes:
+        rest: (N, 3) rest node positions, nose along +x, dorsal side +z, centre of mass at 0.
+        mass: (N,) node masses (kg).
+        springs: (S, 2) node indices (i, j) of every Voigt unit.
+        rest_length: (S,) rest lengths (m) at zero activation.
+        stiffness: (S,) spring constants (N/m).
+        damping: (S,) dashpot constants (N·s/m).
+        muscle: (S, 6) 0/1 membership of each spring in each muscle (``MUSCLES`` order).
+        faces: (F, 3) surface triangles, wound so their normals point into the water (the two
+            sides of a fluke are two faces).
+        face_weight: (F,) weight of each face's drag (1; 0.5 for the flukes, which are
+            triangulated both ways to keep the body mirror symmetric).
+        rings: (R, 4) node indices of the body rings, nose to tail.
+        nose: index of the nose node; flukes: (left, right) fluke-tip node indices.
+    """
+
+    rest: np.ndarray
+    mass: np.ndarray
+    springs: np.ndarray
+    rest_length: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    muscle: np.ndarray
+    faces: np.ndarray
+    face_weight: np.ndarray
+    rings: np.ndarray
+    nose: int
+    flukes: tuple[int, int]
+
+    @property
+    def nnode(self) -> int:
+        return len(self.rest)
+
+    @property
+    def nspring(self) -> int:
+        return len(self.springs)
+
+
+def _profile(s: np.ndarray) -> np.ndarray:
+    """Relative girth (0..1) at fraction s of the body length from the nose."""
+    s = np.asarray(s, dtype=np.float64)
+    front = np.sin(0.5 * np.pi * np.clip(s / 0.35, 0, 1)) ** 0.8
+    back = 0.3 + 0.7 * np.cos(0.5 * np.pi * np.clip((s - 0.35) / 0.45, 0, 1))
+    return np.where(s < 0.35, front, back)
+
+
+def build_body(
+    refine: int = 1,
+    length: float = 2.0,
+    total_mass: float = 100.0,
+    modulus: float = 3000.0,
+    damping_time: float = 0.02,
+) -> Body:
+    """The dolphin body: a nose node, 5·refine rings of 4 nodes and two fluke tips.
+
+    Springs per ring: its 4 edges and 2 cross struts (diameters); between consecutive rings:
+    4 longitudinal springs, 4 surface diagonals (dorsal/ventral node to the next ring's side
+    nodes) and 4 interior diagonals (top↔bottom and left↔right of the next ring), which resist
+    shear and twist; 4 from the nose to the first ring; 4 from each fluke tip to the last ring
+    and one between the tips. refine=1: 23 nodes, 91 springs. Spring constants are
+    ``modulus / rest length`` (the same material at every refinement), dashpots
+    ``damping_time`` times the spring constant; masses follow the local cross-section.
+
+    Muscles are the longitudinal springs of one side over a stretch of the body: the front half
+    left/right (turning), the third quarter dorsal/ventral ("mid") and the last quarter
+    dorsal/ventral ("rear": fluke beat).
+    """
+    nring = 5 * int(refine)
+    if nring < 3:
+        raise ValueError("refine must be a positive integer")
+    half = 0.5 * length
+    st = np.linspace(0.12, 0.78, nring)  # ring stations, fraction of length from the nose
+    g = _profile(st)
+    hz, hy = 0.09 * length * g, 0.075 * length * g
+    x_ring = half - length * st
+    nodes = [(half, 0.0, 0.0)]
+    rings = []
+    for k in range(nring):
+        idx = []
+        for dy, dz in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+            idx.append(len(nodes))
+            nodes.append((x_ring[k], dy * hy[k], dz * hz[k]))
+        rings.append(idx)
+    fl = len(nodes)
+    nodes += [(-half, 0.14 * length, 0.0), (-half, -0.14 * length, 0.0)]
+    rest = np.asarray(nodes, dtype=np.float64)
+    rings = np.asarray(rings)
+
+    # masses: ring nodes share their ring's slice of an elliptic cylinder; nose and tips light
+    spacing = length * np.gradient(st)
+    ring_mass = np.pi * hy * hz * spacing
+    mass = np.empty(len(rest))
+    mass[rings] = ring_mass[:, None] / 4
+    mass[0] = 0.25 * mass[rings[0, 0]]
+    mass[fl : fl + 2] = 0.5 * mass[rings[-1, 0]]
+    mass *= total_mass / mass.sum()
+
+    springs: list[tuple[int, int]] = []
+    muscle: list[int] = []  # index into MUSCLES or -1
+
+    def add(i: int, j: int, m: int = -1) -> None:
+        springs.append((int(i), int(j)))
+        muscle.append(m)
+
+    for r in rings:
+        for a in range(4):
+            add(r[a], r[(a + 1) % 4])
+        add(r[TOP], r[BOTTOM])
+        add(r[LEFT], r[RIGHT])
+    nseg = nring - 1
+    for k in range(nseg):
+        p, q = rings[k], rings[k + 1]
+        if k < nseg / 2:
+            mus = {LEFT: 0, RIGHT: 1}
+        elif k < 3 * nseg / 4:
+            mus = {TOP: 2, BOTTOM: 3}
+        else:
+            mus = {TOP: 4, BOTTOM: 5}
+        for a in range(4):
+            add(p[a], q[a], mus.get(a, -1))
+        for a in (TOP, BOTTOM):
+            for b in (LEFT, RIGHT):
+                add(p[a], q[b])
+        add(p[TOP], q[BOTTOM])
+        add(p[BOTTOM], q[TOP])
+        add(p[LEFT], q[RIGHT])
+        add(p[RIGHT], q[LEFT])
+    for a in range(4):
+        add(0, rings[0, a])
+    for tip in (fl, fl + 1):
+        for a in range(4):
+            add(tip, rings[-1, a])
+    add(fl, fl + 1)
+    springs_a = np.asarray(springs)
+    lengths = np.linalg.norm(rest[springs_a[:, 1]] - rest[springs_a[:, 0]], axis=1)
+    stiffness = modulus / lengths
+    mus_m = np.zeros((len(springs), len(MUSCLES)))
+    for s, m in enumerate(muscle):
+        if m >= 0:
+            mus_m[s, m] = 1.0
+
+    # surface: nose cap, ring-to-ring quads, tail cap; flukes as two-sided plates
+    faces: list[tuple[int, int, int]] = []
+
+    def face(a: int, b: int, c: int, out: np.ndarray) -> None:
+        nrm = np.cross(rest[b] - rest[a], rest[c] - rest[a])
+        faces.append((a, b, c) if nrm @ out > 0 else (a, c, b))
+
+    def radial(*idx: int) -> np.ndarray:
+        m = rest[list(idx)].mean(0)
+        return np.array([0.0, m[1], m[2]])
+
+    for a in range(4):
+        b = (a + 1) % 4
+        r0 = rings[0]
+        face(0, r0[a], r0[b], radial(r0[a], r0[b]) + np.array([0.05, 0, 0]))
+        tb, sd = (a, b) if a in (TOP, BOTTOM) else (b, a)
+        for k in range(nseg):
+            p, q = rings[k], rings[k + 1]
+            out = radial(p[a], p[b], q[a], q[b])
+            # the diagonal runs dorsal/ventral -> side of the next ring, as the springs do:
+            # the surface is mirror symmetric left/right and top/bottom
+            face(p[tb], p[sd], q[sd], out)
+            face(p[tb], q[sd], q[tb], out)
+    last = rings[-1]
+    face(last[TOP], last[LEFT], last[BOTTOM], np.array([-1.0, 0, 0]))
+    face(last[TOP], last[BOTTOM], last[RIGHT], np.array([-1.0, 0, 0]))
+    nbody = len(faces)
+    # flukes: both triangulations of the plate (mirror symmetric), each at half weight
+    for tri in (
+        (last[LEFT], fl, fl + 1),
+        (last[LEFT], fl + 1, last[RIGHT]),
+        (last[RIGHT], fl + 1, fl),
+        (last[RIGHT], fl, last[LEFT]),
+    ):
+        for up in (1.0, -1.0):
+            face(*tri, np.array([0.0, 0.0, up]))
+    weight = np.ones(len(faces))
+    weight[nbody:] = 0.5
+
+    com = (mass[:, None] * rest).sum(0) / mass.sum()
+    return Body(
+        rest=rest - com,
+        mass=mass,
+        springs=springs_a,
+        rest_length=lengths,
+        stiffness=stiffness,
+        damping=damping_time * stiffness,
+        muscle=mus_m,
+        faces=np.asarray(faces),
+        face_weight=weight,
+        rings=rings,
+        nose=0,
+        flukes=(fl, fl + 1),
+    )
+
+
+# ---- frames (pure, numpy or jax.numpy) ----------------------------------------------------
+def _normalize(v, xp):
+    return v / xp.sqrt(xp.sum(v * v, axis=-1, keepdims=True))
+
+
+class Dolphin(AbstractTeacher):
+    """Dolphin: a 2 m, 100 kg neutrally buoyant swimmer of 23 point masses (a nose, five rings of
+    four nodes, two horizontal fluke tips) joined by 91 Voigt spring-dampers, cross struts and
+    interior diagonals included so that it resists shear and twist. Six muscles, in antagonist
+    pairs, shorten the rest length of their longitudinal springs by up to 25 % at u = 1 (u in
+    [0, 1]): the front pair (left/right) bends the front half sideways to turn, the mid and rear
+    pairs (dorsal/ventral) bend the tail in the vertical plane to beat the flukes. Water: each
+    surface face of area A, outward normal n and velocity v (mean of its nodes) gets
+    -μ·A·(v·n)²·n when it pushes into the water (v·n > 0), shared equally by its nodes;
+    μ = 500 kg/m³ (½ρC_d with C_d = 1); no gravity (neutrally buoyant). External force: a 3-D
+    push (N) on the whole body, spread over the nodes in proportion to their mass (a current or
+    a nudge: it accelerates the body without deforming it). State: node positions (x_i, y_i,
+    z_i) then node velocities (world frame), 138 numbers. Simulator: semi-implicit backward
+    Euler at 1.5625 ms (springs and dashpots implicit, linearized; water and pushes explicit),
+    dense Cholesky solve of the 69×69 system in float64; super step 80 steps = 0.125 s. The
+    step is set by accuracy, not stability (it is stable at 31 ms, 40× the explicit limit of
+    ~0.8 ms): the muscles' rest lengths jump at every super step and heading errors grow with
+    the distance swum, so 2 s rollouts need 1.56 ms to stay within 1 % of the body length of
+    a step four times finer (2.5 ms: median 0.5 %, 90th percentile 1.2 %).
+
+    Typical use, as sampled for training and evaluation:
+    - states: the rest shape, slightly bent (up to ~4 cm) and jittered (~5 mm), at a random
+      position, uniform yaw, pitch and roll within ±0.3 and ±0.2 rad, swimming forward at
+      0-2 m/s with a slow body rotation and small node velocity jitter;
+    - controls: per trajectory a swimming rhythm (antagonist pairs in anti-phase, rear pair
+      lagging the mid pair, 0.5-2 Hz, amplitude 0.3-1), with turning bias on the front pair in
+      half of them, rests (all zero) in some stretches, and 15 % of trajectories piecewise
+      constant random activations; sampled at the middle of each super step;
+    - forces: pushes active 20 % of the time, piecewise constant over 1-4 super steps, each
+      component normal with standard deviation 30 N.
+    """
+
+    fixed_frame = False
+    FORCE_STD = 30.0
+    MAX_CONTRACTION = 0.25
+
+    def __init__(
+        self,
+        refine: int = 1,
+        mu: float = 500.0,
+        dt: float = 0.125 / 80,
+        n: int = 80,
+        dtype: Any = jnp.float64,
+        name: str = "dolphin",
+        **body: float,
+    ):
+        self.body = build_body(refine, **body)
+        self.mu = float(mu)
+        self.dtype = dtype
+        b = self.body
+        N = b.nnode
+        self.point_names = tuple(f"node {i}" for i in range(N))
+        pos = tuple(f"{c}{i}" for i in range(N) for c in "xyz")
+        vel = tuple(f"v{c}{i}" for i in range(N) for c in "xyz")
+        self.spec = ModelSpec(
+            name=name,
+            state_names=pos + vel,
+            control_names=MUSCLES,
+            force_names=("fx", "fy", "fz"),
+            control_low=(0.0,) * 6,
+            control_high=(1.0,) * 6,
+            force_scale=(self.FORCE_STD,) * 3,
+            angle_state=(),
+            dt=float(dt),
+            n=int(n),
+            length=float(b.rest[:, 0].max() - b.rest[:, 0].min()),
+            integrator="semi-implicit Euler",
+        )
+        # frame: axis from the rear rings' centroid to the front rings' centroid; "up" from the
+        # mean of the ventral to the mean of the dorsal nodes
+        nr = len(b.rings)
+        self._front = b.rings[: (nr + 1) // 2].ravel()
+        self._rear = b.rings[nr // 2 :].ravel()
+        self._top = b.rings[:, TOP]
+        self._bottom = b.rings[:, BOTTOM]
+        self._wmass = b.mass / b.mass.sum()
+        # scatter indices of the 3x3 spring blocks into the flat (3N x 3N) system matrix
+        i, j = b.springs[:, 0], b.springs[:, 1]
+        r3 = np.arange(3)
+        rows, cols = [], []
+        for a, c in ((i, i), (j, j), (i, j), (j, i)):
+            rows.append(3 * a[:, None, None] + r3[None, :, None] + 0 * r3[None, None, :])
+            cols.append(3 * c[:, None, None] + 0 * r3[None, :, None] + r3[None, None, :])
+        self._blk = (np.stack(rows) * 3 * N + np.stack(cols)).reshape(-1)  # (4·S·9,)
+        self._jit: dict[int, Any] = {}
+
+    # ---- dynamics ---------------------------------------------------------------------------
+    def _consts(self):
+        b, dt = self.body, self.dtype
+        return dict(
+            i=jnp.asarray(b.springs[:, 0]),
+            j=jnp.asarray(b.springs[:, 1]),
+            L0=jnp.asarray(b.rest_length, dt),
+            k=jnp.asarray(b.stiffness, dt),
+            c=jnp.asarray(b.damping, dt),
+            P=jnp.asarray(b.muscle, dt),
+            m=jnp.asarray(b.mass, dt),
+            faces=jnp.asarray(b.faces),
+            fw=jnp.asarray(b.face_weight, dt),
+            blk=jnp.asarray(self._blk),
+        )
+
+    def forces(self, x, v, u, f, C):
+        """Spring, water and push forces and the spring Jacobian blocks, one sample.
+
+        Args:
+            x, v: (N, 3) node positions and velocities; u: (6,) muscles; f: (3,) push (world).
+            C: the constants of ``_consts``.
+        Returns:
+            force (N, 3), and per spring the unit direction e (S, 3), the stiffness block
+            Kb (S, 3, 3) and damping block Db (S, 3, 3), where the force Jacobians are
+            ∂f/∂x = -Gᵀ Kb G and ∂f/∂v = -Gᵀ Db G (G the signed incidence of the springs).
+        """
+        i, j = C["i"], C["j"]
+        L = C["L0"] * (1.0 - self.MAX_CONTRACTION * (C["P"] @ u))
+        d = x[j] - x[i]
+        ln = jnp.sqrt(jnp.sum(d * d, axis=-1))
+        e = d / ln[:, None]
+        rate = jnp.sum((v[j] - v[i]) * e, axis=-1)
+        tension = C["k"] * (ln - L) + C["c"] * rate
+        fs = tension[:, None] * e
+        force = jnp.zeros_like(x).at[i].add(fs).at[j].add(-fs)
+        # water: quadratic pressure drag on faces pushing into it, explicit
+        if self.mu > 0:
+            fc = C["faces"]
+            p = x[fc]
+            cr = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            a2 = jnp.sqrt(jnp.sum(cr * cr, axis=-1))
+            nrm = cr / a2[:, None]
+            vn = jnp.sum(v[fc].mean(axis=1) * nrm, axis=-1)
+            mag = -self.mu * 0.5 * C["fw"] * a2 * jnp.where(vn > 0, vn * vn, 0.0)
+            share = jnp.repeat((mag[:, None] * nrm / 3.0)[:, None], 3, axis=1)
+            force = force.at[fc.reshape(-1)].add(share.reshape(-1, 3))
+        force = force + (C["m"] / jnp.sum(C["m"]))[:, None] * f[None, :]
+        ee = e[:, :, None] * e[:, None, :]
+        geo = jnp.maximum(0.0, 1.0 - L / ln)  # clamped: keeps the system positive definite
+        eye = jnp.eye(3, dtype=x.dtype)
+        Kb = C["k"][:, None, None] * (ee + geo[:, None, None] * (eye - ee))
+        Db = C["c"][:, None, None] * ee
+        return force, e, Kb, Db
+
+    def _step(self, x, v, u, f, C, h):
+        """One backward-Euler step of length h: (N, 3), (N, 3) -> (N, 3), (N, 3).
+
+        Solves (M + h·GᵀDbG + h²·GᵀKbG) Δv = h·(f - h·GᵀKbG v) — the linearized
+        (M - h·D - h²·K) Δv = h·(f + h·K v) — by a dense Cholesky factorization: at 69 unknowns
+        (refine=1) a banded or block-tridiagonal factorization saves few flops and, written as
+        a chain of small XLA ops, costs more in overhead than one LAPACK call; the dense solve
+        is also the honest O(N³) baseline of the paper.
+        """
+        N = x.shape[0]
+        force, e, Kb, Db = self.forces(x, v, u, f, C)
+        i, j = C["i"], C["j"]
+        B = h * Db + (h * h) * Kb
+        vals = jnp.concatenate([B, B, -B, -B]).reshape(-1)
+        A = jnp.zeros((3 * N * 3 * N,), x.dtype).at[C["blk"]].add(vals).reshape(3 * N, 3 * N)
+        A = A + jnp.diag(jnp.repeat(C["m"], 3))
+        gv = v[j] - v[i]
+        kv = jnp.einsum("sab,sb->sa", Kb, gv)
+        kvn = jnp.zeros_like(x).at[i].add(kv).at[j].add(-kv)  # = -GᵀKbG v
+        rhs = h * (force + h * kvn)
+        dv = cho_solve(cho_factor(A, lower=True), rhs.reshape(-1)).reshape(N, 3)
+        v = v + dv
+        return x + h * v, v
+
+    def _rollout_fn(self, n: int):
+        C = self._consts()
+        h = self.spec.dt
+        N = self.body.nnode
+
+        def one(s0, u, f):
+            x0, v0 = s0[: 3 * N].reshape(N, 3), s0[3 * N :].reshape(N, 3)
+
+            def sup(carry, uf):
+                def sub(c, _):
+                    return self._step(c[0], c[1], uf[0], uf[1], C, h), None
+
+                carry, _ = lax.scan(sub, carry, None, length=n)
+                return carry, jnp.concatenate([carry[0].reshape(-1), carry[1].reshape(-1)])
+
+            _, out = lax.scan(sup, (x0, v0), (u, f))
+            return out
+
+        return jax.jit(jax.vmap(one))
+
+    def _simulate(self, s0, u, f, n):
+        with jax.enable_x64(self.dtype == jnp.float64):
+            if n not in self._jit:
+                self._jit[n] = self._rollout_fn(n)
+            dt = self.dtype
+            out = self._jit[n](jnp.asarray(s0, dt), jnp.asarray(u, dt), jnp.asarray(f, dt))
+            out = np.asarray(out, dtype=np.float64)
+        return np.concatenate([s0[:, None], out], axis=1)
+
+    def energy(self, s) -> np.ndarray:
+        """Kinetic plus spring potential energy (J) at zero activation: (..., S) -> (...)."""
+        b = self.body
+        s = np.asarray(s, dtype=np.float64)
+        x = self.points(s)
+        v = s[..., 3 * b.nnode :].reshape(s.shape[:-1] + (b.nnode, 3))
+        ke = 0.5 * np.sum(b.mass[:, None] * v * v, axis=(-1, -2))
+        ln = np.linalg.norm(x[..., b.springs[:, 1], :] - x[..., b.springs[:, 0], :], axis=-1)
+        return ke + 0.5 * np.sum(b.stiffness * (ln - b.rest_length) ** 2, axis=-1)
+
+    # ---- typical use ------------------------------------------------------------------------
+    def rest_state(self) -> np.ndarray:
+        """(S,) the rest shape at the origin, nose along +x, at rest."""
+        return np.concatenate([self.body.rest.reshape(-1), np.zeros(3 * self.body.nnode)])
+
+    def sample_states(self, rng, batch):
+        b = self.body
+        r = b.rest
+        xs = (r[:, 0] - r[:, 0].min()) / (r[:, 0].max() - r[:, 0].min())  # 0 tail .. 1 nose
+        bend = rng.uniform(-0.03, 0.03, size=(batch, 2, 1)) * (2 * xs - 1) ** 2
+        x = np.repeat(r[None], batch, axis=0)
+        x[:, :, 1:] += np.swapaxes(bend, 1, 2)
+        x += rng.normal(scale=0.001, size=x.shape)
+        yaw = rng.uniform(-np.pi, np.pi, batch)
+        pitch = rng.uniform(-0.3, 0.3, batch)
+        roll = rng.uniform(-0.2, 0.2, batch)
+        R = _rotation(yaw, pitch, roll)  # (B, 3, 3)
+        speed = rng.uniform(0.0, 2.0, batch)
+        omega = rng.normal(scale=0.3, size=(batch, 3))
+        v = speed[:, None, None] * np.array([1.0, 0, 0]) + np.cross(omega[:, None], r[None])
+        v = v + rng.normal(scale=0.01, size=v.shape)
+        pos = np.einsum("bij,bnj->bni", R, x) + rng.uniform(-5, 5, size=(batch, 1, 3))
+        vel = np.einsum("bij,bnj->bni", R, v)
+        return np.concatenate([pos.reshape(batch, -1), vel.reshape(batch, -1)], axis=1)
+
+    def sample_controls(self, rng, batch, steps):
+        t = (np.arange(steps) + 0.5) * self.spec.dt_super  # (T,)
+        freq = rng.uniform(0.5, 2.0, (batch, 1))
+        phase = rng.uniform(0, 2 * np.pi, (batch, 1))
+        amp = rng.uniform(0.3, 1.0, (batch, 1))
+        lag = rng.uniform(0.15, 0.35, (batch, 1)) * 2 * np.pi
+        w = 2 * np.pi * freq * t[None] + phase  # (B, T)
+        mid, rear = np.sin(w), np.sin(w - lag)
+        u = np.zeros((batch, steps, 6))
+        u[..., 2], u[..., 3] = amp * np.maximum(mid, 0), amp * np.maximum(-mid, 0)
+        u[..., 4], u[..., 5] = amp * np.maximum(rear, 0), amp * np.maximum(-rear, 0)
+        turn = rng.uniform(-1, 1, (batch, 1)) * (rng.random((batch, 1)) < 0.5)
+        hold = rng.integers(2, 9, (batch, 1))
+        turn = turn * (((np.arange(steps)[None] // hold) % 2) == 0)  # on and off
+        u[..., 0], u[..., 1] = np.maximum(turn, 0), np.maximum(-turn, 0)
+        # rests: a stretch with the muscles relaxed
+        rest = rng.random(batch) < 0.3
+        start = rng.integers(0, max(steps, 1), batch)
+        length = rng.integers(2, 9, batch)
+        k = np.arange(steps)[None]
+        off = rest[:, None] & (k >= start[:, None]) & (k < (start + length)[:, None])
+        u[off] = 0.0
+        # some trajectories: piecewise constant random activations
+        rand = rng.random(batch) < 0.15
+        seg = np.cumsum(rng.random((batch, steps, 6)) < 0.3, axis=1)
+        val = rng.random((batch, steps + 1, 6)) * (rng.random((batch, steps + 1, 6)) < 0.6)
+        u[rand] = np.take_along_axis(val, seg, axis=1)[rand]
+        return np.clip(u, 0.0, 1.0)
+
+    def sample_forces(self, rng, batch, steps):
+        seg = np.cumsum(rng.random((batch, steps, 1)) < 0.4, axis=1)
+        on = rng.random((batch, steps + 1, 1)) < 0.2
+        val = rng.normal(scale=self.FORCE_STD, size=(batch, steps + 1, 3)) * on
+        return np.take_along_axis(val, np.repeat(seg, 3, axis=2), axis=1)
+
+    # ---- points, frames ---------------------------------------------------------------------
+    def points(self, s):
+        """Node positions: (..., S) -> (..., N, 3)."""
+        N = self.body.nnode
+        return s[..., : 3 * N].reshape(s.shape[:-1] + (N, 3))
+
+    def _vel(self, s):
+        N = self.body.nnode
+        return s[..., 3 * N :].reshape(s.shape[:-1] + (N, 3))
+
+    def velocity_pairs(self):
+        N = self.body.nnode
+        return tuple((k, 3 * N + k) for k in range(3 * N))
+
+    def perturb(self, s, eps):
+        """A copy of ``s`` with every node position coordinate moved by ``eps``."""
+        out = np.array(s, dtype=np.float64, copy=True)
+        out[..., : 3 * self.body.nnode] += eps
+        return out
+
+    def frame(self, s):
+        """Centre of mass (..., 3) and body rotation (..., 3, 3) (columns: nose, left, dorsal
+        directions in the world) of states s (..., S)."""
+        xp = _xp(s)
+        x = self.points(s)
+        com = xp.einsum("n,...nk->...k", xp.asarray(self._wmass, x.dtype), x)
+        ax = x[..., self._front, :].mean(-2) - x[..., self._rear, :].mean(-2)
+        up = x[..., self._top, :].mean(-2) - x[..., self._bottom, :].mean(-2)
+        e1 = _normalize(ax, xp)
+        e3 = _normalize(up - xp.sum(up * e1, axis=-1, keepdims=True) * e1, xp)
+        e2 = xp.cross(e3, e1)
+        return com, xp.stack([e1, e2, e3], axis=-1)
+
+    def _express(self, com, R, s):
+        xp = _xp(s)
+        shape = s.shape[:-1]
+        p = xp.einsum("...ji,...nj->...ni", R, self.points(s) - com[..., None, :])
+        v = xp.einsum("...ji,...nj->...ni", R, self._vel(s))
+        return xp.concatenate([p.reshape(shape + (-1,)), v.reshape(shape + (-1,))], axis=-1)
+
+    def to_local(self, s, u, f):
+        """Positions relative to the centre of mass and velocities, both in the body frame of
+        s; the push f in the body frame; muscles unchanged."""
+        com, R = self.frame(s)
+        xp = _xp(s)
+        return self._express(com, R, s), u, xp.einsum("...ji,...j->...i", R, f)
+
+    def to_local_next(self, s, s_next):
+        com, R = self.frame(s)
+        return self._express(com, R, s_next)
+
+    def to_global(self, s, y):
+        com, R = self.frame(s)
+        xp = _xp(y) if _xp(y) is not np else _xp(s)
+        shape = y.shape[:-1]
+        p = xp.einsum("...ij,...nj->...ni", R, self.points(y)) + com[..., None, :]
+        v = xp.einsum("...ij,...nj->...ni", R, self._vel(y))
+        return xp.concatenate([p.reshape(shape + (-1,)), v.reshape(shape + (-1,))], axis=-1)
+
+
+def _rotation(yaw, pitch, roll) -> np.ndarray:
+    """(B, 3, 3) rotations Rz(yaw)·Ry(pitch)·Rx(roll)."""
+    cy, sy, cp, sp, cr, sr = (f(a) for a in (yaw, pitch, roll) for f in (np.cos, np.sin))
+    z, o = np.zeros_like(cy), np.ones_like(cy)
+    Rz = np.stack([cy, -sy, z, sy, cy, z, z, z, o], -1).reshape(-1, 3, 3)
+    Ry = np.stack([cp, z, sp, z, o, z, -sp, z, cp], -1).reshape(-1, 3, 3)
+    Rx = np.stack([o, z, z, z, cr, -sr, z, sr, cr], -1).reshape(-1, 3, 3)
+    return Rz @ Ry @ Rx
