@@ -14,7 +14,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from . import data, emulator, models  # noqa: E402
+from . import control, data, emulator, models  # noqa: E402
 from .bench import bench  # noqa: E402
 from .emulator import Emulator, TrainConfig, interpolate, load, save, train  # noqa: E402
 from .emulator.rollout import rollout  # noqa: E402
@@ -29,6 +29,7 @@ __all__ = [
     "NeuroAnimatorError",
     "TrainConfig",
     "bench",
+    "control",
     "data",
     "emulator",
     "evaluate",

@@ -466,6 +466,129 @@ def render(
 
 
 @app.command()
+def control(
+    model: Annotated[str, typer.Argument(help="Model name (its shipped emulator is used).")],
+    task_name: Annotated[
+        str | None, typer.Option("--task", help="Task name (default: the model's first).")
+    ] = None,
+    emulator: Annotated[
+        str | None, typer.Option(help="Emulator directory (default: the shipped one).")
+    ] = None,
+    closed_loop: Annotated[
+        bool,
+        typer.Option(
+            "--closed-loop/--open-loop",
+            help="Re-plan on the emulator from the teacher's state every --replan-every super "
+            "steps (MPC), instead of playing one open-loop plan.",
+        ),
+    ] = False,
+    iterations: Annotated[int, typer.Option(help="Optimizer steps of the (first) plan.")] = 400,
+    restarts: Annotated[int, typer.Option(help="Random restarts optimized together.")] = 8,
+    replan_every: Annotated[int, typer.Option(help="Closed loop: super steps per re-plan.")] = 5,
+    replan_iterations: Annotated[
+        int, typer.Option(help="Closed loop: optimizer steps per re-plan.")
+    ] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of the random restarts.")] = 0,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Write controls.npz (and the teacher trajectory), task.json."),
+    ] = None,
+    video: Annotated[
+        bool, typer.Option("--video", help="Also render OUT/control.mp4 (teacher | emulator).")
+    ] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Synthesize controls for a task by gradient descent through the emulator; judge them on
+    the teacher (the real physics)."""
+    import jax
+
+    import neuroanimator as na
+    from neuroanimator.errors import ConfigError
+    from neuroanimator.render.frames import write_npz_atomic
+
+    if iterations < 1 or restarts < 1 or replan_every < 1 or replan_iterations < 1:
+        raise ConfigError("--iterations, --restarts, --replan-every, --replan-iterations >= 1")
+    if video and out_dir is None:
+        raise ConfigError("--video needs --out")
+    task = na.control.get_task(model, task_name)
+    emu = na.load(emulator if emulator else model)
+    teacher = emu.teacher
+    key = jax.random.key(seed)
+    with _progress(as_json) as prog:
+        if closed_loop:
+            plan = na.control.SynthConfig(
+                iterations=iterations, restarts=restarts, chunk=min(replan_iterations, iterations)
+            )
+            cfg = na.control.MPCConfig(plan=plan, replan_every=replan_every)
+            bar = _lazy_bar(prog, f"{model} {task.name}: MPC (super steps)")
+            res = na.control.mpc(emu, task, cfg, key=key, progress_fn=bar)
+            verdict, controls, method = res.verdict, res.controls, "gradient-mpc"
+            extra = {"replans": res.replans, "emulator_evaluations": res.emulator_evaluations}
+        else:
+            cfg = na.control.SynthConfig(
+                iterations=iterations, restarts=restarts, chunk=min(50, iterations)
+            )
+            bar = _lazy_bar(prog, f"{model} {task.name}: gradient descent (iterations)")
+            res = na.control.synthesize(emu, task, cfg, key=key, progress_fn=bar)
+            controls, method = res.controls, "gradient-open-loop"
+            verdict = na.control.validate(teacher, task, controls)
+            extra = {
+                "emulator_objective": res.objective,
+                "emulator_evaluations": res.emulator_evaluations,
+                "compile_s": res.compile_s,
+            }
+    result = {
+        "model": model,
+        "task": task.name,
+        "method": method,
+        "success": verdict.success,
+        "objective": verdict.objective,
+        "errors": verdict.errors,
+        "wall_s": res.wall_s,
+        "seed": seed,
+        **extra,
+    }
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        emu_states = emu.rollout(task.start_state()[None], controls[None])[0]
+        write_npz_atomic(
+            out_dir / "controls.npz",
+            controls=controls,
+            teacher_states=verdict.states,
+            emulator_states=emu_states,
+        )
+        tmp = out_dir / ".task.json.tmp"
+        tmp.write_text(json.dumps({**task.to_dict(), "result": result}, indent=1) + "\n")
+        os.replace(tmp, out_dir / "task.json")
+        result["out"] = str(out_dir)
+        if video:
+            from neuroanimator.render.video import render_trajectories
+
+            with _progress(as_json) as prog:
+                render_trajectories(
+                    teacher,
+                    [verdict.states, emu_states],
+                    ["teacher", "emulator (open-loop replay)"],
+                    out_dir / "control.mp4",
+                    title=f"{model} {task.name} ({method})",
+                    progress_fn=_lazy_bar(prog, "rendering"),
+                )
+            result["video"] = str(out_dir / "control.mp4")
+    if as_json:
+        _emit(result)
+        return
+    word = "[bold green]success[/]" if verdict.success else "[bold red]failure[/]"
+    errs = ", ".join(f"{k} {v:.3g}" for k, v in verdict.errors.items())
+    out.print(
+        f"{model} {task.name} ({method}): {word} on the teacher; objective "
+        f"{verdict.objective:.4g}; {errs}; {res.wall_s:.2f} s"
+    )
+    out.print(f"  task: {task.description}")
+    if out_dir is not None:
+        out.print(f"  wrote {out_dir}/controls.npz and task.json")
+
+
+@app.command()
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo-output"),
     as_json: JsonOpt = False,

@@ -1,0 +1,145 @@
+"""Control benchmark: gradient descent through the emulator (open loop and MPC) against
+simulated annealing and CMA-ES on the teacher, per task, in one process; prints JSON.
+
+Every method is judged by the task's success test on the teacher. Wall time to success:
+- gradient, open loop: synthesis with the best restarts played on the teacher every ``chunk``
+  iterations (one batched teacher call), stopping at the first success; the jit compilation
+  is done by an untimed warm-up run and reported separately (``compile_s``);
+- gradient, closed loop (MPC): the whole receding-horizon run (planning and teacher steps),
+  after an untimed warm-up run;
+- baselines: from the start of the search to the first teacher trajectory that succeeds, or
+  the budget.
+
+    .venv/bin/python benchmarks/control.py --budget-s 60          # ~6 min on two cores
+    .venv/bin/python benchmarks/control.py --tasks reach --budget-s 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+
+import neuroanimator as na  # noqa: E402
+from neuroanimator.control import (  # noqa: E402
+    BASELINES,
+    BaselineConfig,
+    MPCConfig,
+    SynthConfig,
+    mpc,
+    synthesize,
+    tasks_for,
+)
+from neuroanimator.emulator.io import zoo_path  # noqa: E402
+
+
+def _r(x: float, nd: int = 4) -> float:
+    return float(f"{x:.{nd}g}")
+
+
+def gradient_open(emu, task, seed: int, iterations: int) -> dict:
+    cfg = SynthConfig(iterations=iterations, chunk=50, check_on_teacher=True)
+    t0 = time.perf_counter()
+    synthesize(emu, task, cfg, key=jax.random.key(seed + 1000), iterations=cfg.chunk)
+    compile_s = time.perf_counter() - t0
+    res = synthesize(emu, task, cfg, key=jax.random.key(seed))
+    v = res.verdict
+    return {
+        "success": v.success,
+        "objective": _r(v.objective),
+        "errors": {k: _r(x) for k, x in v.errors.items()},
+        "wall_s": _r(res.wall_s),
+        "time_to_success_s": _r(res.wall_s) if v.success else None,
+        "compile_s": _r(compile_s),
+        "iterations": res.iterations,
+        "emulator_evaluations": res.emulator_evaluations,
+        "teacher_evaluations": res.teacher_evaluations,
+    }
+
+
+def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
+    cfg = MPCConfig(plan=SynthConfig(iterations=iterations, chunk=100), replan_every=5)
+    t0 = time.perf_counter()
+    mpc(emu, task, cfg, key=jax.random.key(seed + 1000))
+    warm_s = time.perf_counter() - t0
+    res = mpc(emu, task, cfg, key=jax.random.key(seed))
+    v = res.verdict
+    return {
+        "success": v.success,
+        "objective": _r(v.objective),
+        "errors": {k: _r(x) for k, x in v.errors.items()},
+        "wall_s": _r(res.wall_s),
+        "time_to_success_s": _r(res.wall_s) if v.success else None,
+        "warmup_run_s": _r(warm_s),
+        "replans": res.replans,
+        "emulator_evaluations": res.emulator_evaluations,
+        "teacher_evaluations": res.teacher_evaluations,
+    }
+
+
+def baseline(name: str, teacher, task, seed: int, budget_s: float) -> dict:
+    res = BASELINES[name](teacher, task, BaselineConfig(budget_s=budget_s, seed=seed))
+    v = res.verdict
+    return {
+        "success": v.success,
+        "objective": _r(v.objective),
+        "errors": {k: _r(x) for k, x in v.errors.items()},
+        "wall_s": _r(res.wall_s),
+        "time_to_success_s": _r(res.wall_s) if v.success else None,
+        "teacher_evaluations": res.teacher_evaluations,
+        "stopped_because": res.stopped_because,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--models", nargs="*", default=None, help="default: every shipped emulator")
+    ap.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
+    ap.add_argument("--budget-s", type=float, default=60.0, help="seconds per baseline run")
+    ap.add_argument("--iterations", type=int, default=1000, help="gradient iterations cap")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--baselines", nargs="*", default=list(BASELINES))
+    args = ap.parse_args(argv)
+    models = args.models or [m for m in na.models.names() if zoo_path(m).is_dir()]
+    report: dict = {
+        "budget_s": args.budget_s,
+        "seed": args.seed,
+        "cpu_count": os.cpu_count(),
+        "jax_backend": jax.default_backend(),
+        "tasks": {},
+    }
+    for model in models:
+        emu = na.load(model)
+        for task in tasks_for(model):
+            if args.tasks and task.name not in args.tasks:
+                continue
+            row = {"horizon": task.horizon, "description": task.description, "methods": {}}
+            m = row["methods"]
+            m["gradient-open-loop"] = gradient_open(emu, task, args.seed, args.iterations)
+            print(f"{model}/{task.name} open loop: {m['gradient-open-loop']}", file=sys.stderr)
+            m["gradient-mpc"] = gradient_mpc(emu, task, args.seed, min(args.iterations, 800))
+            print(f"{model}/{task.name} mpc: {m['gradient-mpc']}", file=sys.stderr)
+            for b in args.baselines:
+                m[b] = baseline(b, emu.teacher, task, args.seed, args.budget_s)
+                print(f"{model}/{task.name} {b}: {m[b]}", file=sys.stderr)
+            grad = [m[k]["time_to_success_s"] for k in ("gradient-open-loop", "gradient-mpc")]
+            base = [m[b]["time_to_success_s"] for b in args.baselines]
+            g = min((x for x in grad if x is not None), default=None)
+            b = min((x for x in base if x is not None), default=None)
+            row["best_gradient_s"], row["best_baseline_s"] = g, b
+            row["speedup_vs_best_baseline"] = _r(b / g, 3) if g and b else None
+            if g and b is None:
+                row["speedup_vs_best_baseline_at_least"] = _r(args.budget_s / g, 3)
+            report["tasks"][f"{model}/{task.name}"] = row
+    print(json.dumps(report, indent=1))
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,47 @@
+"""Control through the emulator: objectives, tasks, gradient synthesis, MPC and baselines.
+
+>>> import jax, neuroanimator as na
+>>> emu, teacher = na.load("pendulum"), na.models.make("pendulum")
+>>> task = na.control.get_task("pendulum", "reach")
+>>> res = na.control.synthesize(emu, task, key=jax.random.key(0), iterations=400)
+>>> verdict = na.control.validate(teacher, task, res.controls)   # judged on the teacher
+>>> closed = na.control.mpc(emu, task, key=jax.random.key(0))    # re-plans every 5 steps
+"""
+
+from . import objectives
+from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma_es
+from .mpc import MPCConfig, MPCResult, mpc
+from .synthesize import (
+    SynthConfig,
+    SynthesisResult,
+    Verdict,
+    squash,
+    synthesize,
+    validate,
+    validate_batch,
+)
+from .tasks import Task, get_task, reach_points, register_task, tasks_for
+
+__all__ = [
+    "BASELINES",
+    "BaselineConfig",
+    "BaselineResult",
+    "MPCConfig",
+    "MPCResult",
+    "SynthConfig",
+    "SynthesisResult",
+    "Task",
+    "Verdict",
+    "annealing",
+    "cma_es",
+    "get_task",
+    "mpc",
+    "objectives",
+    "reach_points",
+    "register_task",
+    "squash",
+    "synthesize",
+    "tasks_for",
+    "validate",
+    "validate_batch",
+]

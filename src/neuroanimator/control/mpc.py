@@ -1,0 +1,138 @@
+"""Closed loop (beyond the paper): receding-horizon control that re-plans on the emulator from
+the teacher's true state every ``replan_every`` super steps.
+
+The plan keeps the task's absolute time axis (T super steps): at step t the already executed
+steps are frozen and the emulated trajectory starts from the teacher's state at t, so the
+horizon shrinks towards the task's final time and a single compiled planner serves every
+re-plan. Each re-plan is warm-started from the previous plan (restart 0) and perturbed copies
+of it (the other restarts).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..emulator.emulator import Emulator
+from ..errors import ConfigError
+from .synthesize import (
+    ProgressFn,
+    SynthConfig,
+    Verdict,
+    _bounds,
+    _check_task,
+    initial_params,
+    judge,
+    planner,
+    squash,
+)
+from .tasks import Task
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """Settings of receding-horizon control.
+
+    Attributes:
+        plan: settings of the optimizer; ``plan.iterations`` for the first plan, ``plan.chunk``
+            iterations per re-plan.
+        replan_every: super steps executed on the teacher between re-plans (k).
+        replan_noise: standard deviation of the perturbation of the warm start in restarts > 0.
+    """
+
+    plan: SynthConfig = SynthConfig()
+    replan_every: int = 5
+    replan_noise: float = 0.1
+
+    def validate(self) -> None:
+        self.plan.validate()
+        if self.replan_every < 1:
+            raise ConfigError("replan_every must be at least 1 super step")
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCResult:
+    """Outcome of ``mpc``.
+
+    Attributes:
+        verdict: the teacher's trajectory under the executed controls, judged.
+        controls: (T, U) executed controls.
+        wall_s: wall-clock seconds (planning, teacher steps, compilation included).
+        replans: number of plans made (the first included).
+        emulator_evaluations: emulated trajectories with gradients over all plans.
+        teacher_evaluations: teacher super steps simulated / horizon (trajectory equivalents).
+    """
+
+    verdict: Verdict
+    controls: np.ndarray
+    wall_s: float
+    replans: int
+    emulator_evaluations: int
+    teacher_evaluations: float
+
+
+def mpc(
+    emulator: Emulator,
+    task: Task,
+    config: MPCConfig | None = None,
+    *,
+    key: jax.Array,
+    progress_fn: ProgressFn | None = None,
+) -> MPCResult:
+    """Run ``task`` closed loop on the teacher, re-planning on ``emulator``.
+
+    Args:
+        config: settings (default ``MPCConfig()``).
+        key: PRNG key of the first plan's restarts and the warm-start perturbations.
+        progress_fn: ``progress_fn(super steps executed, horizon)``.
+    """
+    config = config or MPCConfig()
+    config.validate()
+    _check_task(emulator, task)
+    teacher = emulator.teacher
+    pc = config.plan
+    t_start = time.perf_counter()
+    init, run = planner(emulator, task, pc)
+    T, U = task.horizon, teacher.spec.ncontrol
+    mid, half = _bounds(teacher)
+    lo, hi = mid - half, mid + half
+    key, k0 = jax.random.split(key)
+    state = init(initial_params(teacher, task, pc, key=k0))
+    s = task.start_state()
+    executed = np.zeros((T, U))
+    states = [s]
+    t, replans, e_evals, chunks = 0, 0, 0, max(1, -(-pc.iterations // pc.chunk))
+    while t < T:
+        s0 = jnp.asarray(s, jnp.float32)
+        past = jnp.asarray(executed, jnp.float32)
+        for _ in range(chunks):
+            state = run(state, s0, t, past)
+        e_evals += chunks * pc.chunk * pc.restarts
+        replans += 1
+        chunks = 1
+        bl = np.asarray(state[3])
+        plan = np.asarray(squash(state[2][int(np.argmin(bl))], lo, hi), np.float64)
+        k = min(config.replan_every, T - t)
+        executed[t : t + k] = plan[t : t + k]
+        seg = teacher.simulate(s[None], executed[None, t : t + k])[0]
+        states.extend(seg[1:])
+        s, t = seg[-1], t + k
+        if progress_fn is not None:
+            progress_fn(t, T)
+        if t < T:
+            key, kw = jax.random.split(key)
+            warm = dataclasses.replace(pc, init_scale=config.replan_noise)
+            state = init(initial_params(teacher, task, warm, key=kw, warm=plan))
+    verdict = judge(teacher, task, np.asarray(states), executed)
+    return MPCResult(
+        verdict=verdict,
+        controls=executed,
+        wall_s=time.perf_counter() - t_start,
+        replans=replans,
+        emulator_evaluations=e_evals,
+        teacher_evaluations=1.0,
+    )

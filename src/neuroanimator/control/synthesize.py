@@ -1,0 +1,365 @@
+"""Open-loop controller synthesis by gradient descent through the emulator (the paper), and
+validation of controls on the teacher.
+
+Controls are one vector per super step, ``u = mid + half·tanh(p)`` of unconstrained parameters
+``p (T, U)``, so every control lies inside ``[control_low, control_high]`` whatever ``p`` is.
+The objective of the emulated trajectory is minimized with Optax (Adam by default) over
+``p``; the whole optimization loop (``lax.scan`` over iterations, ``vmap`` over random
+restarts) runs inside one ``jax.jit``. The restart with the lowest objective on the emulator
+is returned; ``validate`` plays it on the teacher, where success is judged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..emulator.emulator import Emulator
+from ..errors import ConfigError
+from ..models.base import AbstractTeacher
+from .tasks import Task
+
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthConfig:
+    """Settings of gradient synthesis.
+
+    Attributes:
+        iterations: optimizer steps (per restart).
+        learning_rate: Adam (or momentum SGD) step size on the tanh parameters.
+        restarts: random initializations optimized together (batched with vmap).
+        init_scale: standard deviation of the initial parameters (0: all controls mid-range).
+        optimizer: "adam" or "momentum".
+        chunk: iterations per jitted call; between calls progress is reported and, with
+            ``check_on_teacher``, the current best controls are played on the teacher.
+        check_on_teacher: stop at the first chunk whose best controls succeed on the teacher
+            (costs ``restarts`` teacher evaluations per chunk).
+    """
+
+    iterations: int = 400
+    learning_rate: float = 0.05
+    restarts: int = 8
+    init_scale: float = 0.3
+    optimizer: str = "adam"
+    chunk: int = 50
+    check_on_teacher: bool = False
+
+    def validate(self) -> None:
+        if self.iterations < 1 or self.restarts < 1 or self.chunk < 1:
+            raise ConfigError("iterations, restarts and chunk must be at least 1")
+        if self.optimizer not in ("adam", "momentum"):
+            raise ConfigError(f"unknown optimizer {self.optimizer!r}; choose adam or momentum")
+        if not self.learning_rate > 0:
+            raise ConfigError("learning_rate must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class Verdict:
+    """Controls played on the teacher.
+
+    Attributes:
+        success: the task's success test on the teacher's trajectory.
+        objective: the task objective of the teacher's trajectory.
+        errors: the success test's figures (e.g. worst tip distance, top joint speed).
+        states: (T+1, S) teacher trajectory; controls: (T, U) as played (clipped).
+    """
+
+    success: bool
+    objective: float
+    errors: dict[str, float]
+    states: np.ndarray
+    controls: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"success": self.success, "objective": self.objective, "errors": self.errors}
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthesisResult:
+    """Outcome of ``synthesize``.
+
+    Attributes:
+        controls: (T, U) best controls found (lowest emulator objective).
+        objective: their objective on the emulator.
+        wall_s: wall-clock seconds, compilation included (none after the first call with the
+            same emulator, task and settings); compile_s: estimated compilation, the first
+            chunk's excess over the second (0 with a single chunk).
+        iterations: optimizer steps taken (per restart).
+        emulator_evaluations: emulated trajectories with their gradient (iterations × restarts).
+        teacher_evaluations: teacher trajectories simulated (``check_on_teacher`` only).
+        verdict: the teacher's verdict when ``check_on_teacher`` ran, else None.
+        history: best emulator objective after each chunk.
+    """
+
+    controls: np.ndarray
+    objective: float
+    wall_s: float
+    compile_s: float
+    iterations: int
+    emulator_evaluations: int
+    teacher_evaluations: int
+    verdict: Verdict | None
+    history: tuple[float, ...]
+
+
+# ---- parametrization ------------------------------------------------------------------------
+def _bounds(teacher: AbstractTeacher) -> tuple[jnp.ndarray, jnp.ndarray]:
+    lo = jnp.asarray(teacher.spec.control_low, jnp.float32)
+    hi = jnp.asarray(teacher.spec.control_high, jnp.float32)
+    return 0.5 * (hi + lo), 0.5 * (hi - lo)
+
+
+def squash(p, low, high):
+    """Unconstrained parameters p (..., U) -> controls inside [low, high] (..., U)."""
+    low, high = jnp.asarray(low), jnp.asarray(high)
+    u = 0.5 * (high + low) + 0.5 * (high - low) * jnp.tanh(p)
+    return jnp.clip(u, low, high)
+
+
+def unsquash(u, low, high, margin: float = 1e-3):
+    """Inverse of ``squash`` (controls at a bound map to a large finite parameter)."""
+    low, high = jnp.asarray(low), jnp.asarray(high)
+    z = (jnp.asarray(u) - 0.5 * (high + low)) / (0.5 * (high - low))
+    return jnp.arctanh(jnp.clip(z, -1 + margin, 1 - margin))
+
+
+# ---- the emulated trajectory ----------------------------------------------------------------
+def masked_rollout(emulator: Emulator, s0, u, f, t0=0):
+    """Emulate from s0 (S,) at super step ``t0``: states (T+1, S) on the task's absolute time
+    axis, held at s0 for steps before ``t0`` (already executed), so a plan keeps its length
+    while its horizon shrinks (receding-horizon control). ``t0=0`` equals ``rollout_jax``."""
+
+    def body(s, x):
+        i, ui, fi = x
+        s1 = jnp.where(i >= t0, emulator.step(s, ui, fi), s)
+        return s1, s1
+
+    T = u.shape[0]
+    _, traj = jax.lax.scan(body, s0, (jnp.arange(T), u, f))
+    return jnp.concatenate([s0[None], traj], axis=0)
+
+
+def _loss_fn(emulator: Emulator, task: Task):
+    mid, half = _bounds(emulator.teacher)
+    lo, hi = mid - half, mid + half
+
+    def loss(p, s0, t0, u_past, f):
+        u = squash(p, lo, hi)
+        u = jnp.where((jnp.arange(u.shape[0]) < t0)[:, None], u_past, u)
+        return task.objective(masked_rollout(emulator, s0, u, f, t0), u)
+
+    return loss
+
+
+def _optimizer(config: SynthConfig) -> optax.GradientTransformation:
+    if config.optimizer == "adam":
+        return optax.adam(config.learning_rate)
+    return optax.sgd(config.learning_rate, momentum=0.9, nesterov=True)
+
+
+_SOLVERS: dict[tuple, tuple[Emulator, Callable, Callable]] = {}
+
+
+def planner(emulator: Emulator, task: Task, config: SynthConfig) -> tuple[Callable, Callable]:
+    """Jitted ``(init, run)`` for restarts batched with vmap.
+
+    ``init(p (R, T, U)) -> state``; ``run(state, s0 (S,), t0, u_past (T, U)) -> state`` takes
+    ``config.chunk`` optimizer steps per restart in one ``lax.scan``; the state is
+    ``(p, opt_state, best_p, best_loss (R,))``. Cached per emulator, task and settings.
+    """
+    key = (id(emulator), task, config.learning_rate, config.optimizer, config.chunk)
+    hit = _SOLVERS.get(key)
+    if hit is not None and hit[0] is emulator:
+        return hit[1], hit[2]
+    opt = _optimizer(config)
+    loss = _loss_fn(emulator, task)
+    grad = jax.value_and_grad(loss)
+    F = emulator.teacher.spec.nforce
+
+    def one(p, o, bp, bl, s0, t0, u_past):
+        f = jnp.zeros((p.shape[0], F), jnp.float32)
+
+        def it(c, _):
+            p, o, bp, bl = c
+            v, g = grad(p, s0, t0, u_past, f)
+            better = v < bl
+            bp, bl = jnp.where(better, p, bp), jnp.where(better, v, bl)
+            upd, o = opt.update(g, o, p)
+            return (optax.apply_updates(p, upd), o, bp, bl), None
+
+        (p, o, bp, bl), _ = jax.lax.scan(it, (p, o, bp, bl), None, length=config.chunk)
+        # the objective of the last iterate, which the loop has not evaluated yet
+        v = loss(p, s0, t0, u_past, f)
+        better = v < bl
+        return p, o, jnp.where(better, p, bp), jnp.where(better, v, bl)
+
+    @jax.jit
+    def init(p):
+        return p, jax.vmap(opt.init)(p), p, jnp.full(p.shape[:1], jnp.inf, jnp.float32)
+
+    @jax.jit
+    def run(state, s0, t0, u_past):
+        p, o, bp, bl = state
+        return jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None))(p, o, bp, bl, s0, t0, u_past)
+
+    if len(_SOLVERS) >= 16:
+        _SOLVERS.pop(next(iter(_SOLVERS)))
+    _SOLVERS[key] = (emulator, init, run)
+    return init, run
+
+
+def _check_task(emulator: Emulator, task: Task) -> None:
+    if emulator.spec.name != task.model:
+        raise ConfigError(f"task {task.name!r} is for {task.model!r}, not {emulator.spec.name!r}")
+    if len(task.start) != emulator.spec.nstate:
+        n = emulator.spec.nstate
+        raise ConfigError(f"task {task.name!r}: start state must have {n} values")
+
+
+def initial_params(
+    teacher: AbstractTeacher, task: Task, config: SynthConfig, *, key: jax.Array, warm=None
+):
+    """(R, T, U) starting parameters: random normal · init_scale, or ``warm (T, U)`` controls
+    in restart 0 and perturbed copies of them in the others."""
+    T, U = task.horizon, teacher.spec.ncontrol
+    noise = config.init_scale * jax.random.normal(key, (config.restarts, T, U), jnp.float32)
+    if warm is None:
+        return noise
+    mid, half = _bounds(teacher)
+    p0 = unsquash(jnp.asarray(warm, jnp.float32), mid - half, mid + half)
+    return p0[None] + noise.at[0].set(0.0)
+
+
+def synthesize(
+    emulator: Emulator,
+    task: Task,
+    config: SynthConfig | None = None,
+    *,
+    key: jax.Array,
+    progress_fn: ProgressFn | None = None,
+    **overrides,
+) -> SynthesisResult:
+    """Open-loop controls for ``task`` by gradient descent through ``emulator``.
+
+    Args:
+        config: settings (default ``SynthConfig()``); keyword ``overrides`` replace fields,
+            e.g. ``synthesize(emu, task, key=k, iterations=200)``.
+        key: PRNG key of the random restarts.
+        progress_fn: called as ``progress_fn(iterations done, iterations total)``.
+    Returns:
+        ``SynthesisResult`` with controls (T, U) (numpy) of the restart with the lowest
+        objective on the emulator.
+    """
+    config = dataclasses.replace(config or SynthConfig(), **overrides)
+    config.validate()
+    _check_task(emulator, task)
+    teacher = emulator.teacher
+    t_start = time.perf_counter()
+    init, run = planner(emulator, task, config)
+    s0 = jnp.asarray(task.start, jnp.float32)
+    u_past = jnp.zeros((task.horizon, teacher.spec.ncontrol), jnp.float32)
+    state = init(initial_params(teacher, task, config, key=key))
+    mid, half = _bounds(teacher)
+    n_chunks = -(-config.iterations // config.chunk)
+    done, history, compile_s, t_evals, verdict = 0, [], 0.0, 0, None
+    for c in range(n_chunks):
+        t0 = time.perf_counter()
+        state = run(state, s0, 0, u_past)
+        bl = np.asarray(state[3])
+        dt = time.perf_counter() - t0
+        if c == 0:
+            first = dt
+        elif c == 1:
+            compile_s = max(0.0, first - dt)
+        done += config.chunk
+        history.append(float(bl.min()))
+        if progress_fn is not None:
+            progress_fn(min(done, n_chunks * config.chunk), n_chunks * config.chunk)
+        if config.check_on_teacher:
+            us = np.asarray(squash(state[2], mid - half, mid + half), np.float64)
+            verdicts = validate_batch(teacher, task, us)
+            t_evals += len(verdicts)
+            wins = [v for v in verdicts if v.success]
+            if wins:
+                verdict = min(wins, key=lambda v: v.objective)
+                break
+    bl = np.asarray(state[3])
+    best = int(np.argmin(bl))
+    controls = np.asarray(squash(state[2][best], mid - half, mid + half), np.float64)
+    if config.check_on_teacher and verdict is None:
+        verdict = validate(teacher, task, controls)
+    elif verdict is not None:
+        controls = verdict.controls
+    return SynthesisResult(
+        controls=controls,
+        objective=emulator_objective(emulator, task, controls) if verdict else float(bl[best]),
+        wall_s=time.perf_counter() - t_start,
+        compile_s=compile_s,
+        iterations=done,
+        emulator_evaluations=done * config.restarts,
+        teacher_evaluations=t_evals,
+        verdict=verdict,
+        history=tuple(history),
+    )
+
+
+# ---- evaluation on the emulator and the teacher ---------------------------------------------
+_OBJ: dict[Task, Callable] = {}
+
+
+def objective_batch(task: Task, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    """Task objective of trajectories: states (B, T+1, S), controls (B, T, U) -> (B,)."""
+    fn = _OBJ.get(task)
+    if fn is None:
+        fn = _OBJ[task] = jax.jit(jax.vmap(task.objective))
+    return np.asarray(
+        fn(jnp.asarray(states, jnp.float32), jnp.asarray(controls, jnp.float32)), np.float64
+    )
+
+
+def emulator_objective(emulator: Emulator, task: Task, controls: np.ndarray) -> float:
+    """The objective of ``controls (T, U)`` on the emulator."""
+    s = emulator.rollout(task.start_state()[None], np.asarray(controls)[None])
+    return float(objective_batch(task, s, np.asarray(controls)[None])[0])
+
+
+def validate_batch(teacher: AbstractTeacher, task: Task, controls: np.ndarray) -> list[Verdict]:
+    """Play controls (B, T, U) on the teacher (one batched ``simulate`` call) from the task's
+    start; one ``Verdict`` per row."""
+    controls = np.asarray(controls, dtype=np.float64)
+    if controls.ndim != 3 or controls.shape[1:] != (task.horizon, teacher.spec.ncontrol):
+        raise ConfigError(
+            f"controls must have shape (B, {task.horizon}, {teacher.spec.ncontrol}), "
+            f"got {controls.shape}"
+        )
+    lo, hi = np.asarray(teacher.spec.control_low), np.asarray(teacher.spec.control_high)
+    controls = np.clip(controls, lo, hi)
+    B = controls.shape[0]
+    states = teacher.simulate(np.repeat(task.start_state()[None], B, 0), controls)
+    objs = objective_batch(task, states, controls)
+    out = []
+    for b in range(B):
+        ok, errors = task.success(teacher, states[b], controls[b])
+        out.append(Verdict(bool(ok), float(objs[b]), errors, states[b], controls[b]))
+    return out
+
+
+def validate(teacher: AbstractTeacher, task: Task, controls: np.ndarray) -> Verdict:
+    """Play ``controls (T, U)`` open loop on the teacher from the task's start state and judge
+    the task's success on the teacher's trajectory."""
+    return validate_batch(teacher, task, np.asarray(controls)[None])[0]
+
+
+def judge(teacher: AbstractTeacher, task: Task, states: np.ndarray, controls: np.ndarray):
+    """Verdict on an already simulated teacher trajectory states (T+1, S), controls (T, U)."""
+    ok, errors = task.success(teacher, states, controls)
+    obj = float(objective_batch(task, states[None], controls[None])[0])
+    return Verdict(bool(ok), obj, errors, np.asarray(states), np.asarray(controls))

@@ -1,0 +1,199 @@
+"""Control: objectives and their gradients through the emulator, bounded controls, tasks and
+their registry, synthesis judged on the teacher (success and honest failure), MPC, baselines
+and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_cli import cli
+
+import neuroanimator as na
+from neuroanimator.control import objectives as J
+from neuroanimator.control.synthesize import _loss_fn, masked_rollout, unsquash
+from neuroanimator.emulator import rollout_jax
+from neuroanimator.errors import ConfigError
+
+
+@pytest.fixture(scope="module")
+def emu():
+    return na.load("pendulum")
+
+
+@pytest.fixture(scope="module")
+def teacher():
+    return na.models.make("pendulum")
+
+
+def _custom_task(teacher, name: str, goal, horizon: int = 30) -> na.control.Task:
+    """The docstring's "define a task in a few lines": the link-3 tip to a point."""
+    goal = np.asarray(goal, dtype=float)
+    return na.control.Task(
+        name=name,
+        model="pendulum",
+        horizon=horizon,
+        start=(0.0,) * 6,
+        objective=J.point_error(teacher.points, goal[None], 10.0, which=(2,), scale=1.5)
+        + J.velocity_error((3, 4, 5), 0.05)
+        + J.control_effort(1e-4),
+        success=na.control.reach_points(
+            goal[None], tol=0.075, which=(2,), speed_idx=(3, 4, 5), max_speed=1.0
+        ),
+    )
+
+
+# ---- objectives -----------------------------------------------------------------------------
+def test_objective_terms_compose_and_wrap_angles():
+    s = jnp.zeros((4, 6)).at[-1, 0].set(2 * np.pi + 0.1)
+    u = jnp.ones((3, 3))
+    obj = J.state_error(jnp.zeros(6), 2.0, angles=(0, 1, 2)) + 0.5 * J.control_effort(1.0)
+    parts = obj.parts(s, u)
+    # one full turn is no error: 2(1 - cos 0.1) ≈ 0.1²
+    assert float(parts["state"]) == pytest.approx(2.0 * 2 * (1 - np.cos(0.1)), rel=1e-4)
+    assert float(parts["effort"]) == pytest.approx(0.5 * 9.0)
+    assert float(obj(s, u)) == pytest.approx(float(parts["state"] + parts["effort"]))
+    along = J.state_error(jnp.zeros(6), 1.0, [1, 0, 0, 0, 0, 0], angles=(0,), along_the_way=True)
+    assert float(along(s, u)) == pytest.approx(2 * (1 - np.cos(0.1)), rel=1e-4)  # W_s = e_0
+
+
+def test_gradient_through_emulator_matches_finite_differences(emu, teacher):
+    task = _custom_task(teacher, "fd", [0.6, 0.0, -0.9], horizon=6)
+    loss = jax.jit(_loss_fn(emu, task))
+    s0, u_past, f = jnp.zeros(6), jnp.zeros((6, 3)), jnp.zeros((6, 6))
+    p = 0.5 * jax.random.normal(jax.random.key(3), (6, 3))
+    g = np.asarray(jax.grad(loss)(p, s0, 0, u_past, f))
+    assert np.all(np.isfinite(g)) and np.max(np.abs(g)) > 1e-3
+    eps = 1e-2
+    for t, j in [(0, 0), (2, 1), (4, 2), np.unravel_index(np.argmax(np.abs(g)), g.shape)]:
+        up, dn = p.at[t, j].add(eps), p.at[t, j].add(-eps)
+        fd = (float(loss(up, s0, 0, u_past, f)) - float(loss(dn, s0, 0, u_past, f))) / (2 * eps)
+        assert fd == pytest.approx(float(g[t, j]), rel=3e-2, abs=2e-3)
+
+
+def test_masked_rollout_is_rollout_jax_shifted(emu):
+    u = 0.7 * jnp.sin(jnp.arange(24.0).reshape(8, 3))
+    f = jnp.zeros((8, 6))
+    s0 = jnp.asarray([0.1, -0.2, 0.3, 0.0, 0.5, 0.0])
+    ref = rollout_jax(emu, s0, u, f)
+    np.testing.assert_allclose(masked_rollout(emu, s0, u, f, 0), ref, atol=1e-5)
+    held = masked_rollout(emu, s0, u, f, 3)
+    np.testing.assert_allclose(held[:4], np.broadcast_to(s0, (4, 6)))
+    np.testing.assert_allclose(held[3:], rollout_jax(emu, s0, u[3:], f[3:]), atol=1e-5)
+
+
+# ---- bounds ---------------------------------------------------------------------------------
+def test_squash_never_leaves_the_bounds():
+    lo, hi = jnp.asarray([-1.0, 0.0, 2.0]), jnp.asarray([1.0, 5.0, 2.5])
+    p = jnp.asarray([[1e30, -1e30, 3.0], [-1e6, 1e6, -40.0], [0.0, 0.0, 0.0]])
+    u = np.asarray(na.control.squash(p, lo, hi))
+    assert np.all(u >= np.asarray(lo)) and np.all(u <= np.asarray(hi))
+    np.testing.assert_allclose(u[2], [0.0, 2.5, 2.25])
+    back = na.control.squash(unsquash(jnp.asarray([[0.3, 1.0, 2.1]]), lo, hi), lo, hi)
+    np.testing.assert_allclose(back, [[0.3, 1.0, 2.1]], atol=5e-3)
+
+
+def test_synthesized_controls_respect_bounds_even_from_huge_parameters(emu):
+    task = na.control.get_task("pendulum", "reach")
+    res = na.control.synthesize(
+        emu, task, key=jax.random.key(0), iterations=20, chunk=10, restarts=2,
+        init_scale=1e4, learning_rate=100.0,
+    )  # fmt: skip
+    assert res.controls.shape == (task.horizon, 3) and np.all(np.isfinite(res.controls))
+    assert np.all(np.abs(res.controls) <= 1.0)
+
+
+# ---- synthesis judged on the teacher --------------------------------------------------------
+def test_open_loop_synthesis_succeeds_on_the_teacher(emu, teacher):
+    task = na.control.get_task("pendulum", "reach")
+    res = na.control.synthesize(emu, task, key=jax.random.key(0), iterations=300, restarts=4)
+    assert res.emulator_evaluations == 300 * 4 and res.teacher_evaluations == 0
+    v = na.control.validate(teacher, task, res.controls)
+    assert v.success, v.errors
+    assert v.states.shape == (task.horizon + 1, 6)
+    assert v.errors["max_point_error_m"] <= 0.075 and v.errors["max_speed"] <= 1.0
+    # the verdict is the teacher's: replaying the controls reproduces its trajectory
+    again = teacher.simulate(task.start_state()[None], res.controls[None])[0]
+    np.testing.assert_allclose(v.states, again)
+
+
+def test_impossible_task_reports_failure(emu, teacher):
+    task = _custom_task(teacher, "unreachable", [2.5, 0.0, 0.0], horizon=20)  # reach is 1.5 m
+    res = na.control.synthesize(
+        emu, task, key=jax.random.key(1), iterations=100, restarts=2, check_on_teacher=True
+    )
+    assert res.verdict is not None and not res.verdict.success
+    assert res.verdict.errors["max_point_error_m"] > 0.9
+    assert res.teacher_evaluations == 2 * 2  # two restarts played after each of 2 chunks
+    assert not na.control.validate(teacher, task, res.controls).success
+
+
+def test_mpc_replans_from_the_teachers_state(emu):
+    task = na.control.get_task("pendulum", "reach")
+    cfg = na.control.MPCConfig(
+        plan=na.control.SynthConfig(iterations=200, chunk=50, restarts=4), replan_every=10
+    )
+    res = na.control.mpc(emu, task, cfg, key=jax.random.key(0))
+    assert res.replans == 3 and res.emulator_evaluations == (4 + 1 + 1) * 50 * 4
+    assert res.verdict.success, res.verdict.errors
+    assert np.all(np.abs(res.controls) <= 1.0)
+
+
+def test_baselines_stop_at_success_or_budget(teacher):
+    task = na.control.get_task("pendulum", "reach")
+    sa = na.control.annealing(teacher, task, na.control.BaselineConfig(max_evaluations=30))
+    assert sa.stopped_because == "evaluation budget" and sa.teacher_evaluations == 30
+    assert not sa.verdict.success
+    es = na.control.cma_es(teacher, task, na.control.BaselineConfig(budget_s=1.0, popsize=8))
+    assert es.teacher_evaluations % 8 == 0 and es.stopped_because in ("success", "time budget")
+    assert es.verdict.success == (es.stopped_because == "success")
+
+
+# ---- tasks ----------------------------------------------------------------------------------
+def test_task_registry(teacher):
+    names = [t.name for t in na.control.tasks_for("pendulum")]
+    assert names[:2] == ["swing-up", "reach"]
+    assert na.control.get_task("pendulum").name == "swing-up"  # the default: first registered
+    task = na.control.register_task(_custom_task(teacher, "test-tip-to-point", [0.6, 0, -0.9]))
+    assert na.control.get_task("pendulum", "test-tip-to-point") is task
+    with pytest.raises(ConfigError, match="already registered"):
+        na.control.register_task(task)
+    with pytest.raises(ConfigError, match="unknown task 'nope'.*swing-up"):
+        na.control.get_task("pendulum", "nope")
+    with pytest.raises(na.ModelError, match="unknown model"):
+        na.control.get_task("no-such-model")
+    d = json.loads(task.to_json())
+    assert d["horizon"] == 30 and [n for n, _ in d["objective_terms"]][0] == "points"
+
+
+def test_swing_up_target_is_upright(teacher):
+    task = na.control.get_task("pendulum", "swing-up")
+    tips = np.asarray(teacher.points(np.asarray(task.target)))
+    np.testing.assert_allclose(tips[:, 2], [0.5, 1.0, 1.5], atol=1e-12)  # straight up
+    ok, err = task.success(teacher, np.zeros((2, 6)), np.zeros((1, 3)))  # hanging: failure
+    assert not ok and err["max_point_error_m"] == pytest.approx(3.0)
+
+
+# ---- CLI ------------------------------------------------------------------------------------
+def test_cli_control_smoke(tmp_path):
+    r = cli(
+        "control", "pendulum", "--task", "reach", "--iterations", 60, "--restarts", 2,
+        "--json", "--out", "C", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["task"] == "reach" and res["method"] == "gradient-open-loop"
+    assert isinstance(res["success"], bool) and res["objective"] >= 0 and res["wall_s"] > 0
+    with np.load(tmp_path / "C" / "controls.npz", allow_pickle=False) as z:
+        assert z["controls"].shape == (30, 3) and z["teacher_states"].shape == (31, 6)
+    assert json.loads((tmp_path / "C" / "task.json").read_text())["name"] == "reach"
+
+
+def test_cli_control_bad_task(tmp_path):
+    r = cli("control", "pendulum", "--task", "nope", "--json", cwd=tmp_path)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "unknown task 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert r.stdout == "" and not any(tmp_path.iterdir())
