@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench zoo system clean
+.PHONY: demo test test-slow lint bench zoo zoo-pendulum zoo-truck zoo-lander zoo-dolphin system clean
 
 # System libraries for MuJoCo's offscreen renderer (EGL/Mesa) and video; installed when missing.
 SYSTEM_PKGS := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 libosmesa6 libglfw3 ffmpeg
@@ -43,18 +43,31 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/neuroanimator bench pendulum --json
 
-# Retrain the shipped pendulum emulator from scratch with the project's own commands
-# (the same commands are recorded in src/neuroanimator/zoo/pendulum/emulator.json).
-ZOO_DATA := runs/pendulum.h5
-ZOO_STAGE1 := runs/pendulum-stage1
-zoo: $(STAMP)
-	$(BIN)/neuroanimator generate pendulum --out $(ZOO_DATA) --trajectories 32768 --steps 40 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train pendulum --data $(ZOO_DATA) --out $(ZOO_STAGE1) \
+# Retrain the shipped emulators from scratch with the project's own commands (the same
+# commands are recorded in each src/neuroanimator/zoo/MODEL/emulator.json). Deterministic.
+zoo: zoo-pendulum zoo-truck zoo-lander
+
+ZOO := src/neuroanimator/zoo
+zoo-pendulum: $(STAMP)
+	$(BIN)/neuroanimator generate pendulum --out runs/pendulum.h5 --trajectories 32768 --steps 40 --seed 1 --chunk 1024
+	$(BIN)/neuroanimator train pendulum --data runs/pendulum.h5 --out runs/pendulum-stage1 \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
 	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
-	$(BIN)/neuroanimator train pendulum --data $(ZOO_DATA) --out src/neuroanimator/zoo/pendulum \
-	  --init $(ZOO_STAGE1) --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
+	$(BIN)/neuroanimator train pendulum --data runs/pendulum.h5 --out $(ZOO)/pendulum \
+	  --init runs/pendulum-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
 	  --max-seconds 180 --patience 12 --decay-patience 6 --seed 0
+
+zoo-truck: $(STAMP)
+	$(BIN)/neuroanimator generate truck --out runs/truck.h5 --trajectories 8192 --steps 24 --seed 1 --chunk 512
+	$(BIN)/neuroanimator train truck --data runs/truck.h5 --out $(ZOO)/truck \
+	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
+	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
+
+zoo-lander: $(STAMP)
+	$(BIN)/neuroanimator generate lander --out runs/lander.h5 --trajectories 16384 --steps 32 --seed 1 --chunk 1024
+	$(BIN)/neuroanimator train lander --data runs/lander.h5 --out $(ZOO)/lander \
+	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
+	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache

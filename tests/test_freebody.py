@@ -255,3 +255,28 @@ def test_lander_touches_down_and_stands():
     s = t.simulate(s0, np.zeros((1, 40, 4)))  # 5 s: free fall, touch-down, settle
     np.testing.assert_allclose(s[0, -1, 2], 1.22, atol=0.01)
     assert np.abs(s[0, -1, 7:]).max() < 0.05
+
+
+# ---- rendering ---------------------------------------------------------------------------------
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
+def test_render_follows_the_body(tmp_path):
+    """A free body is rendered with a camera that follows it: the truck drives 7 m, yet stays
+    in the picture (the centre of the panel differs from the ground around it)."""
+    from test_render import read_mp4
+
+    from neuroanimator.render.video import render_trajectories
+
+    t = na.models.make("truck")
+    s0 = _still(t)
+    s0[:, 7] = 0.0
+    u = np.tile([1.0, 0.3], (1, 12, 1))
+    traj = t.simulate(s0, u)[0]
+    assert np.linalg.norm(traj[-1, :2] - traj[0, :2]) > 5
+    res = render_trajectories(
+        t, [traj, traj], ["a", "b"], tmp_path / "t.mp4", fps=4, width=96, height=96
+    )
+    meta, frames = read_mp4(tmp_path / "t.mp4")
+    assert frames.shape[0] == res["frames"] == 13
+    centre = frames[:, 36:60, 36:60].astype(float)
+    edge = frames[:, 4:16, 4:16].astype(float)
+    assert np.all(np.abs(centre.mean(axis=(1, 2)) - edge.mean(axis=(1, 2))).max(axis=-1) > 10)

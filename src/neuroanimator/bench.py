@@ -24,8 +24,14 @@ from .models.base import AbstractTeacher
 def _time(fn, min_seconds: float = 0.05, warmup: int = 3) -> float:
     """Seconds per call of ``fn``, calling it enough times to last ``min_seconds``, after
     ``warmup`` untimed calls (the other side's run in between leaves caches and idle worker
-    threads cold; measured here, that alone can triple a batch-1 timing)."""
-    for _ in range(warmup):
+    threads cold; measured here, that alone can triple a batch-1 timing). A call that lasts
+    longer than a second is its own measurement: cold caches are noise at that scale."""
+    t0 = time.perf_counter()
+    fn()
+    once = time.perf_counter() - t0
+    if once > 1.0:
+        return once
+    for _ in range(warmup - 1):
         fn()
     t0 = time.perf_counter()
     fn()
@@ -51,7 +57,7 @@ def bench(
     teacher: AbstractTeacher | None = None,
     *,
     batches: tuple[int, ...] = (1, 1024),
-    steps: int = 40,
+    steps: int | None = None,
     repeats: int = 7,
     seed: int = HELD_OUT_SEED,
 ) -> dict:
@@ -63,6 +69,8 @@ def bench(
     ``teacher_call_latency_us`` (one ``simulate`` call per super step), ``teacher_config``.
     """
     teacher = emulator.teacher if teacher is None else teacher
+    if steps is None:  # 2 s of simulated time, the longest accuracy horizon
+        steps = max(8, round(2.0 / teacher.spec.dt_super))
     sim_s = steps * teacher.spec.dt_super
     fn = compiled_rollout(emulator)
     by_batch = {}
@@ -72,7 +80,11 @@ def bench(
         fn(js0, ju, jf).block_until_ready()  # compile
         teacher.simulate(s0, u, f)  # warm the thread pool
         tt, te = [], []
-        for _ in range(repeats):
+        t0 = time.perf_counter()
+        teacher.simulate(s0, u, f)
+        # an expensive teacher gets fewer repeats (each call is a long measurement already)
+        reps = repeats if time.perf_counter() - t0 < 2.0 else min(repeats, 3)
+        for _ in range(reps):
             tt.append(_time(lambda: teacher.simulate(s0, u, f)))  # noqa: B023
             te.append(_time(lambda: fn(js0, ju, jf).block_until_ready()))  # noqa: B023
         t_teacher = float(np.median(tt)) / sim_s / B

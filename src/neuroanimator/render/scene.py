@@ -1,4 +1,4 @@
-"""MuJoCo offscreen rendering of teacher states (qpos ⊕ qvel) with a fixed free camera.
+"""MuJoCo offscreen rendering of teacher states with a free camera (fixed, or following a body).
 
 The OpenGL context is created here, from ``MUJOCO_GL`` as it is when a renderer is made (``egl``
 by default, ``osmesa`` for software rendering, ``glfw`` where there is a display), rather than
@@ -32,21 +32,29 @@ Marker = tuple[Sequence[float], float, Sequence[float]]
 
 
 def check_renderable(teacher: AbstractTeacher) -> mujoco.MjModel:
-    """The MuJoCo model of ``teacher``; a RenderError if it is not MuJoCo-backed with state
-    ``qpos ⊕ qvel``."""
+    """The MuJoCo model of ``teacher``; a RenderError if it is not MuJoCo-backed (a ``.model``
+    MjModel, and ``qpos_of`` where its state is not simply qpos ⊕ qvel)."""
     model = getattr(teacher, "model", None)
     name = teacher.spec.name
     if not isinstance(model, mujoco.MjModel):
         raise RenderError(
-            f"{name}: rendering supports MuJoCo-backed teachers only (a .model MjModel with "
-            "state qpos ⊕ qvel) for now"
+            f"{name}: rendering supports MuJoCo-backed teachers only (a .model MjModel) for now"
         )
-    if model.nq + model.nv != teacher.spec.nstate:
+    if not hasattr(teacher, "qpos_of") and model.nq + model.nv != teacher.spec.nstate:
         raise RenderError(
             f"{name}: the state has {teacher.spec.nstate} components, not qpos ⊕ qvel "
-            f"({model.nq} + {model.nv}); rendering it is not supported yet"
+            f"({model.nq} + {model.nv}), and the teacher has no qpos_of to map it"
         )
     return model
+
+
+def qpos_map(teacher: AbstractTeacher):
+    """A function from states (..., nstate) to MuJoCo positions (..., nq) for ``teacher``."""
+    fn = getattr(teacher, "qpos_of", None)
+    if fn is not None:
+        return fn
+    nq = teacher.model.nq
+    return lambda s: np.asarray(s)[..., :nq]
 
 
 def _first_line(e: BaseException) -> str:
@@ -176,6 +184,7 @@ class SceneRenderer:
         shadows: bool = False,
         reflections: bool = False,
         max_geom: int = 2000,
+        to_qpos=None,
     ):
         if width < 1 or height < 1:
             raise RenderError(f"image size must be positive, got {width}×{height}")
@@ -205,12 +214,18 @@ class SceneRenderer:
         self._pert = mujoco.MjvPerturb()
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        nq = model.nq
+        self._to_qpos = to_qpos or (lambda s: np.asarray(s)[..., :nq])
+
+    def look_at(self, point: Sequence[float]) -> None:
+        """Point the camera at ``point`` (3,), keeping its distance and direction (a camera
+        that follows a moving body)."""
+        self.camera.lookat[:] = np.asarray(point, dtype=np.float64)
 
     def set_state(self, state: np.ndarray) -> None:
-        """Pose the model: state (nq + nv,) = qpos ⊕ qvel."""
-        nq, nv = self.model.nq, self.model.nv
-        self.data.qpos[:] = state[:nq]
-        self.data.qvel[:] = state[nq : nq + nv]
+        """Pose the model: a teacher state, mapped to qpos by ``to_qpos`` (default: the state
+        is qpos ⊕ qvel). Only positions matter to the image."""
+        self.data.qpos[:] = self._to_qpos(state)
         mujoco.mj_fwdPosition(self.model, self.data)  # kinematics, lights, cameras, tendons
 
     def add_marker(self, pos: Sequence[float], radius: float, rgba: Sequence[float]) -> None:
@@ -231,10 +246,8 @@ class SceneRenderer:
     def add_ghost(self, state: np.ndarray, rgba: Sequence[float]) -> None:
         """Add the model's geoms in ``state`` to the current scene, all of colour ``rgba``
         (translucent, to overlay a second pose)."""
-        nq, nv = self.model.nq, self.model.nv
         d = self._ghost
-        d.qpos[:] = state[:nq]
-        d.qvel[:] = state[nq : nq + nv]
+        d.qpos[:] = self._to_qpos(state)
         mujoco.mj_fwdPosition(self.model, d)
         n0 = self.scene.ngeom
         mujoco.mjv_addGeoms(
@@ -285,7 +298,7 @@ class SceneRenderer:
         return self._rgb[::-1].copy()
 
     def render(self, state: np.ndarray, markers: Sequence[Marker] = ()) -> np.ndarray:
-        """Image of the model in ``state`` (nq + nv,): (height, width, 3) uint8."""
+        """Image of the model in ``state`` (nstate,): (height, width, 3) uint8."""
         self.update_scene(state, markers)
         return self.draw()
 

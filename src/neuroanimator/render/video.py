@@ -10,6 +10,8 @@ controls and forces.
 
 from __future__ import annotations
 
+import dataclasses
+
 import itertools
 import os
 import time
@@ -27,7 +29,14 @@ from ..evaluate import HELD_OUT_SEED, check_held_out_seed, held_out, point_error
 from ..models.base import AbstractTeacher  # noqa: E402
 from .errors import RenderError  # noqa: E402
 from .frames import atomic_output
-from .scene import Camera, Marker, SceneRenderer, check_renderable, fit_camera  # noqa: E402
+from .scene import (  # noqa: E402
+    Camera,
+    Marker,
+    SceneRenderer,
+    check_renderable,
+    fit_camera,
+    qpos_map,
+)
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 BACKGROUND = ((46, 52, 64), (18, 20, 26))  # top and bottom of the background gradient
@@ -199,7 +208,9 @@ def render_trajectories(
         labels: one label per panel, drawn on it.
         width, height: size of one panel in pixels.
         camera: fixed camera (default: fitted to all panels' poses, and to the teacher's
-            typical poses where the model is fixed in the world, so that clips share a scale).
+            typical poses where the model is fixed in the world, so that clips share a scale;
+            for a free body, a camera that follows the reference panel's body, at a distance
+            fitted to the body, so all panels share it and drift shows as an offset).
         reference: index of the panel the others are compared to: the point error (mean
             key-point distance / length) goes in the caption and the reference's key points are
             drawn, translucent, in the other panels; None for no comparison.
@@ -235,14 +246,28 @@ def render_trajectories(
     for i in range(len(trajs)):
         for k in np.flatnonzero(bad[i]):
             frames[i, k] = frames[i, k - 1] if k else trajs[0][0]
-    nq = model.nq
-    if camera is None:
-        poses = frames[..., :nq].reshape(-1, nq)[:: max(1, frames.shape[1] // 60)]
-        if getattr(teacher, "fixed_frame", False):
-            typical = teacher.sample_states(np.random.default_rng(0), 64)[:, :nq]
+    to_qpos = qpos_map(teacher)
+    fixed = getattr(teacher, "fixed_frame", True)
+    pts = np.asarray(teacher.points(frames))  # (N, F, P, 3)
+    follow = None
+    if camera is None and not fixed:
+        # a camera that follows the body: fitted to one pose at the origin, then moved along
+        # with the centre of the (reference) panel's key points, smoothed over ~0.3 s
+        pose = to_qpos(trajs[0][0])[None]
+        camera = fit_camera(model, pose, aspect=width / height, azimuth=135.0, elevation=-20.0)
+        camera = dataclasses.replace(camera, distance=camera.distance * 1.4)
+        ref = 0 if reference is None else reference
+        centre = pts[ref].mean(axis=1)  # (F, 3)
+        k = max(1, round(0.3 * fps))
+        pad = np.concatenate([np.repeat(centre[:1], k, 0), centre, np.repeat(centre[-1:], k, 0)])
+        kernel = np.ones(2 * k + 1) / (2 * k + 1)
+        follow = np.stack([np.convolve(pad[:, j], kernel, "valid") for j in range(3)], -1)
+    elif camera is None:
+        poses = to_qpos(frames).reshape(-1, model.nq)[:: max(1, frames.shape[1] // 60)]
+        if fixed:
+            typical = to_qpos(teacher.sample_states(np.random.default_rng(0), 64))
             poses = np.concatenate([poses, typical])
         camera = fit_camera(model, poses, aspect=width / height)
-    pts = np.asarray(teacher.points(frames))  # (N, F, P, 3)
     err = None
     if reference is not None and len(trajs) > 1:
         err = point_error(teacher, frames, frames[reference][None])  # (N, F)
@@ -254,8 +279,10 @@ def render_trajectories(
     t0 = time.perf_counter()
 
     def frames_iter() -> Iterator[np.ndarray]:
-        with SceneRenderer(model, width, height, camera) as r:
+        with SceneRenderer(model, width, height, camera, to_qpos=to_qpos) as r:
             for k, t in enumerate(times):
+                if follow is not None:
+                    r.look_at(follow[k])
                 panels = []
                 for i in range(len(trajs)):
                     mk: list[Marker] = []

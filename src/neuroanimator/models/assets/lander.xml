@@ -21,7 +21,7 @@
   <asset>
     <texture name="regolith" type="2d" builtin="checker" rgb1="0.55 0.55 0.55"
              rgb2="0.45 0.45 0.45" width="512" height="512"/>
-    <material name="regolith" texture="regolith" texrepeat="60 60" reflectance="0"/>
+    <material name="regolith" texture="regolith" texrepeat="150 150" reflectance="0"/>
   </asset>
   <worldbody>
     <light pos="0 0 60" dir="0 0 -1" directional="true"/>

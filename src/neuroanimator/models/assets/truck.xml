@@ -24,7 +24,7 @@
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.55 0.6 0.55" rgb2="0.45 0.5 0.45"
              width="512" height="512"/>
-    <material name="grid" texture="grid" texrepeat="40 40" reflectance="0"/>
+    <material name="grid" texture="grid" texrepeat="100 100" reflectance="0"/>
   </asset>
   <worldbody>
     <light pos="0 0 30" dir="0 0 -1" directional="true"/>
