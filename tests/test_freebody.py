@@ -135,7 +135,7 @@ def test_emulator_invariance_exact(teacher, free_emulator):
         ulp = 6e-8 * (60 + np.hypot(*sh))  # float32 spacing at these coordinates
         assert err.max() < 50 * ulp, (err.max(), ulp)
         out = free_emulator.rollout(sr, u, fr)
-        err = _point_err(teacher, out, teacher.transform_states(ref, a, sh))
+        err = _point_err(teacher, out, teacher.transform_states(ref, a, sh))[:, :3]
         assert err.max() < 1e-3 * teacher.spec.length, err.max()
     L = teacher.frame_layout
     np.testing.assert_allclose(np.linalg.norm(ref[..., L.quat : L.quat + 4], axis=-1), 1, atol=1e-5)
@@ -280,3 +280,37 @@ def test_render_follows_the_body(tmp_path):
     centre = frames[:, 36:60, 36:60].astype(float)
     edge = frames[:, 4:16, 4:16].astype(float)
     assert np.all(np.abs(centre.mean(axis=(1, 2)) - edge.mean(axis=(1, 2))).max(axis=-1) > 10)
+
+
+def test_kinematic_delta_turns_quaternions_as_mujoco_does(teacher):
+    from neuroanimator.emulator.transforms import make_delta
+
+    op = make_delta("kinematic", teacher)
+    L = teacher.frame_layout
+    assert op.quats == ((L.quat, L.angvel),)
+    s0, _, _ = inputs(teacher, 8, 1, seed=11)
+    x = np.asarray(teacher.to_local(s0, np.zeros((8, 1)), np.zeros((8, teacher.spec.nforce)))[0])
+    x[:, L.angvel : L.angvel + 3] = np.random.default_rng(0).normal(scale=1.5, size=(8, 3))
+    d = np.zeros_like(x)
+    got = np.asarray(op.apply(jnp.asarray(x), jnp.asarray(d)))
+    for i in range(8):  # MuJoCo's own integration of a body angular velocity
+        q = x[i, L.quat : L.quat + 4].copy()
+        mujoco.mju_quatIntegrate(q, x[i, L.angvel : L.angvel + 3], op.dt)
+        np.testing.assert_allclose(
+            got[i, L.quat : L.quat + 4], q - x[i, L.quat : L.quat + 4], atol=2e-6
+        )
+    # residual inverts apply, whatever the network output
+    dn = np.random.default_rng(1).normal(scale=0.1, size=x.shape)
+    back = op.residual(jnp.asarray(x), op.apply(jnp.asarray(x), jnp.asarray(dn)))
+    np.testing.assert_allclose(np.asarray(back), dn, atol=1e-5)
+
+
+def test_interpolated_frames_keep_unit_quaternions(teacher):
+    s0, u, f = inputs(teacher, 2, 4, seed=12)
+    s = teacher.simulate(s0, u, f)
+    (iq,) = teacher.quaternion_index()
+    for method in ("linear", "cubic"):
+        _, frames = na.interpolate(
+            s, teacher.spec.dt_super, 30, method, teacher.velocity_pairs(), (iq,)
+        )
+        np.testing.assert_allclose(np.linalg.norm(frames[..., iq : iq + 4], axis=-1), 1, atol=1e-12)

@@ -380,7 +380,9 @@ def emulate(
         t.sample_forces(rng, batch, T),
     )
     states = emu.rollout(s0, u, f)
-    times, frames = na.interpolate(states, t.spec.dt_super, fps, method, t.velocity_pairs())
+    times, frames = na.interpolate(
+        states, t.spec.dt_super, fps, method, t.velocity_pairs(), t.quaternion_index()
+    )
     write_npz_atomic(
         out_path,
         states=states,

@@ -74,7 +74,9 @@ def run_demo(
         out = emu.rollout(s0, u, f)
         # paths drawn at 60 frames/s from the super steps (cubic Hermite on the velocities)
         frames = [
-            interpolate(x[0], t.spec.dt_super, 60.0, "cubic", t.velocity_pairs())[1]
+            interpolate(
+                x[0], t.spec.dt_super, 60.0, "cubic", t.velocity_pairs(), t.quaternion_index()
+            )[1]
             for x in (ref, out)
         ]
         png = plot_point_paths(

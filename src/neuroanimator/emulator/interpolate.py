@@ -26,12 +26,15 @@ def interpolate(
     fps: float,
     method: str = "linear",
     velocity_index: tuple[tuple[int, int], ...] = (),
+    quaternion_index: tuple[int, ...] = (),
 ) -> tuple[np.ndarray, np.ndarray]:
     """Resample states (..., T+1, S) taken every ``dt_super`` seconds at ``fps`` frames/s.
 
     Args:
         method: "linear" or "cubic" (Hermite).
         velocity_index: (position index, velocity index) pairs used as tangents by "cubic".
+        quaternion_index: start indices of unit quaternions (4 components), interpolated
+            linearly and renormalized (nlerp) by either method.
     Returns:
         (times (F,), frames (..., F, S)).
     """
@@ -46,6 +49,9 @@ def interpolate(
     s0 = states[..., k, :]
     s1 = states[..., np.minimum(k + 1, T), :]
     out = (1 - a) * s0 + a * s1
+    for iq in quaternion_index:
+        q = out[..., iq : iq + 4]
+        out[..., iq : iq + 4] = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
     if method == "linear":
         return t, out
     if method != "cubic":

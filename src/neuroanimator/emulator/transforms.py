@@ -59,36 +59,72 @@ class Normalizer(eqx.Module):
         return cls(jnp.asarray(d["mean"], jnp.float32), jnp.asarray(d["std"], jnp.float32))
 
 
+def _quat_step(q, w, dt):
+    """q ⊗ exp(½·w·dt): a unit quaternion (..., 4) turned by a body angular velocity w
+    (..., 3) held for dt, minus q — the orientation change of rigid-body kinematics."""
+    half = 0.5 * dt * w
+    a2 = jnp.sum(half * half, axis=-1, keepdims=True)
+    a = jnp.sqrt(a2 + 1e-30)
+    # sin(a)/a and cos(a), smooth through a = 0
+    s = jnp.where(a2 < 1e-12, 1.0 - a2 / 6.0, jnp.sin(a) / a)
+    e = jnp.concatenate([jnp.cos(a), s * half], axis=-1)
+    qw, qv = q[..., :1], q[..., 1:]
+    ew, ev = e[..., :1], e[..., 1:]
+    prod = jnp.concatenate(
+        [qw * ew - jnp.sum(qv * ev, axis=-1, keepdims=True), qw * ev + ew * qv + jnp.cross(qv, ev)],
+        axis=-1,
+    )
+    return prod - q
+
+
 class DeltaOperator:
     """T_y^Δ: how the network's (unnormalized) output becomes the change of the local state.
 
     ``plain`` (the paper): the output is the change itself. ``kinematic``: for each
     (position, velocity) pair the position change is predicted by the trapezoid rule from the
-    current velocity and the predicted velocity change, Δq = Δt·(q̇ + Δq̇/2), and the network
-    only adds a correction; a small network then spends its precision on the accelerations,
-    which is what the positions follow from. Both are linear in (x, d), so they fold into fused
-    rollouts.
+    current velocity and the predicted velocity change, Δq = Δt·(q̇ + Δq̇/2), and, for each
+    (quaternion, body angular velocity) pair, the orientation change by turning at the mean
+    angular velocity, Δq = q ⊗ exp(½Δt(ω + Δω/2)) − q; the network only adds a correction.
+    A small network then spends its precision on the accelerations, which is what the poses
+    follow from. The position part is linear in (x, d), so it folds into fused rollouts (models
+    with quaternions are free bodies, which are never fused).
     """
 
-    def __init__(self, pairs: tuple[tuple[int, int], ...], dt: float):
+    def __init__(
+        self,
+        pairs: tuple[tuple[int, int], ...],
+        dt: float,
+        quats: tuple[tuple[int, int], ...] = (),
+    ):
         self.pairs = tuple(pairs)
         self.dt = float(dt)
+        self.quats = tuple(quats)
+
+    def _kinematics(self, xs, dv):
+        """The kinematic part of the change, given the (predicted or observed) change dv."""
+        out = jnp.zeros_like(xs)
+        if self.pairs:
+            p = [a for a, _ in self.pairs]
+            v = [b for _, b in self.pairs]
+            out = out.at[..., p].set(self.dt * (xs[..., v] + 0.5 * dv[..., v]))
+        for iq, iw in self.quats:
+            w = xs[..., iw : iw + 3] + 0.5 * dv[..., iw : iw + 3]
+            out = out.at[..., iq : iq + 4].set(_quat_step(xs[..., iq : iq + 4], w, self.dt))
+        return out
 
     def apply(self, xs, d):
-        """Change of the local state from the network output d: (S,), (S,) -> (S,)."""
-        if not self.pairs:
+        """Change of the local state from the network output d: (..., S), (..., S) -> (..., S)."""
+        if not self.pairs and not self.quats:
             return d
-        p = [a for a, _ in self.pairs]
-        v = [b for _, b in self.pairs]
-        return d.at[..., p].add(self.dt * (xs[..., v] + 0.5 * d[..., v]))
+        return d + self._kinematics(xs, d)
 
     def residual(self, xs, delta):
         """Inverse of ``apply``: the network target for an observed change ``delta``."""
-        if not self.pairs:
+        if not self.pairs and not self.quats:
             return delta
-        p = [a for a, _ in self.pairs]
-        v = [b for _, b in self.pairs]
-        return delta.at[..., p].add(-self.dt * (xs[..., v] + 0.5 * delta[..., v]))
+        # the kinematic part depends on d only through the velocity entries, which it leaves
+        # unchanged, so the observed change gives it directly
+        return delta - self._kinematics(xs, delta)
 
 
 DELTAS = ("plain", "kinematic")
@@ -98,5 +134,7 @@ def make_delta(kind: str, teacher) -> DeltaOperator:
     if kind == "plain":
         return DeltaOperator((), 0.0)
     if kind == "kinematic":
-        return DeltaOperator(teacher.velocity_pairs(), teacher.spec.dt_super)
+        return DeltaOperator(
+            teacher.velocity_pairs(), teacher.spec.dt_super, teacher.quaternion_pairs()
+        )
     raise ConfigError(f"unknown delta operator {kind!r}; choose from {', '.join(DELTAS)}")

@@ -204,6 +204,15 @@ class AbstractTeacher(abc.ABC):
         interpolation. Default: none (interpolation falls back to linear)."""
         return ()
 
+    def quaternion_pairs(self) -> tuple[tuple[int, int], ...]:
+        """(quaternion start index, body angular velocity start index) of every unit
+        quaternion in the state (free bodies). Default: none."""
+        return ()
+
+    def quaternion_index(self) -> tuple[int, ...]:
+        """Start indices of the state's unit quaternions (renormalized by interpolation)."""
+        return tuple(q for q, _ in self.quaternion_pairs())
+
     def perturb(self, s: np.ndarray, eps: float) -> np.ndarray:
         """A copy of states ``s`` moved by ``eps`` in every position coordinate (sensitivity)."""
         out = np.array(s, dtype=np.float64, copy=True)

@@ -165,6 +165,13 @@ class FreeBodyFrame:
         out = _set(xp, out, q, qg)
         return _set(xp, out, v, rotate_z(y[..., v : v + 3], c, sn))
 
+    def quaternion_pairs(self) -> tuple[tuple[int, int], ...]:
+        """(quaternion index, body angular velocity index): the orientation turns by
+        q ⊗ exp(½ω dt), used by the kinematic Δ operator (in the local frame too, since the
+        heading is removed by a rotation on the left)."""
+        L = self.frame_layout
+        return ((L.quat, L.angvel),)
+
     def free_features(self, x):
         """The free body's part of the network encoding of a local state: height, the tilt as
         the rotation matrix of the heading-free quaternion (9), heading-frame linear velocity,

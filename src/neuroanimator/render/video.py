@@ -11,7 +11,6 @@ controls and forces.
 from __future__ import annotations
 
 import dataclasses
-
 import itertools
 import os
 import time
@@ -241,7 +240,8 @@ def render_trajectories(
         raise RenderError(f"reference panel {reference} out of range")
     dt_super = teacher.spec.dt_super if dt_super is None else float(dt_super)
     vel = teacher.velocity_pairs()
-    times, frames = interpolate(np.stack(trajs), dt_super, fps, method, vel)  # (N, F, S)
+    quats = teacher.quaternion_index()
+    times, frames = interpolate(np.stack(trajs), dt_super, fps, method, vel, quats)  # (N, F, S)
     bad = ~np.isfinite(frames).all(axis=-1)  # a diverged rollout: hold its last finite pose
     for i in range(len(trajs)):
         for k in np.flatnonzero(bad[i]):
