@@ -45,7 +45,7 @@ bench: $(STAMP)
 
 # Retrain the shipped emulators from scratch with the project's own commands (the same
 # commands are recorded in each src/neuroanimator/zoo/MODEL/emulator.json). Deterministic.
-zoo: zoo-pendulum zoo-truck zoo-lander
+zoo: zoo-pendulum zoo-truck zoo-lander zoo-dolphin
 
 ZOO := src/neuroanimator/zoo
 zoo-pendulum: $(STAMP)
@@ -65,9 +65,20 @@ zoo-truck: $(STAMP)
 
 zoo-lander: $(STAMP)
 	$(BIN)/neuroanimator generate lander --out runs/lander.h5 --trajectories 16384 --steps 32 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train lander --data runs/lander.h5 --out $(ZOO)/lander \
+	$(BIN)/neuroanimator train lander --data runs/lander.h5 --out runs/lander-stage1 \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
-	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
+	  --max-epochs 150 --max-seconds 900 --patience 16 --decay-patience 8 --seed 0
+	$(BIN)/neuroanimator train lander --data runs/lander.h5 --out $(ZOO)/lander \
+	  --init runs/lander-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
+	  --max-epochs 40 --max-seconds 900 --patience 12 --decay-patience 6 --seed 0
+
+# The dolphin: data ~7 min, training ~7.5 min on two busy cores (the shipped one was trained
+# with --out runs/dolphin-mlp and copied into the zoo, as its emulator.json records).
+zoo-dolphin: $(STAMP)
+	$(BIN)/neuroanimator generate dolphin --out runs/dolphin.h5 --trajectories 1024 --steps 48 --seed 1 --chunk 256
+	$(BIN)/neuroanimator train dolphin --data runs/dolphin.h5 --out $(ZOO)/dolphin \
+	  --hidden 128 --activation tanh --delta kinematic --batch-size 256 --steps-per-epoch 300 \
+	  --max-seconds 540 --patience 10 --decay-patience 4 --seed 0
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache

@@ -171,6 +171,13 @@ def train(
         int, typer.Option(help="Epochs without improvement before the learning rate is halved.")
     ] = 4,
     seed: Annotated[int, typer.Option(help="Initialization and sampling seed.")] = 0,
+    network: Annotated[
+        str,
+        typer.Option(help="mlp, or hierarchy (a tree of sub-networks; models that define one)."),
+    ] = "mlp",
+    latent: Annotated[
+        int, typer.Option(help="Hierarchy: features the root passes to its children.")
+    ] = 16,
     init: Annotated[
         str | None,
         typer.Option(help="Continue from this emulator (fine-tune; its network is kept)."),
@@ -205,6 +212,8 @@ def train(
         patience=patience,
         decay_patience=decay_patience,
         seed=seed,
+        network=network,
+        latent=latent,
     )
     config.validate()
     ds = load_dataset(data, teacher)

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models.base import AbstractTeacher, ModelSpec
-from .networks import MLP
+from .networks import MLP, Hierarchy
 from .transforms import DeltaOperator, Normalizer, check_structure, make_delta
 
 
@@ -28,7 +28,7 @@ class Emulator(eqx.Module):
     the host API with exactly the shapes of ``teacher.simulate``.
     """
 
-    net: MLP
+    net: MLP | Hierarchy
     in_norm: Normalizer
     out_norm: Normalizer
     teacher: AbstractTeacher = eqx.field(static=True)
@@ -51,7 +51,8 @@ class Emulator(eqx.Module):
     def inputs(self, s, u, f):
         """The network's input x (before normalization) and the local state: one sample."""
         xs, xu, xf = self.teacher.to_local(s, u, f)
-        groups = {"s": self.teacher.features(xs), "u": xu, "f": xf}
+        groups = {"s": self.teacher.features(xs), "u": self.teacher.control_features(xs, xu)}
+        groups["f"] = xf
         return jnp.concatenate([groups[g] for g in check_structure(self.structure)]), xs
 
     def delta_op(self) -> DeltaOperator:

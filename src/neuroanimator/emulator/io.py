@@ -20,11 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import EmulatorError
+from ..errors import ConfigError, EmulatorError
 from ..models import make
 from ..models.base import AbstractTeacher, ModelError, ModelSpec
 from .emulator import Emulator
-from .networks import MLP
+from .networks import MLP, Hierarchy, check_groups
 from .transforms import Normalizer, check_structure, make_delta
 
 FORMAT = "neuroanimator-emulator-1"
@@ -53,17 +53,22 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     net = emulator.net
-    arrays = {f"w{i}": np.asarray(w) for i, w in enumerate(net.weights)}
-    arrays |= {f"b{i}": np.asarray(b) for i, b in enumerate(net.biases)}
-    if net.skip is not None:
-        arrays["skip"] = np.asarray(net.skip)
-    meta = {
-        "format": FORMAT,
-        "model": emulator.spec.name,
-        "spec": emulator.spec.to_dict(),
-        "structure": emulator.structure,
-        "delta": emulator.delta,
-        "network": {
+    if isinstance(net, Hierarchy):
+        arrays = {}
+        for k, sub in enumerate(net.nets):
+            arrays |= {f"n{k}_{name}": a for name, a in _mlp_arrays(sub).items()}
+        network = {
+            "kind": "hierarchy",
+            "n_in": int(emulator.in_norm.mean.shape[0]),
+            "n_out": net.n_out,
+            "activation": net.activation,
+            "skip": net.nets[0].skip is not None,
+            "n_params": net.n_params,
+            "groups": net.groups,
+        }
+    else:
+        arrays = _mlp_arrays(net)
+        network = {
             "kind": "mlp",
             "n_in": int(net.weights[0].shape[1]),
             "n_out": int(net.weights[-1].shape[0]),
@@ -71,7 +76,14 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
             "activation": net.activation,
             "skip": net.skip is not None,
             "n_params": net.n_params,
-        },
+        }
+    meta = {
+        "format": FORMAT,
+        "model": emulator.spec.name,
+        "spec": emulator.spec.to_dict(),
+        "structure": emulator.structure,
+        "delta": emulator.delta,
+        "network": network,
         "super_step_s": emulator.spec.dt_super,
         "normalizers": {"input": emulator.in_norm.to_json(), "output": emulator.out_norm.to_json()},
         "training": emulator.metadata,
@@ -93,6 +105,37 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def _mlp_arrays(net: MLP) -> dict[str, np.ndarray]:
+    arrays = {f"w{i}": np.asarray(w) for i, w in enumerate(net.weights)}
+    arrays |= {f"b{i}": np.asarray(b) for i, b in enumerate(net.biases)}
+    if net.skip is not None:
+        arrays["skip"] = np.asarray(net.skip)
+    return arrays
+
+
+def _load_mlp(
+    p: Path, arrays: dict, prefix: str, n_in: int, n_out: int, hidden, activation: str, skip
+) -> MLP:
+    """An MLP of the given sizes with the weights ``{prefix}w0``… from ``arrays``, every shape
+    checked."""
+    nl = len(hidden) + 1
+    net = MLP(n_in, n_out, tuple(hidden), activation, bool(skip), key=jax.random.key(0))
+    weights = [jnp.asarray(arrays[f"{prefix}w{i}"], jnp.float32) for i in range(nl)]
+    biases = [jnp.asarray(arrays[f"{prefix}b{i}"], jnp.float32) for i in range(nl)]
+    for a, b in zip(weights + biases, net.weights + net.biases, strict=True):
+        if a.shape != b.shape:
+            raise EmulatorError(f"{p}/weights.npz: array of shape {a.shape}, expected {b.shape}")
+    sk = jnp.asarray(arrays[f"{prefix}skip"], jnp.float32) if skip else None
+    if sk is not None and sk.shape != net.skip.shape:
+        raise EmulatorError(f"{p}/weights.npz: skip weights of shape {sk.shape}")
+    net = MLP.__new__(MLP)
+    object.__setattr__(net, "weights", weights)
+    object.__setattr__(net, "biases", biases)
+    object.__setattr__(net, "skip", sk)
+    object.__setattr__(net, "activation", activation)
+    return net
 
 
 def zoo_path(name: str) -> Path:
@@ -136,30 +179,48 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         netm = meta["network"]
         with np.load(p / "weights.npz", allow_pickle=False) as z:
             arrays = {k: np.asarray(z[k]) for k in z.files}
-        nl = len(netm["hidden"]) + 1
-        net = MLP(
-            netm["n_in"],
-            netm["n_out"],
-            tuple(netm["hidden"]),
-            netm["activation"],
-            bool(netm["skip"]),
-            key=jax.random.key(0),
-        )
-        weights = [jnp.asarray(arrays[f"w{i}"], jnp.float32) for i in range(nl)]
-        biases = [jnp.asarray(arrays[f"b{i}"], jnp.float32) for i in range(nl)]
-        for a, b in zip(weights + biases, net.weights + net.biases, strict=True):
-            if a.shape != b.shape:
-                raise EmulatorError(
-                    f"{p}/weights.npz: array of shape {a.shape}, expected {b.shape}"
+        kind = netm.get("kind", "mlp")
+        if kind == "hierarchy":
+            groups = netm["groups"]
+            try:
+                check_groups(groups, netm["n_in"], netm["n_out"])
+            except ConfigError as e:
+                raise EmulatorError(f"{p}/emulator.json: {e}") from None
+            net = Hierarchy(
+                groups,
+                netm["n_in"],
+                netm["n_out"],
+                activation=netm["activation"],
+                skip=bool(netm["skip"]),
+                key=jax.random.key(0),
+            )
+            subs = [
+                _load_mlp(
+                    p,
+                    arrays,
+                    f"n{k}_",
+                    int(sub.weights[0].shape[1]),
+                    int(sub.weights[-1].shape[0]),
+                    sub.hidden,
+                    netm["activation"],
+                    netm["skip"],
                 )
-        skip = jnp.asarray(arrays["skip"], jnp.float32) if netm["skip"] else None
-        if skip is not None and skip.shape != net.skip.shape:
-            raise EmulatorError(f"{p}/weights.npz: skip weights of shape {skip.shape}")
-        net = MLP.__new__(MLP)
-        object.__setattr__(net, "weights", weights)
-        object.__setattr__(net, "biases", biases)
-        object.__setattr__(net, "skip", skip)
-        object.__setattr__(net, "activation", netm["activation"])
+                for k, sub in enumerate(net.nets)
+            ]
+            object.__setattr__(net, "nets", subs)
+        elif kind == "mlp":
+            net = _load_mlp(
+                p,
+                arrays,
+                "",
+                netm["n_in"],
+                netm["n_out"],
+                netm["hidden"],
+                netm["activation"],
+                netm["skip"],
+            )
+        else:
+            raise EmulatorError(f"{p}/emulator.json: unknown network kind {kind!r}")
         in_norm = Normalizer.from_json(meta["normalizers"]["input"])
         out_norm = Normalizer.from_json(meta["normalizers"]["output"])
         shapes = (in_norm.mean.shape, in_norm.std.shape, out_norm.mean.shape, out_norm.std.shape)

@@ -7,8 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..models.base import AbstractTeacher
 from .emulator import Emulator
-from .networks import ACTIVATIONS
+from .networks import ACTIVATIONS, MLP
 from .transforms import check_structure
 
 
@@ -94,8 +95,12 @@ def _fused(emulator: Emulator, s0, u, f):
 
 
 def _fusable(emulator: Emulator) -> bool:
-    """The fused path needs a model fixed in the world and at least one hidden layer."""
-    return emulator.teacher.fixed_frame and len(emulator.net.weights) > 1
+    """The fused path needs a single MLP (not a hierarchy), a model fixed in the world and at
+    least one hidden layer."""
+    net, teacher = emulator.net, emulator.teacher
+    # the control terms are precomputed from the raw controls: no control features allowed
+    plain_u = type(teacher).control_features is AbstractTeacher.control_features
+    return isinstance(net, MLP) and teacher.fixed_frame and plain_u and len(net.weights) > 1
 
 
 def _states(emulator: Emulator, s0, u, f, fused: bool):

@@ -25,10 +25,11 @@ from ..data.dataset import Dataset
 from ..errors import ConfigError, DatasetError
 from ..models.base import AbstractTeacher
 from .emulator import Emulator
-from .networks import ACTIVATIONS, MLP
+from .networks import ACTIVATIONS, MLP, Hierarchy
 from .transforms import DELTAS, Normalizer, check_structure, make_delta
 
 OPTIMIZERS = ("adam", "sgd", "lbfgs")
+NETWORKS = ("mlp", "hierarchy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +53,9 @@ class TrainConfig:
         decay_patience: epochs without improvement before the learning rate is halved.
         val_fraction: share of trajectories held out for validation.
         seed: initialization, split and mini-batch sampling.
+        network: "mlp" (one network) or "hierarchy" (a tree of sub-networks from the
+            teacher's ``hierarchy_groups``, each with the widths ``hidden``).
+        latent: features each hierarchy root emits for its children beside its outputs.
     """
 
     hidden: tuple[int, ...] = (64,)
@@ -71,6 +75,8 @@ class TrainConfig:
     decay_patience: int = 4
     val_fraction: float = 0.1
     seed: int = 0
+    network: str = "mlp"
+    latent: int = 16
 
     def validate(self) -> None:
         check_structure(self.structure)
@@ -84,6 +90,10 @@ class TrainConfig:
             raise ConfigError(
                 f"unknown optimizer {self.optimizer!r}; choose from {', '.join(OPTIMIZERS)}"
             )
+        if self.network not in NETWORKS:
+            raise ConfigError(f"unknown network {self.network!r}; choose from mlp, hierarchy")
+        if self.latent < 0:
+            raise ConfigError("latent must be non-negative")
         if not self.hidden:
             raise ConfigError("the network needs at least one hidden layer")
         if any(h < 1 for h in self.hidden) or self.unroll < 1 or self.batch_size < 1:
@@ -121,7 +131,22 @@ def init_emulator(
     where the caller has them already)."""
     x, xs, d = _pairs(teacher, data, config.structure) if pairs is None else pairs
     d = make_delta(config.delta, teacher).residual(xs, d)  # the network's targets
-    net = MLP(x.shape[-1], d.shape[-1], config.hidden, config.activation, config.skip, key=key)
+    n_in, n_out = x.shape[-1], d.shape[-1]
+    if config.network == "hierarchy":
+        groups = getattr(teacher, "hierarchy_groups", None)
+        if groups is None:
+            raise ConfigError(f"the {teacher.spec.name} model defines no hierarchy_groups")
+        net = Hierarchy(
+            groups(config.structure, config.latent),
+            n_in,
+            n_out,
+            config.hidden,
+            config.activation,
+            config.skip,
+            key=key,
+        )
+    else:
+        net = MLP(n_in, n_out, config.hidden, config.activation, config.skip, key=key)
     return Emulator(
         net,
         Normalizer.fit(np.asarray(x)),

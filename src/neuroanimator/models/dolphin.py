@@ -239,7 +239,11 @@ class Dolphin(AbstractTeacher):
     interior diagonals included so that it resists shear and twist. Six muscles, in antagonist
     pairs, shorten the rest length of their longitudinal springs by up to 25 % at u = 1 (u in
     [0, 1]): the front pair (left/right) bends the front half sideways to turn, the mid and rear
-    pairs (dorsal/ventral) bend the tail in the vertical plane to beat the flukes. Water: each
+    pairs (dorsal/ventral) bend the tail in the vertical plane to beat the flukes. The names
+    say which side contracts and so where the nose swings: front_left bends the nose to the
+    left (+y in the body frame); swimming with it held, though, the dolphin turns to its
+    *right* (measured: about 44° in 3 s of the test rhythm; at rest the body axis yaws ~2° to
+    the right too). Water: each
     surface face of area A, outward normal n and velocity v (mean of its nodes) gets
     -μ·A·(v·n)²·n when it pushes into the water (v·n > 0), shared equally by its nodes;
     μ = 500 kg/m³ (½ρC_d with C_d = 1); no gravity (neutrally buoyant). External force: a 3-D
@@ -309,20 +313,26 @@ class Dolphin(AbstractTeacher):
         self._top = b.rings[:, TOP]
         self._bottom = b.rings[:, BOTTOM]
         self._wmass = b.mass / b.mass.sum()
-        # scatter indices of the 3x3 spring blocks into the flat (3N x 3N) system matrix
-        i, j = b.springs[:, 0], b.springs[:, 1]
-        r3 = np.arange(3)
-        rows, cols = [], []
-        for a, c in ((i, i), (j, j), (i, j), (j, i)):
-            rows.append(3 * a[:, None, None] + r3[None, :, None] + 0 * r3[None, None, :])
-            cols.append(3 * c[:, None, None] + 0 * r3[None, :, None] + r3[None, None, :])
-        self._blk = (np.stack(rows) * 3 * N + np.stack(cols)).reshape(-1)  # (4·S·9,)
-        self._jit: dict[int, Any] = {}
+        fw = np.zeros((3, N))
+        fw[0] = self._wmass
+        fw[1, self._front] += 1.0 / len(self._front)
+        fw[1, self._rear] -= 1.0 / len(self._rear)
+        fw[2, self._top] += 1.0 / len(self._top)
+        fw[2, self._bottom] -= 1.0 / len(self._bottom)
+        self._frame_weights = fw  # (3, N): rows give com, nose axis, up from the nodes
+        self._ops = _assembly_operators(b)
+        self._jit: dict[tuple[int, bool], Any] = {}
 
     # ---- dynamics ---------------------------------------------------------------------------
-    def _consts(self):
+    def _consts(self, products: bool = False):
+        """The step's constants (jnp arrays); ``products``: gather by products with the
+        incidence matrices (faster under a large ``vmap``) rather than by indexing (faster
+        for one sample)."""
         b, dt = self.body, self.dtype
+        ops = {k: jnp.asarray(v, dt) for k, v in self._ops.items() if not k.endswith("index")}
         return dict(
+            ops,
+            products=bool(products),
             i=jnp.asarray(b.springs[:, 0]),
             j=jnp.asarray(b.springs[:, 1]),
             L0=jnp.asarray(b.rest_length, dt),
@@ -332,7 +342,7 @@ class Dolphin(AbstractTeacher):
             m=jnp.asarray(b.mass, dt),
             faces=jnp.asarray(b.faces),
             fw=jnp.asarray(b.face_weight, dt),
-            blk=jnp.asarray(self._blk),
+            entry_index=jnp.asarray(self._ops["entry_index"]),
         )
 
     def forces(self, x, v, u, f, C):
@@ -345,27 +355,32 @@ class Dolphin(AbstractTeacher):
             force (N, 3), and per spring the unit direction e (S, 3), the stiffness block
             Kb (S, 3, 3) and damping block Db (S, 3, 3), where the force Jacobians are
             ∂f/∂x = -Gᵀ Kb G and ∂f/∂v = -Gᵀ Db G (G the signed incidence of the springs).
+
+        Scatters are written as products with constant incidence matrices (under ``vmap`` a
+        matrix product over the whole batch, where XLA:CPU's batched scatter is serial and
+        cost more than the solve); gathers too when ``C["products"]`` (large batches).
         """
-        i, j = C["i"], C["j"]
         L = C["L0"] * (1.0 - self.MAX_CONTRACTION * (C["P"] @ u))
-        d = x[j] - x[i]
+        d = _along(C, x)
         ln = jnp.sqrt(jnp.sum(d * d, axis=-1))
         e = d / ln[:, None]
-        rate = jnp.sum((v[j] - v[i]) * e, axis=-1)
+        rate = jnp.sum(_along(C, v) * e, axis=-1)
         tension = C["k"] * (ln - L) + C["c"] * rate
-        fs = tension[:, None] * e
-        force = jnp.zeros_like(x).at[i].add(fs).at[j].add(-fs)
+        force = -(C["Gt"] @ (tension[:, None] * e))
         # water: quadratic pressure drag on faces pushing into it, explicit
         if self.mu > 0:
-            fc = C["faces"]
-            p = x[fc]
-            cr = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            if C["products"]:
+                cr = jnp.cross(C["E1"] @ x, C["E2"] @ x)
+                vm = C["Avg"] @ v
+            else:
+                p = x[C["faces"]]
+                cr = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+                vm = v[C["faces"]].mean(axis=1)
             a2 = jnp.sqrt(jnp.sum(cr * cr, axis=-1))
             nrm = cr / a2[:, None]
-            vn = jnp.sum(v[fc].mean(axis=1) * nrm, axis=-1)
+            vn = jnp.sum(vm * nrm, axis=-1)
             mag = -self.mu * 0.5 * C["fw"] * a2 * jnp.where(vn > 0, vn * vn, 0.0)
-            share = jnp.repeat((mag[:, None] * nrm / 3.0)[:, None], 3, axis=1)
-            force = force.at[fc.reshape(-1)].add(share.reshape(-1, 3))
+            force = force + C["AvgT"] @ (mag[:, None] * nrm)  # a third to each corner
         force = force + (C["m"] / jnp.sum(C["m"]))[:, None] * f[None, :]
         ee = e[:, :, None] * e[:, None, :]
         geo = jnp.maximum(0.0, 1.0 - L / ln)  # clamped: keeps the system positive definite
@@ -373,6 +388,21 @@ class Dolphin(AbstractTeacher):
         Kb = C["k"][:, None, None] * (ee + geo[:, None, None] * (eye - ee))
         Db = C["c"][:, None, None] * ee
         return force, e, Kb, Db
+
+    def system_matrix(self, Kb, Db, C, h):
+        """(3N, 3N) M + h·GᵀDbG + h²·GᵀKbG from the spring blocks Kb, Db (S, 3, 3).
+
+        Assembled without a scatter: the diagonal 3×3 blocks are |G|ᵀ·B (a product with the
+        unsigned incidence), the off-diagonal ones −B of the spring joining the two nodes
+        (summed over parallel springs by a constant pair matrix); one gather with a constant
+        (3N, 3N) index then lays their entries out densely (zeros where no spring joins).
+        """
+        S = Kb.shape[0]
+        Bf = (h * Db + (h * h) * Kb).reshape(S, 9)
+        diag = C["absGt"] @ Bf + C["Mblk"]
+        off = -(C["pair"] @ Bf)
+        table = jnp.concatenate([jnp.zeros((1, 9), Bf.dtype), diag, off]).reshape(-1)
+        return table[C["entry_index"]]
 
     def _step(self, x, v, u, f, C, h):
         """One backward-Euler step of length h: (N, 3), (N, 3) -> (N, 3), (N, 3).
@@ -385,21 +415,20 @@ class Dolphin(AbstractTeacher):
         """
         N = x.shape[0]
         force, e, Kb, Db = self.forces(x, v, u, f, C)
-        i, j = C["i"], C["j"]
-        B = h * Db + (h * h) * Kb
-        vals = jnp.concatenate([B, B, -B, -B]).reshape(-1)
-        A = jnp.zeros((3 * N * 3 * N,), x.dtype).at[C["blk"]].add(vals).reshape(3 * N, 3 * N)
-        A = A + jnp.diag(jnp.repeat(C["m"], 3))
-        gv = v[j] - v[i]
-        kv = jnp.einsum("sab,sb->sa", Kb, gv)
-        kvn = jnp.zeros_like(x).at[i].add(kv).at[j].add(-kv)  # = -GᵀKbG v
-        rhs = h * (force + h * kvn)
+        A = self.system_matrix(Kb, Db, C, h)
+        kv = jnp.einsum("sab,sb->sa", Kb, _along(C, v))
+        rhs = h * (force - h * (C["Gt"] @ kv))  # -GᵀKbG v
         dv = cho_solve(cho_factor(A, lower=True), rhs.reshape(-1)).reshape(N, 3)
         v = v + dv
         return x + h * v, v
 
-    def _rollout_fn(self, n: int):
-        C = self._consts()
+    #: batch size from which the gathers are done by incidence products (measured crossover:
+    #: indexing is faster for one sample, products at 256 and 1024; in between not resolved
+    #: on this busy machine)
+    PRODUCTS_FROM_BATCH = 64
+
+    def _rollout_fn(self, n: int, products: bool):
+        C = self._consts(products)
         h = self.spec.dt
         N = self.body.nnode
 
@@ -420,10 +449,11 @@ class Dolphin(AbstractTeacher):
 
     def _simulate(self, s0, u, f, n):
         with jax.enable_x64(self.dtype == jnp.float64):
-            if n not in self._jit:
-                self._jit[n] = self._rollout_fn(n)
+            key = (n, s0.shape[0] >= self.PRODUCTS_FROM_BATCH)
+            if key not in self._jit:
+                self._jit[key] = self._rollout_fn(*key)
             dt = self.dtype
-            out = self._jit[n](jnp.asarray(s0, dt), jnp.asarray(u, dt), jnp.asarray(f, dt))
+            out = self._jit[key](jnp.asarray(s0, dt), jnp.asarray(u, dt), jnp.asarray(f, dt))
             out = np.asarray(out, dtype=np.float64)
         return np.concatenate([s0[:, None], out], axis=1)
 
@@ -511,6 +541,64 @@ class Dolphin(AbstractTeacher):
         N = self.body.nnode
         return tuple((k, 3 * N + k) for k in range(3 * N))
 
+    def segments(self) -> list[np.ndarray]:
+        """Node indices of the body's four segments, nose to tail: head (nose and the first
+        rings), middle (near the centre of mass), rear, tail (last rings and the flukes)."""
+        b = self.body
+        chunks = np.array_split(np.arange(len(b.rings)), 4)
+        segs = [b.rings[c].ravel() for c in chunks]
+        segs[0] = np.concatenate([[b.nose], segs[0]])
+        segs[-1] = np.concatenate([segs[-1], list(b.flukes)])
+        return segs
+
+    def hierarchy_groups(self, structure: str = "suf", latent: int = 16) -> list[dict]:
+        """The tree of sub-networks for a hierarchical emulator (``emulator.Hierarchy``).
+
+        Root: the whole body's rigid motion — it reads the full input and emits the Δ of the
+        middle segment (which carries the centre of mass) and ``latent`` features of the whole
+        body's motion; children: the head, rear and tail segments, each reading its own nodes,
+        the neighbouring segments' nodes, the controls and forces, and the root's output.
+        Indices refer to the network input (local state, then the groups of ``structure``)
+        and output (the local state's Δ: node positions then velocities).
+        """
+        N = self.body.nnode
+        groups_in = list(structure)  # "suf", "sf", "su" or "s"
+        sizes = {"s": 6 * N, "u": self.spec.ncontrol, "f": self.spec.nforce}
+        start = np.cumsum([0] + [sizes[g] for g in groups_in])
+        ext = np.concatenate(
+            [np.arange(start[k], start[k + 1]) for k, g in enumerate(groups_in) if g != "s"]
+            or [np.zeros(0, int)]
+        )
+        s0 = int(start[groups_in.index("s")])
+
+        def coords(nodes: np.ndarray) -> np.ndarray:
+            nodes = np.sort(nodes)
+            xyz = (3 * nodes[:, None] + np.arange(3)).ravel()
+            return np.concatenate([xyz, 3 * N + xyz])
+
+        segs = self.segments()
+        n_in = int(start[-1])
+        groups = [
+            {
+                "name": "body",
+                "parent": -1,
+                "inputs": list(range(n_in)),
+                "outputs": coords(segs[1]).tolist(),
+                "latent": int(latent),
+            }
+        ]
+        for k, name in ((0, "head"), (2, "rear"), (3, "tail")):
+            near = np.concatenate([segs[m] for m in range(max(0, k - 1), min(4, k + 2))])
+            groups.append(
+                {
+                    "name": name,
+                    "parent": 0,
+                    "inputs": np.concatenate([s0 + coords(near), ext]).astype(int).tolist(),
+                    "outputs": coords(segs[k]).tolist(),
+                }
+            )
+        return groups
+
     def perturb(self, s, eps):
         """A copy of ``s`` with every node position coordinate moved by ``eps``."""
         out = np.array(s, dtype=np.float64, copy=True)
@@ -522,9 +610,10 @@ class Dolphin(AbstractTeacher):
         directions in the world) of states s (..., S)."""
         xp = _xp(s)
         x = self.points(s)
-        com = xp.einsum("n,...nk->...k", xp.asarray(self._wmass, x.dtype), x)
-        ax = x[..., self._front, :].mean(-2) - x[..., self._rear, :].mean(-2)
-        up = x[..., self._top, :].mean(-2) - x[..., self._bottom, :].mean(-2)
+        # one product gives the centre of mass, the nose axis and the "up" vector
+        com, ax, up = xp.moveaxis(
+            xp.einsum("kn,...nc->...kc", xp.asarray(self._frame_weights, x.dtype), x), -2, 0
+        )
         e1 = _normalize(ax, xp)
         e3 = _normalize(up - xp.sum(up * e1, axis=-1, keepdims=True) * e1, xp)
         e2 = xp.cross(e3, e1)
@@ -555,6 +644,56 @@ class Dolphin(AbstractTeacher):
         p = xp.einsum("...ij,...nj->...ni", R, self.points(y)) + com[..., None, :]
         v = xp.einsum("...ij,...nj->...ni", R, self._vel(y))
         return xp.concatenate([p.reshape(shape + (-1,)), v.reshape(shape + (-1,))], axis=-1)
+
+
+def _along(C: dict, y):
+    """Differences y[j] - y[i] along every spring: (N, 3) -> (S, 3)."""
+    return C["G"] @ y if C["products"] else y[C["j"]] - y[C["i"]]
+
+
+def _assembly_operators(b: Body) -> dict[str, np.ndarray]:
+    """Constant matrices that replace gathers and scatters in the step (numpy, float64).
+
+    G (S, N): signed incidence (row s: -1 at node i, +1 at node j), so G·x are the spring
+    vectors; Gt = Gᵀ; absGt = |G|ᵀ; E1, E2 (F, N): the two edge vectors of each face from its
+    first corner; Avg (F, N): the mean of a face's corners, AvgT = Avgᵀ; Mblk (N, 9): the node
+    masses on the diagonal of each flattened 3×3 block; pair (P, S): which springs join each
+    joined node pair; entry_index (3N, 3N) int: the entry of the flattened block table
+    [0, diag, off] (each block 9 numbers) to place at each entry of the system matrix.
+    """
+    N, S, F = b.nnode, b.nspring, len(b.faces)
+    i, j = b.springs[:, 0], b.springs[:, 1]
+    G = np.zeros((S, N))
+    G[np.arange(S), i] = -1.0
+    G[np.arange(S), j] = 1.0
+    corner = np.zeros((3, F, N))
+    for c in range(3):
+        corner[c, np.arange(F), b.faces[:, c]] = 1.0
+    pairs: dict[tuple[int, int], int] = {}
+    for a, c in zip(i, j, strict=True):
+        pairs.setdefault((min(a, c), max(a, c)), len(pairs))
+    pair = np.zeros((len(pairs), S))
+    for s, (a, c) in enumerate(zip(i, j, strict=True)):
+        pair[pairs[(min(a, c), max(a, c))], s] = 1.0
+    index = np.zeros((N, N), dtype=np.int32)
+    index[np.arange(N), np.arange(N)] = 1 + np.arange(N)
+    for (a, c), p in pairs.items():
+        index[a, c] = index[c, a] = 1 + N + p
+    r = np.arange(3)
+    entry = 9 * index[:, None, :, None] + 3 * r[None, :, None, None] + r[None, None, None, :]
+    entry = entry.reshape(3 * N, 3 * N)
+    return {
+        "G": G,
+        "Gt": G.T.copy(),
+        "absGt": np.abs(G).T.copy(),
+        "E1": corner[1] - corner[0],
+        "E2": corner[2] - corner[0],
+        "Avg": corner.sum(0) / 3.0,
+        "AvgT": corner.sum(0).T / 3.0,
+        "Mblk": b.mass[:, None] * np.eye(3).reshape(1, 9),
+        "pair": pair,
+        "entry_index": entry,
+    }
 
 
 def _rotation(yaw, pitch, roll) -> np.ndarray:
