@@ -314,3 +314,22 @@ def test_interpolated_frames_keep_unit_quaternions(teacher):
             s, teacher.spec.dt_super, 30, method, teacher.velocity_pairs(), (iq,)
         )
         np.testing.assert_allclose(np.linalg.norm(frames[..., iq : iq + 4], axis=-1), 1, atol=1e-12)
+
+
+def test_lander_thrust_feature_predicts_the_velocity_change():
+    """The lander's control encoding holds the thrust as a vector in the heading frame: times
+    2430 N / 560 kg, minus gravity, it is the teacher's velocity change over a super step (no
+    spin, no jets, in flight)."""
+    from neuroanimator.models.lander import MASS, MAX_THRUST
+
+    t = na.models.make("lander")
+    s0, u, _ = inputs(t, 16, 1, seed=13)
+    s0[:, 2] = 30.0
+    s0[:, t.frame_layout.angvel :] = 0.0
+    u[..., 1:] = 0.0
+    s1 = t.simulate(s0, u)[:, 1]
+    x, xu, _ = t.to_local(s0, u[:, 0], np.zeros((16, 3)))
+    thrust = t.control_features(x, xu)[:, 4:]
+    dv = t.to_local_next(s0, s1)[:, 7:10] - x[:, 7:10]
+    dt = t.spec.dt_super
+    np.testing.assert_allclose(dv, (thrust * MAX_THRUST / MASS - [0, 0, 1.62]) * dt, atol=1e-3)

@@ -71,14 +71,19 @@ def bench(
     teacher = emulator.teacher if teacher is None else teacher
     if steps is None:  # 2 s of simulated time, the longest accuracy horizon
         steps = max(8, round(2.0 / teacher.spec.dt_super))
-    sim_s = steps * teacher.spec.dt_super
     fn = compiled_rollout(emulator)
     by_batch = {}
     for B in batches:
         s0, u, f = held_out(teacher, B, steps, seed)
+        # a slow teacher on a large batch rolls out fewer super steps (at least one), so that
+        # one call lasts at most ~4 s; both sides always run the same inputs
+        t0 = time.perf_counter()
+        teacher.simulate(s0, u[:, :1], f[:, :1])  # also warms the thread pool
+        k = int(min(steps, max(1, 4.0 // max(time.perf_counter() - t0, 1e-9))))
+        u, f = u[:, :k], f[:, :k]
+        sim_s = k * teacher.spec.dt_super
         js0, ju, jf = (jnp.asarray(a, jnp.float32) for a in (s0, u, f))
         fn(js0, ju, jf).block_until_ready()  # compile
-        teacher.simulate(s0, u, f)  # warm the thread pool
         tt, te = [], []
         t0 = time.perf_counter()
         teacher.simulate(s0, u, f)
@@ -90,6 +95,7 @@ def bench(
         t_teacher = float(np.median(tt)) / sim_s / B
         t_emu = float(np.median(te)) / sim_s / B
         by_batch[str(B)] = {
+            "steps": k,
             "teacher_s_per_sim_s": t_teacher,
             "emulator_s_per_sim_s": t_emu,
             "speedup": t_teacher / t_emu,

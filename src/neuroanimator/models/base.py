@@ -195,6 +195,12 @@ class AbstractTeacher(abc.ABC):
             parts.append(x[..., rest])
         return xp.concatenate(parts, axis=-1)
 
+    def control_features(self, x, u):
+        """Network encoding of the local controls ``u`` (..., ncontrol) given the local state
+        ``x``: (..., ncontrol) -> (..., ncontrols). Default: the controls as they are. A model
+        may add what its kinematics makes of them (a thrust as a vector, for one)."""
+        return u
+
     @abc.abstractmethod
     def points(self, s):
         """World positions of the model's key points: (..., nstate) -> (..., P, 3)."""

@@ -6,8 +6,8 @@ from importlib import resources
 
 import numpy as np
 
-from .base import ModelSpec
-from .freebody import FreeBodyFrame, FreeBodyLayout, random_quat_tilt
+from .base import ModelSpec, _xp
+from .freebody import FreeBodyFrame, FreeBodyLayout, quat_to_mat, random_quat_tilt
 from .mjcf import MjcfTeacher, load_mjcf
 from .sampling import held_pushes, held_values
 
@@ -117,6 +117,21 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         """Height, tilt (rotation matrix of the heading-free quaternion), heading-frame velocity,
         body angular velocity: (..., 13) -> (..., 16)."""
         return self.free_features(x)
+
+    def control_features(self, x, u):
+        """The controls and the main thrust as a vector in the heading frame, along the body
+        axis as it points at mid-step (turned by the current angular velocity for Δt/2) and
+        scaled by the throttle: (..., 4) -> (..., 7). The velocity change is nearly linear in
+        it, which a small network cannot otherwise form as a product of state and control."""
+        xp = _xp(x)
+        L = self.frame_layout
+        R = quat_to_mat(x[..., L.quat : L.quat + 4])
+        w = x[..., L.angvel : L.angvel + 3]
+        h = 0.5 * self.spec.dt_super
+        # e_z + (ω × e_z)·Δt/2 in the body frame, then into the heading frame
+        body = xp.stack([h * w[..., 1], -h * w[..., 0], xp.ones_like(w[..., 0])], axis=-1)
+        axis = (R @ body[..., None])[..., 0]
+        return xp.concatenate([u, axis * u[..., :1]], axis=-1)
 
     def points(self, s):
         """Hull corners and feet: (..., 13) -> (..., 12, 3)."""

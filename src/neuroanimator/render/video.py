@@ -179,6 +179,12 @@ class _Composer:
         return np.asarray(im)
 
 
+def _drawn_as_springs(teacher: AbstractTeacher) -> bool:
+    """A body of point masses and springs without an MJCF model (the dolphin) is drawn by the
+    spring renderer (render/springs.py) instead of MuJoCo's."""
+    return not hasattr(teacher, "model") and hasattr(teacher, "body")
+
+
 def render_trajectories(
     teacher: AbstractTeacher,
     trajectories: Sequence[np.ndarray],
@@ -224,7 +230,8 @@ def render_trajectories(
         reference, max_error and final_error (fractions of the length) per compared panel.
     """
     check_video_path(path)
-    model = check_renderable(teacher)
+    springs = _drawn_as_springs(teacher)
+    model = None if springs else check_renderable(teacher)
     if len(trajectories) < 1 or len(labels) != len(trajectories):
         raise RenderError("give one label per trajectory, and at least one trajectory")
     trajs = [np.asarray(x, dtype=np.float64) for x in trajectories]
@@ -246,11 +253,13 @@ def render_trajectories(
     for i in range(len(trajs)):
         for k in np.flatnonzero(bad[i]):
             frames[i, k] = frames[i, k - 1] if k else trajs[0][0]
-    to_qpos = qpos_map(teacher)
+    to_qpos = None if springs else qpos_map(teacher)
     fixed = getattr(teacher, "fixed_frame", True)
     pts = np.asarray(teacher.points(frames))  # (N, F, P, 3)
     follow = None
-    if camera is None and not fixed:
+    if springs:
+        pass
+    elif camera is None and not fixed:
         # a camera that follows the body: fitted to one pose at the origin, then moved along
         # with the centre of the (reference) panel's key points, smoothed over ~0.3 s
         pose = to_qpos(trajs[0][0])[None]
@@ -278,7 +287,41 @@ def render_trajectories(
     composer = _Composer(len(trajs), width, height)
     t0 = time.perf_counter()
 
+    def captions(k: int, t: float) -> tuple[list[str], str]:
+        labs = [
+            f"{lab} (grey: {labels[reference]})" if i in compared else lab
+            for i, lab in enumerate(labels)
+        ]
+        caption = f"{name}   t = {t:.2f} s"
+        if len(compared) == 1:
+            caption += f"   point error {100 * err[compared[0], k]:.2f} % of length"
+        elif compared:
+            for i in compared:
+                labs[i] += f": error {100 * err[i, k]:.2f} %"
+            caption += f"   point error vs {labels[reference]}, % of length"
+        return labs, caption
+
+    def spring_iter() -> Iterator[np.ndarray]:
+        from .springs import spring_frames
+
+        rows = spring_frames(
+            teacher,
+            list(frames),
+            [""] * len(trajs),
+            width=width,
+            height=height,
+            reference=reference or 0,
+        )
+        for k, (t, row) in enumerate(zip(times, rows, strict=True)):
+            panels = [row[:, i * width : (i + 1) * width] for i in range(len(trajs))]
+            yield composer(panels, *captions(k, t))
+            if progress_fn is not None:
+                progress_fn(k + 1, n_frames)
+
     def frames_iter() -> Iterator[np.ndarray]:
+        if springs:
+            yield from spring_iter()
+            return
         with SceneRenderer(model, width, height, camera, to_qpos=to_qpos) as r:
             for k, t in enumerate(times):
                 if follow is not None:
@@ -297,19 +340,7 @@ def render_trajectories(
                     if decorate is not None:
                         decorate(r, i, k)
                     panels.append(r.draw())
-                labs = [
-                    f"{lab} (grey: {labels[reference]})" if i in compared else lab
-                    for i, lab in enumerate(labels)
-                ]
-                caption = f"{name}   t = {t:.2f} s"
-                if len(compared) == 1:
-                    e = err[compared[0], k]
-                    caption += f"   point error {100 * e:.2f} % of length"
-                elif compared:
-                    for i in compared:
-                        labs[i] += f": error {100 * err[i, k]:.2f} %"
-                    caption += f"   point error vs {labels[reference]}, % of length"
-                yield composer(panels, labs, caption)
+                yield composer(panels, *captions(k, t))
                 if progress_fn is not None:
                     progress_fn(k + 1, n_frames)
 
@@ -358,7 +389,8 @@ def render_comparison(
     if width < 16 or height < 16:
         raise RenderError(f"panel size must be at least 16×16 pixels, got {width}×{height}")
     t = emulator.teacher
-    check_renderable(t)
+    if not _drawn_as_springs(t):
+        check_renderable(t)
     check_held_out_seed(emulator, seed)
     T = max(1, round(seconds / t.spec.dt_super))
     s0, u, f = held_out(t, 1, T, seed)
