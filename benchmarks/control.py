@@ -10,8 +10,13 @@ Every method is judged by the task's success test on the teacher. Wall time to s
 - baselines: from the start of the search to the first teacher trajectory that succeeds, or
   the budget.
 
+Per-model gradient settings (``GRADIENT``) are the ones the task was tuned with; the
+baselines get the same budget on every task.
+
     .venv/bin/python benchmarks/control.py --budget-s 60          # ~6 min on two cores
     .venv/bin/python benchmarks/control.py --tasks reach --budget-s 20
+    .venv/bin/python benchmarks/control.py --models truck lander --budget-s 60
+    .venv/bin/python benchmarks/control.py --models lander --emulator lander=runs/lander-a
 """
 
 from __future__ import annotations
@@ -38,13 +43,26 @@ from neuroanimator.control import (  # noqa: E402
 )
 from neuroanimator.emulator.io import zoo_path  # noqa: E402
 
+#: gradient settings per model: MPC iterations of the first plan, iterations per re-plan
+#: (chunk) and super steps between re-plans; restarts of both
+GRADIENT: dict[str, dict[str, int]] = {
+    "pendulum": {"mpc_iterations": 800, "mpc_chunk": 100, "replan_every": 5, "restarts": 8},
+    "truck": {"mpc_iterations": 300, "mpc_chunk": 50, "replan_every": 4, "restarts": 8},
+    "lander": {"mpc_iterations": 400, "mpc_chunk": 50, "replan_every": 2, "restarts": 8},
+}
+
 
 def _r(x: float, nd: int = 4) -> float:
     return float(f"{x:.{nd}g}")
 
 
+def _settings(model: str) -> dict[str, int]:
+    return GRADIENT.get(model, GRADIENT["pendulum"])
+
+
 def gradient_open(emu, task, seed: int, iterations: int) -> dict:
-    cfg = SynthConfig(iterations=iterations, chunk=50, check_on_teacher=True)
+    restarts = _settings(task.model)["restarts"]
+    cfg = SynthConfig(iterations=iterations, chunk=50, restarts=restarts, check_on_teacher=True)
     t0 = time.perf_counter()
     synthesize(emu, task, cfg, key=jax.random.key(seed + 1000), iterations=cfg.chunk)
     compile_s = time.perf_counter() - t0
@@ -64,7 +82,10 @@ def gradient_open(emu, task, seed: int, iterations: int) -> dict:
 
 
 def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
-    cfg = MPCConfig(plan=SynthConfig(iterations=iterations, chunk=100), replan_every=5)
+    g = _settings(task.model)
+    n = min(iterations, g["mpc_iterations"])
+    plan = SynthConfig(iterations=n, chunk=g["mpc_chunk"], restarts=g["restarts"])
+    cfg = MPCConfig(plan=plan, replan_every=g["replan_every"])
     t0 = time.perf_counter()
     mpc(emu, task, cfg, key=jax.random.key(seed + 1000))
     warm_s = time.perf_counter() - t0
@@ -105,7 +126,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--iterations", type=int, default=1000, help="gradient iterations cap")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--baselines", nargs="*", default=list(BASELINES))
+    ap.add_argument(
+        "--emulator",
+        nargs="*",
+        default=[],
+        metavar="MODEL=DIR",
+        help="use the emulator in DIR for MODEL instead of the shipped one",
+    )
     args = ap.parse_args(argv)
+    paths = dict(e.split("=", 1) for e in args.emulator)
     models = args.models or [m for m in na.models.names() if zoo_path(m).is_dir()]
     report: dict = {
         "budget_s": args.budget_s,
@@ -115,7 +144,7 @@ def main(argv: list[str] | None = None) -> dict:
         "tasks": {},
     }
     for model in models:
-        emu = na.load(model)
+        emu = na.load(paths.get(model, model))
         for task in tasks_for(model):
             if args.tasks and task.name not in args.tasks:
                 continue
@@ -123,7 +152,7 @@ def main(argv: list[str] | None = None) -> dict:
             m = row["methods"]
             m["gradient-open-loop"] = gradient_open(emu, task, args.seed, args.iterations)
             print(f"{model}/{task.name} open loop: {m['gradient-open-loop']}", file=sys.stderr)
-            m["gradient-mpc"] = gradient_mpc(emu, task, args.seed, min(args.iterations, 800))
+            m["gradient-mpc"] = gradient_mpc(emu, task, args.seed, args.iterations)
             print(f"{model}/{task.name} mpc: {m['gradient-mpc']}", file=sys.stderr)
             for b in args.baselines:
                 m[b] = baseline(b, emu.teacher, task, args.seed, args.budget_s)

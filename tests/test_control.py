@@ -197,3 +197,90 @@ def test_cli_control_bad_task(tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert "unknown task 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert r.stdout == "" and not any(tmp_path.iterdir())
+
+
+# ---- free bodies: truck park, lander land ---------------------------------------------------
+@pytest.fixture(scope="module")
+def truck():
+    return na.models.make("truck")
+
+
+@pytest.fixture(scope="module")
+def lander():
+    return na.models.make("lander")
+
+
+def _hand_parking() -> np.ndarray:
+    """A known-good parking manoeuvre (found by hand on the teacher): reverse, full left lock
+    while reversing, brake. (32, 2) controls."""
+    u = np.zeros((32, 2))
+    u[:4, 0], u[4:12, 0], u[14:18, 0] = -1.0, -0.3, 0.6
+    u[2:14, 1] = 1.0
+    return u
+
+
+def test_free_body_tasks_are_registered_and_default():
+    park, land = na.control.get_task("truck"), na.control.get_task("lander")
+    assert (park.name, land.name) == ("park", "land")
+    assert [t.name for t in na.control.tasks_for("truck")][0] == "park"
+    assert park.horizon == 32 and land.horizon == 80
+    assert "0.5 m" in park.description and "10°" in park.description
+    assert "1.5 m" in land.description and "1 m/s" in land.description
+    assert len(park.start) == 19 and len(land.start) == 13
+    for task in (park, land):  # objectives are finite and differentiable on a trajectory
+        S, U = len(task.start), 2 if task is park else 4
+        s = jnp.tile(jnp.asarray(task.start, jnp.float32), (task.horizon + 1, 1))
+        gs, gu = jax.grad(task.objective, argnums=(0, 1))(s, jnp.full((task.horizon, U), 0.3))
+        assert gs.shape == s.shape and gu.shape == (task.horizon, U)
+        assert np.all(np.isfinite(np.asarray(gs))) and np.all(np.isfinite(np.asarray(gu)))
+        assert np.isfinite(float(task.objective(s, jnp.zeros((task.horizon, U)))))
+        assert S == s.shape[1]
+
+
+def test_park_success_on_the_teacher(truck):
+    task = na.control.get_task("truck")
+    still = na.control.validate(truck, task, np.zeros((32, 2)))  # stays at the start: failure
+    assert not still.success and still.errors["position_error_m"] == pytest.approx(45**0.5, 1e-3)
+    assert still.errors["heading_error_deg"] == pytest.approx(60.0, abs=0.1)
+    good = na.control.validate(truck, task, _hand_parking())
+    assert good.success, good.errors
+    assert good.objective < still.objective / 50
+
+
+def test_lander_touchdown_detector(lander):
+    from neuroanimator.control.tasks import touchdown
+    from neuroanimator.models.lander import GRAVITY, HOVER, REST_HEIGHT
+
+    task = na.control.get_task("lander")
+    fall = na.control.validate(lander, task, np.zeros((80, 4)))  # engine off: a hard landing
+    e = fall.errors
+    assert not fall.success and e["touchdown_step"] == 22
+    # free fall of the feet from 8.9 m to contact (centre 0.12 m up), starting at 1 m/s down
+    v = np.sqrt(1.0 + 2 * GRAVITY * (10.0 - 1.1 - 0.12))
+    assert e["touchdown_speed_mps"] == pytest.approx(v, abs=0.1)
+    hover = na.control.validate(lander, task, np.tile([HOVER, 0, 0, 0], (80, 1)))
+    assert not hover.success  # descends at a steady 1 m/s, drifting 1.8 m off the pad
+    assert touchdown(lander, hover.states[:60], hover.controls[:59]) is None  # still flying
+    # a gentle touch-down on the pad: 0.5 m/s down from 0.3 m up, the engine at 80 % of hover
+    s0 = np.array([[0.2, 0, REST_HEIGHT + 0.3, 1, 0, 0, 0, 0, 0, -0.5, 0, 0, 0]])
+    u = np.tile([0.8 * HOVER, 0, 0, 0], (1, 24, 1))
+    states = lander.simulate(s0, u)[0]
+    k, _, speed = touchdown(lander, states, u[0])
+    v = np.sqrt(0.5**2 + 2 * 0.2 * GRAVITY * 0.3)  # falls 0.3 m at a fifth of lunar gravity
+    assert 1 <= k <= 6 and speed == pytest.approx(v, abs=0.03)
+    ok, err = task.success(lander, states, u[0])
+    assert ok, err
+    # at hover throttle it bounces off and floats above the pad: not at rest, a failure
+    u = np.tile([HOVER, 0, 0, 0], (1, 24, 1))
+    ok, err = task.success(lander, lander.simulate(s0, u)[0], u[0])
+    assert not ok and err["touchdown_step"] >= 1 and err["final_height_m"] > REST_HEIGHT + 0.1
+
+
+def test_truck_mpc_parks_on_the_teacher():  # ~20 s on two cores, mostly compilation
+    emu, task = na.load("truck"), na.control.get_task("truck")
+    cfg = na.control.MPCConfig(
+        plan=na.control.SynthConfig(iterations=300, chunk=50, restarts=8), replan_every=4
+    )
+    res = na.control.mpc(emu, task, cfg, key=jax.random.key(0))
+    assert res.verdict.success, res.verdict.errors
+    assert np.all(np.abs(res.controls) <= 1.0)

@@ -3,7 +3,9 @@
 For each batch size both roll out the same held-out inputs for ``steps`` super steps — the
 teacher on its fastest path (``simulate``: ``mujoco.rollout`` on a persistent thread pool, in
 its converged configuration), the emulator as one jitted call — alternately, ``repeats`` times;
-the medians give seconds of wall time per simulated second of one trajectory. Also measured:
+the medians give seconds of wall time per simulated second of one trajectory. A slow teacher
+on a large batch rolls out fewer super steps (at least one) so that one call lasts at most
+about 4 s; both sides always run the same inputs. Also measured:
 the latency of one Python call per super step (the interactive case, dominated by dispatch).
 """
 
@@ -57,7 +59,7 @@ def bench(
     teacher: AbstractTeacher | None = None,
     *,
     batches: tuple[int, ...] = (1, 1024),
-    steps: int | None = None,
+    steps: int | None = 40,
     repeats: int = 7,
     seed: int = HELD_OUT_SEED,
 ) -> dict:
@@ -69,16 +71,14 @@ def bench(
     ``teacher_call_latency_us`` (one ``simulate`` call per super step), ``teacher_config``.
     """
     teacher = emulator.teacher if teacher is None else teacher
-    if steps is None:  # 2 s of simulated time, the longest accuracy horizon
-        steps = max(8, round(2.0 / teacher.spec.dt_super))
+    steps = 40 if steps is None else int(steps)
     fn = compiled_rollout(emulator)
     by_batch = {}
     for B in batches:
         s0, u, f = held_out(teacher, B, steps, seed)
-        # a slow teacher on a large batch rolls out fewer super steps (at least one), so that
-        # one call lasts at most ~4 s; both sides always run the same inputs
+        teacher.simulate(s0, u[:, :1], f[:, :1])  # compiles (JAX teachers), warms threads
         t0 = time.perf_counter()
-        teacher.simulate(s0, u[:, :1], f[:, :1])  # also warms the thread pool
+        teacher.simulate(s0, u[:, :1], f[:, :1])
         k = int(min(steps, max(1, 4.0 // max(time.perf_counter() - t0, 1e-9))))
         u, f = u[:, :k], f[:, :k]
         sim_s = k * teacher.spec.dt_super

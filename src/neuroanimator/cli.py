@@ -322,8 +322,9 @@ def bench(
     emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
     repeats: Annotated[int, typer.Option(help="Timed repeats per configuration.")] = 7,
     steps: Annotated[
-        int | None, typer.Option(help="Super steps per rollout (default: 2 s of motion).")
-    ] = None,
+        int,
+        typer.Option(help="Super steps per rollout (fewer on large batches of slow teachers)."),
+    ] = 40,
     as_json: JsonOpt = False,
 ) -> None:
     """Speed: teacher vs emulator seconds per simulated second, batch 1 and 1024."""

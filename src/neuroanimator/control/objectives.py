@@ -135,3 +135,73 @@ def velocity_error(
     rest"."""
     idx = jnp.asarray(tuple(indices))
     return term("velocity", lambda s, u: jnp.sum(_pick(s, along_the_way)[..., idx] ** 2), mu)
+
+
+# ---- free bodies (truck, lander): quaternion (w, x, y, z) at ``quat`` in the state ---------
+def heading_error(quat: int, target_heading: float, mu: float = 1.0) -> Objective:
+    """μ (1 − cos(ψ − ψ*)) at the final state: ψ the heading of the body x axis on the ground
+    plane (as ``models.freebody.heading``), computed from the rotation matrix, smooth
+    everywhere (≈ (ψ − ψ*)²/2 near the target)."""
+    c, s = float(jnp.cos(target_heading)), float(jnp.sin(target_heading))
+
+    def fn(st, u):
+        w, x, y, z = (st[-1, quat + i] for i in range(4))
+        hx, hy = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z)  # R[0, 0], R[1, 0]
+        return 1.0 - (hx * c + hy * s) / jnp.sqrt(hx * hx + hy * hy + 1e-9)
+
+    return term("heading", fn, mu)
+
+
+def tilt_error(quat: int, mu: float = 1.0, *, along_the_way: bool = False) -> Objective:
+    """μ (1 − R[2, 2]): 1 − cos of the angle between the body z axis and the vertical (final
+    state, or summed over every step with ``along_the_way``)."""
+
+    def fn(st, u):
+        q = _pick(st, along_the_way)[..., quat : quat + 4]
+        return jnp.sum(2 * (q[..., 1] ** 2 + q[..., 2] ** 2) / jnp.sum(q * q, axis=-1))
+
+    return term("tilt", fn, mu)
+
+
+def soft_touchdown(
+    height: int,
+    vz: int,
+    rest_height: float,
+    mu: float = 1.0,
+    *,
+    safe_speed: float = 0.5,
+    near: float = 2.0,
+    width: float = 0.5,
+) -> Objective:
+    """μ Σ_t σ((near − h_t)/width) · max(0, −vz_t − safe_speed)²: descending faster than
+    ``safe_speed`` (m/s) is penalized only near the ground, h_t = s_t[height] − rest_height
+    being the height above the resting height (m), every step after the start."""
+
+    def fn(st, u):
+        h = st[1:, height] - rest_height
+        excess = jnp.maximum(0.0, -st[1:, vz] - safe_speed)
+        return jnp.sum(jnp.reciprocal(1 + jnp.exp((h - near) / width)) * excess**2)
+
+    return term("touchdown", fn, mu)
+
+
+def descent_profile(
+    height: int,
+    vz: int,
+    rest_height: float,
+    mu: float = 1.0,
+    *,
+    touchdown_speed: float = 0.5,
+    rate: float = 0.2,
+    blend: float = 0.2,
+) -> Objective:
+    """μ Σ_t (vz_t − v*(h_t))²: a descent rate that falls with the height above rest h (m),
+    v*(h) = −(touchdown_speed + rate·h)·tanh(h/blend) (m/s), every step after the start; a
+    dense guide towards a soft touch-down (at ``touchdown_speed``) and rest on the ground (0)."""
+
+    def fn(st, u):
+        h = jnp.maximum(st[1:, height] - rest_height, 0.0)
+        ref = -(touchdown_speed + rate * h) * jnp.tanh(h / blend)
+        return jnp.sum((st[1:, vz] - ref) ** 2)
+
+    return term("descent", fn, mu)

@@ -33,7 +33,12 @@ from ..errors import ConfigError
 from ..models import make
 from .objectives import Objective
 from .objectives import control_effort as _effort
+from .objectives import descent_profile as _descent
+from .objectives import heading_error as _heading
 from .objectives import point_error as _points
+from .objectives import soft_touchdown as _touchdown
+from .objectives import state_error as _state
+from .objectives import tilt_error as _tilt
 from .objectives import velocity_error as _vel
 
 #: success(teacher, states (T+1, S), controls (T, U)) -> (success, {error name: value})
@@ -211,3 +216,233 @@ def _pendulum_tasks() -> list[Task]:
 
 
 _BUILTIN["pendulum"] = _pendulum_tasks
+
+
+# ---- truck: the backer-upper ----------------------------------------------------------------
+#: Tolerances of the truck's ``park``: chassis centre within 0.5 m of the target (an eighth of
+#: the 4 m chassis), heading within 10°, horizontal speed below 0.5 m/s, chassis tilt below 15°
+#: (on its wheels), all at the final time.
+TRUCK_POS_TOL = 0.5
+TRUCK_HEADING_TOL_DEG = 10.0
+TRUCK_MAX_SPEED = 0.5
+MAX_TILT_DEG = 15.0
+
+
+def _tilt_deg(q: np.ndarray) -> float:
+    """Angle (degrees) between the body z axis of the quaternion q (4,) and the vertical."""
+    q = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return float(np.degrees(np.arccos(np.clip(1 - 2 * (q[1] ** 2 + q[2] ** 2), -1, 1))))
+
+
+def park_pose(
+    target_xy: Sequence[float],
+    target_heading: float,
+    *,
+    pos_tol: float = TRUCK_POS_TOL,
+    heading_tol_deg: float = TRUCK_HEADING_TOL_DEG,
+    max_speed: float = TRUCK_MAX_SPEED,
+    max_tilt_deg: float = MAX_TILT_DEG,
+) -> SuccessFn:
+    """Success of a free body on the ground (the truck's layout: position 0..2, quaternion
+    3..6, world linear velocity 8..10) when at the final state its centre is within ``pos_tol``
+    metres of ``target_xy``, its heading within ``heading_tol_deg`` of ``target_heading``
+    (radians), its horizontal speed below ``max_speed`` and its tilt below ``max_tilt_deg``."""
+    from ..models.freebody import heading
+
+    tgt = np.asarray(target_xy, dtype=np.float64)
+
+    def success(teacher, states, controls):
+        s = np.asarray(states[-1], dtype=np.float64)
+        dist = float(np.linalg.norm(s[0:2] - tgt))
+        dpsi = float(heading(s[3:7])) - target_heading
+        dpsi = abs(float(np.degrees(np.arctan2(np.sin(dpsi), np.cos(dpsi)))))
+        speed = float(np.hypot(s[8], s[9]))
+        tilt = _tilt_deg(s[3:7])
+        ok = dist <= pos_tol and dpsi <= heading_tol_deg and speed <= max_speed
+        ok = ok and tilt <= max_tilt_deg
+        errors = {"position_error_m": dist, "heading_error_deg": dpsi, "speed_mps": speed}
+        return bool(ok), errors | {"tilt_deg": tilt}
+
+    return success
+
+
+def _truck_tasks() -> list[Task]:
+    from ..models.truck import RIDE_HEIGHT
+
+    T = 32  # 8 s
+    goal, psi = (-6.0, 3.0), -np.pi / 3  # 6 m back, 3 m to the left, turned 60° clockwise
+    start = (0.0, 0.0, RIDE_HEIGHT, 1.0) + (0.0,) * 15
+    target = np.array(start)
+    target[0:2], target[3], target[6] = goal, np.cos(psi / 2), np.sin(psi / 2)
+    objective = (
+        _state(target, 1.0, np.eye(19)[0] + np.eye(19)[1])  # centre position, 1/m²
+        + _heading(3, psi, 20.0)
+        + _vel((8, 9), 1.0)
+        + _vel((13,), 1.0)  # yaw rate
+        + _effort(1e-2 / T)
+    )
+    return [
+        Task(
+            name="park",
+            model="truck",
+            horizon=T,
+            start=start,
+            objective=objective,
+            success=park_pose(goal, psi),
+            description=(
+                "the truck backer-upper: from rest at the origin heading +x, park 6 m back and "
+                "3 m to the left, heading turned 60° clockwise (reversing into the spot), "
+                f"after 8 s (32 super steps): chassis centre within {TRUCK_POS_TOL:g} m, "
+                f"heading within {TRUCK_HEADING_TOL_DEG:g}°, horizontal speed below "
+                f"{TRUCK_MAX_SPEED:g} m/s, tilt below {MAX_TILT_DEG:g}°"
+            ),
+            target=tuple(float(x) for x in target),
+        )
+    ]
+
+
+_BUILTIN["truck"] = _truck_tasks
+
+
+# ---- lander: touch down on a pad ------------------------------------------------------------
+#: Tolerances of the lander's ``land``: at first contact the hull centre within 1.5 m of the
+#: pad centre (horizontally), a vertical speed below 1 m/s and a tilt below 15°; at the final
+#: time at rest on the pad: within 1.5 m, standing (hull below rest height + 0.1 m), speed
+#: below 0.25 m/s, tilt below 15°.
+LANDER_PAD_RADIUS = 1.5
+LANDER_TOUCHDOWN_SPEED = 1.0
+LANDER_REST_SPEED = 0.25
+#: a foot (sphere of radius 0.12 m) whose centre is this close to the ground is in contact
+FOOT_RADIUS, CONTACT_MARGIN = 0.12, 0.01
+
+
+def in_contact(teacher, states: np.ndarray) -> np.ndarray:
+    """Lander states (..., 13) -> (...,) bool: a foot centre at most ``FOOT_RADIUS +
+    CONTACT_MARGIN`` above the ground, or a hull corner at most ``CONTACT_MARGIN``."""
+    z = np.asarray(teacher.points(np.asarray(states, dtype=np.float64)))[..., 2]
+    feet = np.min(z[..., 8:12], axis=-1) <= FOOT_RADIUS + CONTACT_MARGIN
+    return feet | (np.min(z[..., :8], axis=-1) <= CONTACT_MARGIN)
+
+
+def touchdown(teacher, states: np.ndarray, controls: np.ndarray, substeps: int = 10):
+    """First contact of a lander trajectory (teacher states (T+1, 13), controls (T, 4)).
+
+    The super step in which contact first occurs is simulated again on the teacher at
+    ``substeps`` times the resolution (a super step is 0.125 s, in which a free fall gains
+    0.2 m/s), and the touch-down speed is the fastest descent at the fine state before contact
+    and at the first in contact (so a bounce within the super step is not missed).
+
+    Returns:
+        None if the trajectory never touches the ground, else (super step index of the first
+        state in contact, the state at first contact (13,), vertical touch-down speed m/s,
+        positive downwards).
+    """
+    contact = in_contact(teacher, states)
+    if not np.any(contact):
+        return None
+    k = int(np.argmax(contact))
+    if k == 0:
+        return 0, np.asarray(states[0]), float(max(0.0, -states[0][9]))
+    n = max(1, teacher.spec.n // substeps)
+    u = np.repeat(np.asarray(controls[k - 1], dtype=np.float64)[None, None], teacher.spec.n // n, 1)
+    fine = teacher.simulate(np.asarray(states[k - 1], dtype=np.float64)[None], u, n=n)[0]
+    c = in_contact(teacher, fine)
+    j = int(np.argmax(c)) if np.any(c) else len(fine) - 1
+    speed = float(max(0.0, -fine[j - 1][9], -fine[j][9]))
+    return k, fine[j], speed
+
+
+def land_on_pad(
+    pad_xy: Sequence[float],
+    *,
+    radius: float = LANDER_PAD_RADIUS,
+    touchdown_speed: float = LANDER_TOUCHDOWN_SPEED,
+    max_tilt_deg: float = MAX_TILT_DEG,
+    rest_speed: float = LANDER_REST_SPEED,
+) -> SuccessFn:
+    """Success of a lander trajectory: it touches down (``touchdown``) within ``radius`` of
+    ``pad_xy``, slower than ``touchdown_speed`` vertically, tilted less than ``max_tilt_deg``,
+    and at the final state stands within ``radius`` (hull below rest height + 0.1 m), slower
+    than ``rest_speed`` and tilted less than ``max_tilt_deg``. Without a touch-down the
+    touch-down figures are those of the final state and ``touchdown_step`` is −1."""
+    from ..models.lander import REST_HEIGHT
+
+    pad = np.asarray(pad_xy, dtype=np.float64)
+
+    def success(teacher, states, controls):
+        states = np.asarray(states, dtype=np.float64)
+        td = touchdown(teacher, states, controls)
+        end = states[-1]
+        if td is None:
+            step, s_td, v_td = -1, end, float(max(0.0, -end[9]))
+        else:
+            step, s_td, v_td = td
+        e = {
+            "touchdown_step": float(step),
+            "touchdown_speed_mps": v_td,
+            "touchdown_distance_m": float(np.linalg.norm(s_td[0:2] - pad)),
+            "touchdown_tilt_deg": _tilt_deg(s_td[3:7]),
+            "final_distance_m": float(np.linalg.norm(end[0:2] - pad)),
+            "final_height_m": float(end[2]),
+            "final_speed_mps": float(np.linalg.norm(end[7:10])),
+            "final_tilt_deg": _tilt_deg(end[3:7]),
+        }
+        ok = (
+            td is not None
+            and v_td <= touchdown_speed
+            and e["touchdown_distance_m"] <= radius
+            and e["touchdown_tilt_deg"] <= max_tilt_deg
+            and e["final_distance_m"] <= radius
+            and e["final_height_m"] <= REST_HEIGHT + 0.1
+            and e["final_speed_mps"] <= rest_speed
+            and e["final_tilt_deg"] <= max_tilt_deg
+        )
+        return bool(ok), e
+
+    return success
+
+
+def _lander_tasks() -> list[Task]:
+    """``land``. Besides the final-state terms, the objective has dense guides along the way
+    (drift towards the pad, a descent rate falling with height, staying upright) and a soft
+    penalty on descending faster than 0.5 m/s within ~2 m of the ground. Not yet solved
+    reliably: the shipped emulator cushions the last few decimetres before contact (it
+    predicts a slower descent than the teacher's), so plans soft on the emulator land hard."""
+    from ..models.lander import REST_HEIGHT
+
+    T = 80  # 10 s
+    start = (2.0, -1.5, 10.0, 1.0, 0.0, 0.0, 0.0, -0.3, 0.3, -1.0, 0.0, 0.0, 0.0)
+    target = (0.0, 0.0, REST_HEIGHT, 1.0) + (0.0,) * 9
+    objective = (
+        _state(target, 1.0, np.eye(13)[0] + np.eye(13)[1] + 10 * np.eye(13)[2])  # 1/m²
+        + _state(target, 0.05, np.eye(13)[0] + np.eye(13)[1], along_the_way=True)
+        + _descent(2, 9, REST_HEIGHT, 0.2, touchdown_speed=0.4, rate=0.3)
+        + _vel((7, 8, 9), 2.0)
+        + _vel((10, 11, 12), 0.5)
+        + _tilt(3, 20.0)
+        + _tilt(3, 2.0, along_the_way=True)
+        + _touchdown(2, 9, REST_HEIGHT, 2.0, safe_speed=0.5)
+        + _effort(0.02, (0.01, 1.0, 1.0, 1.0))  # mostly on the attitude jets
+    )
+    return [
+        Task(
+            name="land",
+            model="lander",
+            horizon=T,
+            start=start,
+            objective=objective,
+            success=land_on_pad((0.0, 0.0)),
+            description=(
+                "from 10 m up, 2.5 m off the pad and drifting (0.4 m/s sideways, 1 m/s down), "
+                "land on the pad within 10 s (80 super steps): touch down within "
+                f"{LANDER_PAD_RADIUS:g} m of the pad centre, slower than "
+                f"{LANDER_TOUCHDOWN_SPEED:g} m/s vertically, tilted less than {MAX_TILT_DEG:g}°, "
+                f"and stand there at the end, within {LANDER_PAD_RADIUS:g} m, slower than "
+                f"{LANDER_REST_SPEED:g} m/s, tilted less than {MAX_TILT_DEG:g}°"
+            ),
+            target=target,
+        )
+    ]
+
+
+_BUILTIN["lander"] = _lander_tasks
