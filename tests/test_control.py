@@ -4,6 +4,7 @@ and the CLI."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -284,3 +285,76 @@ def test_truck_mpc_parks_on_the_teacher():  # ~20 s on two cores, mostly compila
     res = na.control.mpc(emu, task, cfg, key=jax.random.key(0))
     assert res.verdict.success, res.verdict.errors
     assert np.all(np.abs(res.controls) <= 1.0)
+
+
+# ---- nominal (warm-start) controls ----------------------------------------------------------
+def test_nominal_start_is_respected(lander):
+    from neuroanimator.control.synthesize import initial_params, squash
+    from neuroanimator.models.lander import HOVER
+
+    task = na.control.get_task("lander")
+    assert task.nominal == pytest.approx((HOVER, 0.0, 0.0, 0.0))
+    cfg = na.control.SynthConfig(restarts=3, init_scale=0.3)
+    lo, hi = np.asarray(lander.spec.control_low), np.asarray(lander.spec.control_high)
+    p = initial_params(lander, task, cfg, key=jax.random.key(0))
+    assert p.shape == (3, 80, 4)
+    u = np.asarray(squash(p, lo, hi))
+    np.testing.assert_allclose(u[0], np.tile(task.nominal, (80, 1)), atol=1e-5)  # exact
+    assert not np.allclose(u[1], u[0]) and np.abs(u[1:, :, 0] - HOVER).mean() < 0.3  # jittered
+    # a warm start (MPC's re-plans) overrides the nominal; no nominal: noise about mid-range
+    warm = np.full((80, 4), 0.5)
+    pw = initial_params(lander, task, cfg, key=jax.random.key(0), warm=warm)
+    np.testing.assert_allclose(np.asarray(squash(pw[0], lo, hi)), warm, atol=1e-5)
+    plain = dataclasses.replace(task, nominal=None)
+    p0 = initial_params(lander, plain, cfg, key=jax.random.key(0))
+    assert float(jnp.abs(p0).mean()) == pytest.approx(0.3 * (2 / np.pi) ** 0.5, rel=0.1)
+    assert "nominal" in task.to_dict()
+    with pytest.raises(ConfigError, match="nominal"):
+        na.control.register_task(dataclasses.replace(task, name="bad", nominal=(2.0, 0, 0, 0)))
+
+
+# ---- dolphin: swim ----------------------------------------------------------------------------
+def _hand_swim(T: int, amp: float = 0.9) -> np.ndarray:
+    """A 1 Hz beat of the mid and rear pairs (the rear a quarter period behind, antagonists
+    never together), front_right held to turn left. (T, 6) controls."""
+    w = 2 * np.pi * (np.arange(T) + 0.5) * 0.125
+    mid, rear = np.sin(w), np.sin(w - np.pi / 2)
+    u = np.zeros((T, 6))
+    u[:, 1] = 1.0
+    u[:, 2], u[:, 3] = amp * np.maximum(mid, 0), amp * np.maximum(-mid, 0)
+    u[:, 4], u[:, 5] = amp * np.maximum(rear, 0), amp * np.maximum(-rear, 0)
+    return u
+
+
+def test_dolphin_swim_is_registered_and_default():
+    dolphin = na.models.make("dolphin")
+    task = na.control.get_task("dolphin")
+    assert task.name == "swim" and [t.name for t in na.control.tasks_for("dolphin")][0] == "swim"
+    assert task.horizon == 64 and "0.4 m" in task.description
+    np.testing.assert_allclose(task.start_state(), dolphin.rest_state())
+    s = jnp.tile(jnp.asarray(task.start, jnp.float32), (task.horizon + 1, 1))
+    gs, gu = jax.grad(task.objective, argnums=(0, 1))(s, jnp.full((task.horizon, 6), 0.3))
+    assert np.all(np.isfinite(np.asarray(gs))) and np.all(np.isfinite(np.asarray(gu)))
+    # zero controls from rest: the body stays at rest (the teacher's trajectory, checked in
+    # the slow test below), 1.58 m from the target, a failure
+    rest = np.tile(dolphin.rest_state(), (task.horizon + 1, 1))
+    ok, err = task.success(dolphin, rest, np.zeros((task.horizon, 6)))
+    assert not ok and err["com_error_m"] == pytest.approx((1.5**2 + 0.5**2) ** 0.5, abs=1e-6)
+    # a success test on a state already at the target
+    moved = dolphin.perturb(dolphin.rest_state(), 0.0)
+    moved[: 3 * dolphin.body.nnode] += np.tile((1.5, 0.3, 0.0), dolphin.body.nnode)
+    ok, err = task.success(dolphin, moved[None], None)
+    assert ok and err["com_error_m"] == pytest.approx(0.2, abs=1e-6)
+
+
+@pytest.mark.slow
+def test_dolphin_swim_on_the_teacher():  # ~15 s: the teacher at 80 substeps per super step
+    """At rest the centre of mass stays at the origin (a failure); a hand-made 1 Hz beat
+    turning left (front_right held) gets there."""
+    dolphin, task = na.models.make("dolphin"), na.control.get_task("dolphin")
+    still, beat = na.control.validate_batch(
+        dolphin, task, np.stack([np.zeros((task.horizon, 6)), _hand_swim(task.horizon)])
+    )
+    assert not still.success
+    assert still.errors["com_error_m"] == pytest.approx((1.5**2 + 0.5**2) ** 0.5, abs=0.02)
+    assert beat.success and beat.errors["com_error_m"] < 0.3, beat.errors

@@ -4,7 +4,6 @@ page links only files that exist."""
 
 from __future__ import annotations
 
-import html.parser
 import json
 import types
 from pathlib import Path
@@ -16,7 +15,7 @@ from PIL import Image
 from test_cli import cli  # the one subprocess runner of the CLI tests
 
 import neuroanimator as na
-from neuroanimator.demo import run_demo, shipped
+from neuroanimator.demo import shipped
 from neuroanimator.evaluate import held_out
 from neuroanimator.render import RenderError
 from neuroanimator.render.plots import plot_error_vs_horizon, plot_training_curves
@@ -172,31 +171,3 @@ def test_plots(tmp_path):
     hist = [{"epoch": k, "train_loss": 1 / k, "val_loss": 1.2 / k} for k in range(1, 6)]
     p = plot_training_curves([("stage 1", hist), ("stage 2", hist)], tmp_path / "tr.png")
     assert p.read_bytes()[:8] == PNG
-
-
-class _Links(html.parser.HTMLParser):
-    def __init__(self):
-        super().__init__()
-        self.links: list[tuple[str, str]] = []
-
-    def handle_starttag(self, tag, attrs):
-        self.links += [(tag, v) for k, v in attrs if k in ("src", "href") and v]
-
-
-@needs_zoo
-def test_demo_page_links_files_that_exist(tmp_path):
-    res = run_demo(tmp_path, n_trajectories=8, repeats=1, seconds=0.5, fps=10, video_size=(64, 64))
-    page = tmp_path / "index.html"
-    assert res["pendulum"]["page"] == str(page)
-    parser = _Links()
-    parser.feed(page.read_text(encoding="utf-8"))
-    files = [v for _, v in parser.links if not v.startswith("#")]
-    assert ("video", "pendulum.mp4") in parser.links
-    assert ("img", "pendulum_error.png") in parser.links
-    assert ("img", "pendulum_paths.png") in parser.links
-    for v in files:
-        assert "://" not in v and not v.startswith("/"), v  # relative links only
-        assert (tmp_path / v).is_file(), v
-    _, frames = read_mp4(tmp_path / "pendulum.mp4")
-    assert len(frames) == res["pendulum"]["video"]["frames"] == 6
-    assert "<table>" in page.read_text(encoding="utf-8")

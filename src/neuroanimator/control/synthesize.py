@@ -227,12 +227,16 @@ def _check_task(emulator: Emulator, task: Task) -> None:
 def initial_params(
     teacher: AbstractTeacher, task: Task, config: SynthConfig, *, key: jax.Array, warm=None
 ):
-    """(R, T, U) starting parameters: random normal · init_scale, or ``warm (T, U)`` controls
-    in restart 0 and perturbed copies of them in the others."""
+    """(R, T, U) starting parameters. Without ``warm (T, U)`` controls and without a task
+    nominal: random normal · init_scale (around mid-range). Otherwise the ``warm`` controls
+    (else ``task.nominal`` at every super step) mapped through ``unsquash``: exactly in
+    restart 0, plus random normal · init_scale in the others."""
     T, U = task.horizon, teacher.spec.ncontrol
     noise = config.init_scale * jax.random.normal(key, (config.restarts, T, U), jnp.float32)
-    if warm is None:
+    if warm is None and task.nominal is None:
         return noise
+    if warm is None:
+        warm = jnp.broadcast_to(jnp.asarray(task.nominal, jnp.float32), (T, U))
     mid, half = _bounds(teacher)
     p0 = unsquash(jnp.asarray(warm, jnp.float32), mid - half, mid + half)
     return p0[None] + noise.at[0].set(0.0)

@@ -38,6 +38,7 @@ from .objectives import heading_error as _heading
 from .objectives import point_error as _points
 from .objectives import soft_touchdown as _touchdown
 from .objectives import state_error as _state
+from .objectives import term as _term
 from .objectives import tilt_error as _tilt
 from .objectives import velocity_error as _vel
 
@@ -58,6 +59,9 @@ class Task:
         success: test of a teacher trajectory, see ``SuccessFn``.
         description: one sentence, with the tolerances.
         target: desired final state (nstate,) where the task has one (documentation, videos).
+        nominal: control vector (ncontrol,) the optimizer's initial plan starts from at every
+            super step (restarts are jittered around it in the unconstrained parameters);
+            None: mid-range controls.
     """
 
     name: str
@@ -68,6 +72,7 @@ class Task:
     success: SuccessFn
     description: str = ""
     target: tuple[float, ...] | None = None
+    nominal: tuple[float, ...] | None = None
 
     def start_state(self) -> np.ndarray:
         return np.asarray(self.start, dtype=np.float64)
@@ -80,6 +85,7 @@ class Task:
             "horizon": self.horizon,
             "start": list(self.start),
             "target": None if self.target is None else list(self.target),
+            "nominal": None if self.nominal is None else list(self.nominal),
             "description": self.description,
             "objective_terms": [[n, w] for n, w, _ in self.objective.terms],
         }
@@ -127,6 +133,14 @@ def register_task(task: Task, *, replace: bool = False) -> Task:
         raise ConfigError(f"task {task.name!r} is already registered for {task.model!r}")
     if task.horizon < 1:
         raise ConfigError(f"task {task.name!r}: horizon must be at least 1 super step")
+    if task.nominal is not None:
+        spec = make(task.model).spec
+        lo, hi = np.asarray(spec.control_low), np.asarray(spec.control_high)
+        u = np.asarray(task.nominal, dtype=np.float64)
+        if u.shape != lo.shape or np.any(u < lo) or np.any(u > hi):
+            raise ConfigError(
+                f"task {task.name!r}: nominal controls must be {len(lo)} values within the bounds"
+            )
     tasks[task.name] = task
     return task
 
@@ -408,7 +422,7 @@ def _lander_tasks() -> list[Task]:
     penalty on descending faster than 0.5 m/s within ~2 m of the ground. Not yet solved
     reliably: the shipped emulator cushions the last few decimetres before contact (it
     predicts a slower descent than the teacher's), so plans soft on the emulator land hard."""
-    from ..models.lander import REST_HEIGHT
+    from ..models.lander import HOVER, REST_HEIGHT
 
     T = 80  # 10 s
     start = (2.0, -1.5, 10.0, 1.0, 0.0, 0.0, 0.0, -0.3, 0.3, -1.0, 0.0, 0.0, 0.0)
@@ -432,6 +446,7 @@ def _lander_tasks() -> list[Task]:
             start=start,
             objective=objective,
             success=land_on_pad((0.0, 0.0)),
+            nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
             description=(
                 "from 10 m up, 2.5 m off the pad and drifting (0.4 m/s sideways, 1 m/s down), "
                 "land on the pad within 10 s (80 super steps): touch down within "
@@ -446,3 +461,98 @@ def _lander_tasks() -> list[Task]:
 
 
 _BUILTIN["lander"] = _lander_tasks
+
+
+# ---- dolphin: swim to a point ---------------------------------------------------------------
+#: Tolerance of the dolphin's ``swim``: the centre of mass within 0.4 m (a fifth of the 2 m
+#: body) of the target point at the final time.
+DOLPHIN_TARGET_RADIUS = 0.4
+#: weights of the dolphin objective's guards that keep plans among the emulator's training
+#: rhythms (module level so that experiments can change them before the task is built)
+DOLPHIN_COCONTRACTION, DOLPHIN_SMOOTHNESS = 0.05, 1e-3
+
+
+def _com_error(mass_weights, target, mu: float = 1.0) -> Objective:
+    """μ |com(s_T) − target|² (1/m²): the centre of mass of a point-mass body whose state
+    starts with its node positions (N × xyz), ``mass_weights (N,)`` summing to 1."""
+    import jax.numpy as jnp
+
+    w = jnp.asarray(mass_weights, jnp.float32)
+    tgt = jnp.asarray(target, jnp.float32)
+    n = len(mass_weights)
+
+    def fn(s, u):
+        x = s[-1, : 3 * n].reshape(n, 3)
+        return jnp.sum((w @ x - tgt) ** 2)
+
+    return _term("com", fn, mu)
+
+
+def _cocontraction(pairs: Sequence[tuple[int, int]], mu: float = 1.0) -> Objective:
+    """μ Σ_t Σ_pairs u_a·u_b: antagonist muscles contracting together (the dolphin's training
+    rhythms never do; the emulator is unreliable there)."""
+    a = [p[0] for p in pairs]
+    b = [p[1] for p in pairs]
+
+    def fn(s, u):
+        return (u[:, a] * u[:, b]).sum()
+
+    return _term("cocontraction", fn, mu)
+
+
+def _smoothness(mu: float = 1.0) -> Objective:
+    """μ Σ_t |u_{t+1} − u_t|²: control changes between super steps."""
+
+    def fn(s, u):
+        return ((u[1:] - u[:-1]) ** 2).sum()
+
+    return _term("smoothness", fn, mu)
+
+
+def reach_com(target: Sequence[float], *, radius: float) -> SuccessFn:
+    """Success when at the final state the centre of mass (``teacher.frame``) is within
+    ``radius`` metres of ``target (3,)``."""
+    tgt = np.asarray(target, dtype=np.float64)
+
+    def success(teacher, states, controls):
+        com, _ = teacher.frame(np.asarray(states[-1], dtype=np.float64))
+        dist = float(np.linalg.norm(np.asarray(com) - tgt))
+        return dist <= radius, {"com_error_m": dist}
+
+    return success
+
+
+def _dolphin_tasks() -> list[Task]:
+    teacher = make("dolphin")
+    T = 64  # 8 s
+    goal = (1.5, 0.5, 0.0)  # 1.5 m ahead, 0.5 m to the left
+    start = teacher.rest_state()
+    weights = teacher.body.mass / teacher.body.mass.sum()
+    target = start.copy()
+    target[: 3 * teacher.body.nnode] += np.tile(goal, teacher.body.nnode)
+    objective = (
+        _com_error(weights, goal, 1.0)
+        + _cocontraction(((0, 1), (2, 3), (4, 5)), DOLPHIN_COCONTRACTION)
+        + _smoothness(DOLPHIN_SMOOTHNESS)
+        + _effort(1e-3 / T)
+    )
+    return [
+        Task(
+            name="swim",
+            model="dolphin",
+            horizon=T,
+            start=tuple(float(x) for x in start),
+            objective=objective,
+            success=reach_com(goal, radius=DOLPHIN_TARGET_RADIUS),
+            description=(
+                "from rest (the rest shape at the origin, nose along +x), swim to a point "
+                f"{goal[0]:g} m ahead and {goal[1]:g} m to the left in 8 s (64 super steps): "
+                f"centre of mass within {DOLPHIN_TARGET_RADIUS:g} m of it at the final time"
+            ),
+            target=tuple(float(x) for x in target),
+            nominal=(0.1,) * 6,  # nearly relaxed, where the squashing still has a gradient
+        )
+    ]
+
+
+_BUILTIN["dolphin"] = _dolphin_tasks

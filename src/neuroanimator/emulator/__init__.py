@@ -3,7 +3,7 @@
 from .emulator import Emulator
 from .interpolate import interpolate
 from .io import load, save
-from .networks import MLP
+from .networks import MLP, Hierarchy
 from .rollout import compiled_rollout, rollout_jax
 from .train import TrainConfig, TrainResult, train
 from .transforms import STRUCTURES, Normalizer
@@ -11,6 +11,7 @@ from .transforms import STRUCTURES, Normalizer
 __all__ = [
     "STRUCTURES",
     "MLP",
+    "Hierarchy",
     "Emulator",
     "Normalizer",
     "TrainConfig",
