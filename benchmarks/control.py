@@ -60,13 +60,8 @@ def _settings(model: str) -> dict[str, int]:
     return GRADIENT.get(model, GRADIENT["pendulum"])
 
 
-def gradient_open(emu, task, seed: int, iterations: int) -> dict:
-    restarts = _settings(task.model)["restarts"]
-    cfg = SynthConfig(iterations=iterations, chunk=50, restarts=restarts, check_on_teacher=True)
-    t0 = time.perf_counter()
-    synthesize(emu, task, cfg, key=jax.random.key(seed + 1000), iterations=cfg.chunk)
-    compile_s = time.perf_counter() - t0
-    res = synthesize(emu, task, cfg, key=jax.random.key(seed))
+def _outcome(res) -> dict:
+    """The verdict on the teacher and the wall time of a gradient, MPC or baseline run."""
     v = res.verdict
     return {
         "success": v.success,
@@ -74,6 +69,18 @@ def gradient_open(emu, task, seed: int, iterations: int) -> dict:
         "errors": {k: _r(x) for k, x in v.errors.items()},
         "wall_s": _r(res.wall_s),
         "time_to_success_s": _r(res.wall_s) if v.success else None,
+    }
+
+
+def gradient_open(emu, task, seed: int, iterations: int) -> dict:
+    restarts = _settings(task.model)["restarts"]
+    cfg = SynthConfig(iterations=iterations, chunk=50, restarts=restarts, check_on_teacher=True)
+    t0 = time.perf_counter()
+    synthesize(emu, task, cfg, key=jax.random.key(seed + 1000), iterations=cfg.chunk)
+    compile_s = time.perf_counter() - t0
+    res = synthesize(emu, task, cfg, key=jax.random.key(seed))
+    return {
+        **_outcome(res),
         "compile_s": _r(compile_s),
         "iterations": res.iterations,
         "emulator_evaluations": res.emulator_evaluations,
@@ -90,13 +97,8 @@ def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
     mpc(emu, task, cfg, key=jax.random.key(seed + 1000))
     warm_s = time.perf_counter() - t0
     res = mpc(emu, task, cfg, key=jax.random.key(seed))
-    v = res.verdict
     return {
-        "success": v.success,
-        "objective": _r(v.objective),
-        "errors": {k: _r(x) for k, x in v.errors.items()},
-        "wall_s": _r(res.wall_s),
-        "time_to_success_s": _r(res.wall_s) if v.success else None,
+        **_outcome(res),
         "warmup_run_s": _r(warm_s),
         "replans": res.replans,
         "emulator_evaluations": res.emulator_evaluations,
@@ -106,13 +108,8 @@ def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
 
 def baseline(name: str, teacher, task, seed: int, budget_s: float) -> dict:
     res = BASELINES[name](teacher, task, BaselineConfig(budget_s=budget_s, seed=seed))
-    v = res.verdict
     return {
-        "success": v.success,
-        "objective": _r(v.objective),
-        "errors": {k: _r(x) for k, x in v.errors.items()},
-        "wall_s": _r(res.wall_s),
-        "time_to_success_s": _r(res.wall_s) if v.success else None,
+        **_outcome(res),
         "teacher_evaluations": res.teacher_evaluations,
         "stopped_because": res.stopped_because,
     }

@@ -26,7 +26,7 @@ import numpy as np
 
 import neuroanimator as na
 from neuroanimator.models.base import _xp
-from neuroanimator.models.freebody import heading
+from neuroanimator.models.freebody import _set, heading
 
 
 def _retarget(s: np.ndarray, teacher, rng, radius: tuple[float, float], headings: str):
@@ -69,22 +69,13 @@ def variant(base, *, frame: bool, radius: tuple[float, float], headings: str):
                 xp = _xp(s_next)
                 q, q1 = s[..., L.quat : L.quat + 4], s_next[..., L.quat : L.quat + 4]
                 sign = xp.where(xp.sum(q * q1, axis=-1, keepdims=True) < 0, -1.0, 1.0)
-                if xp is np:
-                    out = np.array(s_next, copy=True)
-                    out[..., L.quat : L.quat + 4] = q1 * sign
-                    return out
-                return s_next.at[..., L.quat : L.quat + 4].set(q1 * sign)
+                return _set(xp, s_next, L.quat, q1 * sign)
 
             def to_global(self, s, y):
                 L = self.frame_layout
                 xp = _xp(y)
                 q = y[..., L.quat : L.quat + 4]
-                q = q / xp.linalg.norm(q, axis=-1, keepdims=True)
-                if xp is np:
-                    out = np.array(y, copy=True)
-                    out[..., L.quat : L.quat + 4] = q
-                    return out
-                return y.at[..., L.quat : L.quat + 4].set(q)
+                return _set(xp, y, L.quat, q / xp.linalg.norm(q, axis=-1, keepdims=True))
 
             def features(self, x):
                 # the same encoding, of the world state, plus the horizontal position

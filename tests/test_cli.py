@@ -16,6 +16,9 @@ from conftest import dir_bytes
 import neuroanimator as na
 
 DATA_SEED = 3
+#: the tiny dataset every CLI test starts from (run twice: generate must be idempotent)
+GENERATE = ("generate", "pendulum", "--out", "X.h5", "--trajectories", 32, "--steps", 6)
+GENERATE += ("--chunk", 16, "--seed", DATA_SEED, "--json")
 
 
 def cli(*args, cwd, timeout=240):
@@ -43,22 +46,7 @@ def work(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def data_file(work):
-    r = cli(
-        "generate",
-        "pendulum",
-        "--out",
-        "X.h5",
-        "--trajectories",
-        32,
-        "--steps",
-        6,
-        "--chunk",
-        16,
-        "--seed",
-        DATA_SEED,
-        "--json",
-        cwd=work,
-    )
+    r = cli(*GENERATE, cwd=work)
     res = ok_json(r)
     assert res["trajectories"] == 32 and res["steps"] == 6 and res["seed"] == DATA_SEED
     return work / "X.h5"
@@ -109,22 +97,7 @@ def test_generate_wrote_dataset_and_is_idempotent(data_file, work):
     ds = na.data.load_dataset(data_file)
     assert ds.states.shape == (32, 7, 6) and ds.settings["seed"] == DATA_SEED
     before = data_file.read_bytes()
-    r = cli(
-        "generate",
-        "pendulum",
-        "--out",
-        "X.h5",
-        "--trajectories",
-        32,
-        "--steps",
-        6,
-        "--chunk",
-        16,
-        "--seed",
-        DATA_SEED,
-        "--json",
-        cwd=work,
-    )
+    r = cli(*GENERATE, cwd=work)
     ok_json(r)
     assert data_file.read_bytes() == before
 

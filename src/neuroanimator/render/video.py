@@ -257,9 +257,7 @@ def render_trajectories(
     fixed = getattr(teacher, "fixed_frame", True)
     pts = np.asarray(teacher.points(frames))  # (N, F, P, 3)
     follow = None
-    if springs:
-        pass
-    elif camera is None and not fixed:
+    if camera is None and not fixed and not springs:
         # a camera that follows the body: fitted to one pose at the origin, then moved along
         # with the centre of the (reference) panel's key points, smoothed over ~0.3 s
         pose = to_qpos(trajs[0][0])[None]
@@ -271,7 +269,7 @@ def render_trajectories(
         pad = np.concatenate([np.repeat(centre[:1], k, 0), centre, np.repeat(centre[-1:], k, 0)])
         kernel = np.ones(2 * k + 1) / (2 * k + 1)
         follow = np.stack([np.convolve(pad[:, j], kernel, "valid") for j in range(3)], -1)
-    elif camera is None:
+    elif camera is None and not springs:
         poses = to_qpos(frames).reshape(-1, model.nq)[:: max(1, frames.shape[1] // 60)]
         if fixed:
             typical = to_qpos(teacher.sample_states(np.random.default_rng(0), 64))
