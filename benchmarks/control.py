@@ -10,10 +10,15 @@ Every method is judged by the task's success test on the teacher. Wall time to s
 - baselines: from the start of the search to the first teacher trajectory that succeeds, or
   the budget.
 
+With ``--seeds N`` every gradient method runs with seeds 0..N-1 (``--baseline-seeds`` for the
+baselines) and reports its successes and the median time to success, a failed seed counting
+as never succeeding; the speed-up is the ratio of the best medians.
+
 Per-model gradient settings (``GRADIENT``) are the ones the task was tuned with; the
 baselines get the same budget on every task.
 
     .venv/bin/python benchmarks/control.py --budget-s 60          # ~6 min on two cores
+    .venv/bin/python benchmarks/control.py --models lander --seeds 5 --baselines
     .venv/bin/python benchmarks/control.py --tasks reach --budget-s 20
     .venv/bin/python benchmarks/control.py --models truck lander --budget-s 60
     .venv/bin/python benchmarks/control.py --models lander --emulator lander=runs/lander-a
@@ -88,18 +93,24 @@ def gradient_open(emu, task, seed: int, iterations: int) -> dict:
     }
 
 
+_WARM: set = set()
+
+
 def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
     g = _settings(task.model)
     n = min(iterations, g["mpc_iterations"])
     plan = SynthConfig(iterations=n, chunk=g["mpc_chunk"], restarts=g["restarts"])
     cfg = MPCConfig(plan=plan, replan_every=g["replan_every"])
-    t0 = time.perf_counter()
-    mpc(emu, task, cfg, key=jax.random.key(seed + 1000))
-    warm_s = time.perf_counter() - t0
+    warm_s = None
+    if (id(emu), task) not in _WARM:  # compile once: later seeds reuse the cached planner
+        t0 = time.perf_counter()
+        mpc(emu, task, cfg, key=jax.random.key(seed + 1000))
+        warm_s = _r(time.perf_counter() - t0)
+        _WARM.add((id(emu), task))
     res = mpc(emu, task, cfg, key=jax.random.key(seed))
     return {
         **_outcome(res),
-        "warmup_run_s": _r(warm_s),
+        "warmup_run_s": warm_s,
         "replans": res.replans,
         "emulator_evaluations": res.emulator_evaluations,
         "teacher_evaluations": res.teacher_evaluations,
@@ -115,13 +126,28 @@ def baseline(name: str, teacher, task, seed: int, budget_s: float) -> dict:
     }
 
 
+def _summary(runs: list[dict]) -> dict:
+    """Success count and median time to success of one method over seeds; a failed seed
+    counts as never succeeding, so the median is None unless most seeds succeed."""
+    inf = float("inf")
+    times = sorted(r["time_to_success_s"] if r["success"] else inf for r in runs)
+    median = times[(len(times) - 1) // 2]
+    return {
+        "successes": sum(r["success"] for r in runs),
+        "seeds": len(runs),
+        "median_time_to_success_s": None if median == inf else median,
+        "runs": runs,
+    }
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", nargs="*", default=None, help="default: every shipped emulator")
     ap.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
     ap.add_argument("--budget-s", type=float, default=60.0, help="seconds per baseline run")
     ap.add_argument("--iterations", type=int, default=1000, help="gradient iterations cap")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 per gradient method")
+    ap.add_argument("--baseline-seeds", type=int, default=1, help="seeds per baseline")
     ap.add_argument("--baselines", nargs="*", default=list(BASELINES))
     ap.add_argument(
         "--emulator",
@@ -135,11 +161,13 @@ def main(argv: list[str] | None = None) -> dict:
     models = args.models or [m for m in na.models.names() if zoo_path(m).is_dir()]
     report: dict = {
         "budget_s": args.budget_s,
-        "seed": args.seed,
+        "seeds": args.seeds,
+        "baseline_seeds": args.baseline_seeds,
         "cpu_count": os.cpu_count(),
         "jax_backend": jax.default_backend(),
         "tasks": {},
     }
+    gradient = {"gradient-open-loop": gradient_open, "gradient-mpc": gradient_mpc}
     for model in models:
         emu = na.load(paths.get(model, model))
         for task in tasks_for(model):
@@ -147,20 +175,26 @@ def main(argv: list[str] | None = None) -> dict:
                 continue
             row = {"horizon": task.horizon, "description": task.description, "methods": {}}
             m = row["methods"]
-            m["gradient-open-loop"] = gradient_open(emu, task, args.seed, args.iterations)
-            print(f"{model}/{task.name} open loop: {m['gradient-open-loop']}", file=sys.stderr)
-            m["gradient-mpc"] = gradient_mpc(emu, task, args.seed, args.iterations)
-            print(f"{model}/{task.name} mpc: {m['gradient-mpc']}", file=sys.stderr)
+            for name, fn in gradient.items():
+                runs = []
+                for seed in range(args.seeds):
+                    runs.append(fn(emu, task, seed, args.iterations))
+                    print(f"{model}/{task.name} {name} seed {seed}: {runs[-1]}", file=sys.stderr)
+                m[name] = _summary(runs)
             for b in args.baselines:
-                m[b] = baseline(b, emu.teacher, task, args.seed, args.budget_s)
-                print(f"{model}/{task.name} {b}: {m[b]}", file=sys.stderr)
-            grad = [m[k]["time_to_success_s"] for k in ("gradient-open-loop", "gradient-mpc")]
-            base = [m[b]["time_to_success_s"] for b in args.baselines]
+                runs = []
+                for seed in range(args.baseline_seeds):
+                    runs.append(baseline(b, emu.teacher, task, seed, args.budget_s))
+                    print(f"{model}/{task.name} {b} seed {seed}: {runs[-1]}", file=sys.stderr)
+                m[b] = _summary(runs)
+            grad = [m[k]["median_time_to_success_s"] for k in gradient]
+            base = [m[b]["median_time_to_success_s"] for b in args.baselines]
             g = min((x for x in grad if x is not None), default=None)
             b = min((x for x in base if x is not None), default=None)
             row["best_gradient_s"], row["best_baseline_s"] = g, b
             row["speedup_vs_best_baseline"] = _r(b / g, 3) if g and b else None
-            if g and b is None:
+            if g and b is None and args.baselines:
+                # no baseline succeeded within its budget: the speed-up is at least budget / g
                 row["speedup_vs_best_baseline_at_least"] = _r(args.budget_s / g, 3)
             report["tasks"][f"{model}/{task.name}"] = row
     print(json.dumps(report, indent=1))
