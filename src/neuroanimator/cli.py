@@ -503,6 +503,14 @@ def control(
         int, typer.Option(help="Closed loop: optimizer steps per re-plan.")
     ] = 100,
     seed: Annotated[int, typer.Option(help="Seed of the random restarts.")] = 0,
+    refine: Annotated[
+        int,
+        typer.Option(
+            help="Where a plan fails on the teacher, fine-tune the emulator on the teacher's "
+            "trajectories near it and plan again, up to this many rounds (0: never). With "
+            "--out the refined emulator is written to OUT/emulator.",
+        ),
+    ] = 0,
     out_dir: Annotated[
         Path | None,
         typer.Option("--out", help="Write controls.npz (and the teacher trajectory), task.json."),
@@ -522,28 +530,43 @@ def control(
 
     if iterations < 1 or restarts < 1 or replan_every < 1 or replan_iterations < 1:
         raise ConfigError("--iterations, --restarts, --replan-every, --replan-iterations >= 1")
+    if refine < 0:
+        raise ConfigError("--refine must be 0 or more rounds")
     if video and out_dir is None:
         raise ConfigError("--video needs --out")
     task = na.control.get_task(model, task_name)
     emu = na.load(emulator if emulator else model)
     teacher = emu.teacher
     key = jax.random.key(seed)
+    chunk = min(replan_iterations if closed_loop else 50, iterations)
+    plan = na.control.SynthConfig(iterations=iterations, restarts=restarts, chunk=chunk)
     with _progress(as_json) as prog:
-        if closed_loop:
-            plan = na.control.SynthConfig(
-                iterations=iterations, restarts=restarts, chunk=min(replan_iterations, iterations)
+        if refine:
+            cfg = na.control.RefineConfig(
+                rounds=refine,
+                plan=plan,
+                closed_loop=closed_loop,
+                replan_every=replan_every,
+                seed=seed,
             )
+            log = (lambda line: None) if as_json else (lambda line: prog.console.print(line))
+            res = na.control.refine(emu, task, cfg, log_fn=log)
+            verdict, controls, emu = res.verdict, res.controls, res.emulator
+            method = ("gradient-mpc" if closed_loop else "gradient-open-loop") + "+refine"
+            extra = {
+                "rounds": res.rounds,
+                "history": list(res.history),
+                "teacher_evaluations": res.teacher_evaluations,
+            }
+        elif closed_loop:
             cfg = na.control.MPCConfig(plan=plan, replan_every=replan_every)
             bar = _lazy_bar(prog, f"{model} {task.name}: MPC (super steps)")
             res = na.control.mpc(emu, task, cfg, key=key, progress_fn=bar)
             verdict, controls, method = res.verdict, res.controls, "gradient-mpc"
             extra = {"replans": res.replans, "emulator_evaluations": res.emulator_evaluations}
         else:
-            cfg = na.control.SynthConfig(
-                iterations=iterations, restarts=restarts, chunk=min(50, iterations)
-            )
             bar = _lazy_bar(prog, f"{model} {task.name}: gradient descent (iterations)")
-            res = na.control.synthesize(emu, task, cfg, key=key, progress_fn=bar)
+            res = na.control.synthesize(emu, task, plan, key=key, progress_fn=bar)
             controls, method = res.controls, "gradient-open-loop"
             verdict = na.control.validate(teacher, task, controls)
             extra = {
@@ -575,6 +598,12 @@ def control(
         tmp.write_text(json.dumps({**task.to_dict(), "result": result}, indent=1) + "\n")
         os.replace(tmp, out_dir / "task.json")
         result["out"] = str(out_dir)
+        if refine and res.rounds:
+            from neuroanimator.emulator.io import save
+
+            command = "neuroanimator " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+            save(emu.with_metadata(refine_command=command), out_dir / "emulator")
+            result["emulator"] = str(out_dir / "emulator")
         if video:
             from neuroanimator.render.video import render_trajectories
 

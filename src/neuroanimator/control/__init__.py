@@ -6,11 +6,13 @@
 >>> res = na.control.synthesize(emu, task, key=jax.random.key(0), iterations=400)
 >>> verdict = na.control.validate(teacher, task, res.controls)   # judged on the teacher
 >>> closed = na.control.mpc(emu, task, key=jax.random.key(0))    # re-plans every 5 steps
+>>> fixed = na.control.refine(emu, task)  # fine-tunes on the teacher near failing plans
 """
 
 from . import objectives
 from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma_es
 from .mpc import MPCConfig, MPCResult, mpc
+from .refine import RefineConfig, RefineResult, refine
 from .synthesize import (
     SynthConfig,
     SynthesisResult,
@@ -28,6 +30,8 @@ __all__ = [
     "BaselineResult",
     "MPCConfig",
     "MPCResult",
+    "RefineConfig",
+    "RefineResult",
     "SynthConfig",
     "SynthesisResult",
     "Task",
@@ -38,6 +42,7 @@ __all__ = [
     "mpc",
     "objectives",
     "reach_points",
+    "refine",
     "register_task",
     "squash",
     "synthesize",
