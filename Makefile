@@ -72,13 +72,20 @@ zoo-lander: $(STAMP)
 	  --init runs/lander-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
 	  --max-epochs 40 --max-seconds 900 --patience 12 --decay-patience 6 --seed 0
 
-# The dolphin: data ~7 min, training ~7.5 min on two busy cores (the shipped one was trained
-# with --out runs/dolphin-mlp and copied into the zoo, as its emulator.json records).
+# The dolphin: data ~7.5 min, stage 1 ~9.5 min, stage 2 (unrolled 8 super steps, which is what
+# keeps 8 s rollouts from rest stable) ~4.5 min, on two cores shared with another training run;
+# both stages stop by themselves (learning rate decayed; patience), not at --max-seconds.
+# The shipped one was trained with stage 2 --out runs/dolphin-rest-u8 and copied into the zoo,
+# as its emulator.json records. The data file is named for the typical-use distribution with starts
+# from rest (an older runs/dolphin.h5 holds the distribution without them).
 zoo-dolphin: $(STAMP)
-	$(BIN)/neuroanimator generate dolphin --out runs/dolphin.h5 --trajectories 1024 --steps 48 --seed 1 --chunk 256
-	$(BIN)/neuroanimator train dolphin --data runs/dolphin.h5 --out $(ZOO)/dolphin \
+	$(BIN)/neuroanimator generate dolphin --out runs/dolphin-rest.h5 --trajectories 1024 --steps 48 --seed 1 --chunk 256
+	$(BIN)/neuroanimator train dolphin --data runs/dolphin-rest.h5 --out runs/dolphin-rest \
 	  --hidden 128 --activation tanh --delta kinematic --batch-size 256 --steps-per-epoch 300 \
-	  --max-seconds 540 --patience 10 --decay-patience 4 --seed 0
+	  --max-seconds 1500 --patience 10 --decay-patience 4 --seed 0
+	$(BIN)/neuroanimator train dolphin --data runs/dolphin-rest.h5 --out $(ZOO)/dolphin \
+	  --init runs/dolphin-rest --unroll 8 --lr 3e-4 --batch-size 128 --steps-per-epoch 100 \
+	  --max-seconds 420 --patience 8 --decay-patience 3 --seed 0
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache

@@ -54,6 +54,7 @@ GRADIENT: dict[str, dict[str, int]] = {
     "pendulum": {"mpc_iterations": 800, "mpc_chunk": 100, "replan_every": 5, "restarts": 8},
     "truck": {"mpc_iterations": 300, "mpc_chunk": 50, "replan_every": 4, "restarts": 8},
     "lander": {"mpc_iterations": 400, "mpc_chunk": 50, "replan_every": 2, "restarts": 8},
+    "dolphin": {"mpc_iterations": 200, "mpc_chunk": 50, "replan_every": 4, "restarts": 8},
 }
 
 

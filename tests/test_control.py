@@ -358,3 +358,18 @@ def test_dolphin_swim_on_the_teacher():  # ~15 s: the teacher at 80 substeps per
     assert not still.success
     assert still.errors["com_error_m"] == pytest.approx((1.5**2 + 0.5**2) ** 0.5, abs=0.02)
     assert beat.success and beat.errors["com_error_m"] < 0.3, beat.errors
+
+
+@pytest.mark.slow
+def test_dolphin_swim_synthesized_through_the_shipped_emulator():  # ~1 min, compilation included
+    """Gradient descent through the shipped emulator finds a swim that succeeds on the
+    teacher: open loop (the best restarts played on the teacher every 50 iterations) and
+    closed loop (re-planning every 4 super steps from the teacher's state)."""
+    emu, task = na.load("dolphin"), na.control.get_task("dolphin")
+    cfg = na.control.SynthConfig(iterations=200, chunk=50, restarts=8, check_on_teacher=True)
+    res = na.control.synthesize(emu, task, cfg, key=jax.random.key(0))
+    assert res.verdict.success, res.verdict.errors
+    plan = na.control.SynthConfig(iterations=200, chunk=50, restarts=8)
+    cfg = na.control.MPCConfig(plan=plan, replan_every=4)
+    res = na.control.mpc(emu, task, cfg, key=jax.random.key(0))
+    assert res.verdict.success and res.verdict.errors["com_error_m"] < 0.2, res.verdict.errors

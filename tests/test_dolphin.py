@@ -160,6 +160,41 @@ def test_stable_far_above_the_explicit_limit(dol):
         assert spread < dol.spec.length
 
 
+# ---- typical use ------------------------------------------------------------------------------
+def test_typical_use_covers_starting_from_rest(dol):
+    """The sampled distribution covers how a controller uses the body: about a quarter of the
+    states at or near rest (slow, barely deformed, some exactly still), about a quarter of the
+    control sequences starting relaxed, and long stretches with every muscle relaxed."""
+    rng = np.random.default_rng(5)
+    B, T, N = 4000, 48, dol.body.nnode
+    s0, u = dol.sample_states(rng, B), dol.sample_controls(rng, B, T)
+    x, v = dol.points(s0), dol._vel(s0)
+    com_speed = np.linalg.norm(v.mean(-2), axis=-1)
+    # deformation: distance of each node from the rest shape after the best rigid fit
+    xc = x - x.mean(-2, keepdims=True)
+    rest = dol.body.rest - dol.body.rest.mean(0)
+    U_, _, Vt = np.linalg.svd(np.einsum("bni,nj->bij", xc, rest))
+    R = U_ @ Vt
+    deform = np.linalg.norm(xc - np.einsum("bij,nj->bni", R, rest), axis=-1).max(-1)
+    near = (com_speed < 0.3) & (deform < 0.01) & (np.abs(v).max((-1, -2)) < 0.3)
+    assert 0.2 < near.mean() < 0.4, near.mean()  # 25 % drawn so, plus slow swimming states
+    still = np.abs(v).max((-1, -2)) == 0.0
+    assert 0.01 < still.mean() < 0.05  # a tenth of the near-rest ones
+    assert (com_speed > 1.0).mean() > 0.3  # the other three quarters swim at 0-2 m/s
+    relaxed_start = u[:, :4].max((-1, -2)) == 0.0
+    assert 0.15 < relaxed_start.mean() < 0.35, relaxed_start.mean()
+    zero = u.max(-1) == 0.0  # (B, T) every muscle relaxed
+    run = np.zeros(B, int)
+    cur = np.zeros(B, int)
+    for k in range(T):
+        cur = np.where(zero[:, k], cur + 1, 0)
+        run = np.maximum(run, cur)
+    assert (run >= 12).mean() > 0.08  # long rests
+    assert (run == T).mean() > 0.0  # some trajectories entirely at rest
+    assert 0.3 < u.max((-1, -2)).mean()  # still mostly swimming rhythms
+    assert np.all((u >= 0) & (u <= 1)) and s0.shape == (B, 6 * N)
+
+
 # ---- frames -----------------------------------------------------------------------------------
 def _moved(t: Dolphin, s: np.ndarray, Q: np.ndarray, shift: np.ndarray) -> np.ndarray:
     x = t.points(s) @ Q.T + shift

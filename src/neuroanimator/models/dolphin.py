@@ -257,16 +257,28 @@ class Dolphin(AbstractTeacher):
     the distance swum, so 2 s rollouts need 1.56 ms to stay within 1 % of the body length of
     a step four times finer (2.5 ms: median 0.5 %, 90th percentile 1.2 %).
 
-    Typical use, as sampled for training and evaluation:
-    - states: the rest shape, slightly bent (up to ~4 cm) and jittered (~5 mm), at a random
-      position, uniform yaw, pitch and roll within ±0.3 and ±0.2 rad, swimming forward at
-      0-2 m/s with a slow body rotation and small node velocity jitter;
+    Typical use, as sampled for training and evaluation (a controller starts from rest, so
+    the distribution covers starting, not only cruising):
+    - states: 75 % swimming: the rest shape, slightly bent (up to ~4 cm) and jittered
+      (~5 mm), at a random position, uniform yaw, pitch and roll within ±0.3 and ±0.2 rad,
+      swimming forward at 0-2 m/s with a slow body rotation and small node velocity jitter;
+      25 % at or near rest: the same but bent at most ~1 cm and jittered a tenth as much (a
+      tenth of them exactly the rest shape), forward at 0-0.3 m/s, rotating slowly
+      (~0.03 rad/s) with a tenth of the node velocity jitter (a tenth of them exactly still);
     - controls: per trajectory a swimming rhythm (antagonist pairs in anti-phase, rear pair
       lagging the mid pair, 0.5-2 Hz, amplitude 0.3-1), with turning bias on the front pair in
       half of them, rests (all zero) in some stretches, and 15 % of trajectories piecewise
-      constant random activations; sampled at the middle of each super step;
+      constant random activations; then in 25 % a relaxed start (all zero for the first 0 to
+      half of the steps) followed by a linear ramp of the activations from zero over 0-8
+      super steps, and in 10 % a long rest (all zero over 12 steps to the whole trajectory);
+      sampled at the middle of each super step;
     - forces: pushes active 20 % of the time, piecewise constant over 1-4 super steps, each
       component normal with standard deviation 30 N.
+
+    ``sample_states`` and ``sample_controls`` draw independently, so a near-rest start meets
+    a relaxed start or long rest in about 8 % of trajectories (the "at rest with no
+    activation stays at rest" case) and a swimming rhythm from the first step in the rest
+    (a controller starting to swim).
     """
 
     fixed_frame = False
@@ -472,7 +484,12 @@ class Dolphin(AbstractTeacher):
         """(S,) the rest shape at the origin, nose along +x, at rest."""
         return np.concatenate([self.body.rest.reshape(-1), np.zeros(3 * self.body.nnode)])
 
+    #: fraction of sampled states at or near rest, and of control sequences with a relaxed
+    #: start then a ramp, or with a long rest (see the class docstring)
+    REST_STATES, RELAXED_START, LONG_REST = 0.25, 0.25, 0.10
+
     def sample_states(self, rng, batch):
+        """(batch, S) initial states of the typical-use distribution (class docstring)."""
         b = self.body
         r = b.rest
         xs = (r[:, 0] - r[:, 0].min()) / (r[:, 0].max() - r[:, 0].min())  # 0 tail .. 1 nose
@@ -488,11 +505,30 @@ class Dolphin(AbstractTeacher):
         omega = rng.normal(scale=0.3, size=(batch, 3))
         v = speed[:, None, None] * np.array([1.0, 0, 0]) + np.cross(omega[:, None], r[None])
         v = v + rng.normal(scale=0.01, size=v.shape)
-        pos = np.einsum("bij,bnj->bni", R, x) + rng.uniform(-5, 5, size=(batch, 1, 3))
+        offset = rng.uniform(-5, 5, size=(batch, 1, 3))
+        # at or near rest (drawn after the above, so the swimming states are unchanged)
+        near = rng.random(batch) < self.REST_STATES
+        exact_shape = rng.random(batch) < 0.1
+        exact_still = rng.random(batch) < 0.1
+        xr = np.repeat(r[None], batch, axis=0)
+        bend_r = rng.uniform(-0.01, 0.01, size=(batch, 2, 1)) * (2 * xs - 1) ** 2
+        xr[:, :, 1:] += np.swapaxes(bend_r, 1, 2)
+        xr += rng.normal(scale=0.0001, size=xr.shape)
+        xr[exact_shape] = r
+        speed_r = rng.uniform(0.0, 0.3, batch)
+        omega_r = rng.normal(scale=0.03, size=(batch, 3))
+        vr = speed_r[:, None, None] * np.array([1.0, 0, 0]) + np.cross(omega_r[:, None], r[None])
+        vr = vr + rng.normal(scale=0.001, size=vr.shape)
+        vr[exact_still] = 0.0
+        x = np.where(near[:, None, None], xr, x)
+        v = np.where(near[:, None, None], vr, v)
+        pos = np.einsum("bij,bnj->bni", R, x) + offset
         vel = np.einsum("bij,bnj->bni", R, v)
         return np.concatenate([pos.reshape(batch, -1), vel.reshape(batch, -1)], axis=1)
 
     def sample_controls(self, rng, batch, steps):
+        """(batch, steps, 6) muscle activations of the typical-use distribution (class
+        docstring)."""
         t = (np.arange(steps) + 0.5) * self.spec.dt_super  # (T,)
         freq = rng.uniform(0.5, 2.0, (batch, 1))
         phase = rng.uniform(0, 2 * np.pi, (batch, 1))
@@ -519,6 +555,17 @@ class Dolphin(AbstractTeacher):
         seg = np.cumsum(rng.random((batch, steps, 6)) < 0.3, axis=1)
         val = rng.random((batch, steps + 1, 6)) * (rng.random((batch, steps + 1, 6)) < 0.6)
         u[rand] = np.take_along_axis(val, seg, axis=1)[rand]
+        # a relaxed start, then a ramp up; or a long rest (drawn after the above)
+        relaxed = rng.random(batch) < self.RELAXED_START
+        t0 = rng.integers(0, steps // 2 + 1, batch)
+        ramp = rng.integers(0, 9, batch)
+        gain = np.clip((k + 1 - t0[:, None]) / (ramp[:, None] + 1), 0.0, 1.0)
+        u = np.where(relaxed[:, None, None], u * gain[..., None], u)
+        long = rng.random(batch) < self.LONG_REST
+        lstart = rng.integers(0, max(steps - 11, 1), batch)
+        llen = rng.integers(12, steps + 1, batch) if steps >= 12 else np.full(batch, steps)
+        off = long[:, None] & (k >= lstart[:, None]) & (k < (lstart + llen)[:, None])
+        u[off] = 0.0
         return np.clip(u, 0.0, 1.0)
 
     def sample_forces(self, rng, batch, steps):
