@@ -496,6 +496,14 @@ def control(
             "steps (MPC), instead of playing one open-loop plan.",
         ),
     ] = False,
+    teacher_checks: Annotated[
+        bool,
+        typer.Option(
+            "--teacher-checks/--no-teacher-checks",
+            help="Open loop: play the best restarts on the teacher every 50 iterations and stop "
+            "at the first that succeeds; off: one plan, judged once at the end.",
+        ),
+    ] = True,
     iterations: Annotated[int, typer.Option(help="Optimizer steps of the (first) plan.")] = 400,
     restarts: Annotated[int, typer.Option(help="Random restarts optimized together.")] = 8,
     replan_every: Annotated[int, typer.Option(help="Closed loop: super steps per re-plan.")] = 5,
@@ -539,7 +547,12 @@ def control(
     teacher = emu.teacher
     key = jax.random.key(seed)
     chunk = min(replan_iterations if closed_loop else 50, iterations)
-    plan = na.control.SynthConfig(iterations=iterations, restarts=restarts, chunk=chunk)
+    plan = na.control.SynthConfig(
+        iterations=iterations,
+        restarts=restarts,
+        chunk=chunk,
+        check_on_teacher=teacher_checks and not closed_loop,
+    )
     with _progress(as_json) as prog:
         if refine:
             cfg = na.control.RefineConfig(
@@ -568,10 +581,12 @@ def control(
             bar = _lazy_bar(prog, f"{model} {task.name}: gradient descent (iterations)")
             res = na.control.synthesize(emu, task, plan, key=key, progress_fn=bar)
             controls, method = res.controls, "gradient-open-loop"
-            verdict = na.control.validate(teacher, task, controls)
+            verdict = res.verdict or na.control.validate(teacher, task, controls)
             extra = {
                 "emulator_objective": res.objective,
                 "emulator_evaluations": res.emulator_evaluations,
+                "teacher_evaluations": max(1, res.teacher_evaluations),
+                "iterations": res.iterations,
                 "compile_s": res.compile_s,
             }
     result = {

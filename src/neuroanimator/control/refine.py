@@ -168,11 +168,12 @@ def refine(
             cfg = MPCConfig(plan=config.plan, replan_every=config.replan_every)
             res = mpc(emu, task, cfg, key=k)
             verdict, controls = res.verdict, res.controls
+            teacher_evals += res.teacher_evaluations
         else:
             res = synthesize(emu, task, config.plan, key=k)
             controls = res.controls
-            verdict = validate(teacher, task, controls)
-        teacher_evals += 1
+            verdict = res.verdict or validate(teacher, task, controls)
+            teacher_evals += max(1, res.teacher_evaluations)
         entry = {
             "round": r,
             "success": verdict.success,
