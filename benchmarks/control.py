@@ -142,7 +142,7 @@ def _summary(runs: list[dict]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--models", nargs="*", default=None, help="default: every shipped emulator")
     ap.add_argument("--tasks", nargs="*", default=None, help="task names (default: all)")
     ap.add_argument("--budget-s", type=float, default=60.0, help="seconds per baseline run")
@@ -158,6 +158,8 @@ def main(argv: list[str] | None = None) -> dict:
         help="use the emulator in DIR for MODEL instead of the shipped one",
     )
     args = ap.parse_args(argv)
+    if args.seeds < 1 or args.baseline_seeds < 1:
+        ap.error("--seeds and --baseline-seeds must be at least 1")
     paths = dict(e.split("=", 1) for e in args.emulator)
     models = args.models or [m for m in na.models.names() if zoo_path(m).is_dir()]
     report: dict = {
