@@ -63,13 +63,19 @@ zoo-truck: $(STAMP)
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
 	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
 
+# The lander: data ~12 min, stage 1 ~8.5 min, stage 2 ~2.5 min, on two cores shared with other
+# runs; both stages stop at --max-epochs. 20 % of the trajectories are landing approaches (see
+# the Lander docstring), so 20480 keep 16384 of the general mix; the data file is named for
+# that distribution (an older runs/lander.h5 holds the one without approaches). The shipped one
+# was trained with stage 2 --out runs/lander-land and copied into the zoo, as its
+# emulator.json records.
 zoo-lander: $(STAMP)
-	$(BIN)/neuroanimator generate lander --out runs/lander.h5 --trajectories 16384 --steps 32 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train lander --data runs/lander.h5 --out runs/lander-stage1 \
+	$(BIN)/neuroanimator generate lander --out runs/lander-land.h5 --trajectories 20480 --steps 32 --seed 1 --chunk 1024
+	$(BIN)/neuroanimator train lander --data runs/lander-land.h5 --out runs/lander-land-stage1 \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
 	  --max-epochs 150 --max-seconds 900 --patience 16 --decay-patience 8 --seed 0
-	$(BIN)/neuroanimator train lander --data runs/lander.h5 --out $(ZOO)/lander \
-	  --init runs/lander-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
+	$(BIN)/neuroanimator train lander --data runs/lander-land.h5 --out $(ZOO)/lander \
+	  --init runs/lander-land-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
 	  --max-epochs 40 --max-seconds 900 --patience 12 --decay-patience 6 --seed 0
 
 # The dolphin: data ~7.5 min, stage 1 ~9.5 min, stage 2 (unrolled 8 super steps, which is what

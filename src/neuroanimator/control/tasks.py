@@ -416,12 +416,59 @@ def land_on_pad(
     return success
 
 
+def _lander_braking(
+    rest_height: float, mu: float, *, safe_speed: float, near: float, width: float
+) -> Objective:
+    """μ Σ_t σ((near − h_t)/width) · max(0, −(vz_t + min(0, a_t)·Δt) − safe_speed)²: the
+    descent speed a super step would end with if the thrust fell short of the weight all
+    through it (a_t = throttle_t · MAX_THRUST/MASS · R_zz(s_t) − g), penalized near the ground
+    (h_t = z_t − rest_height). The plan's states see only the ends of the super steps, so
+    without it a plan can cut the throttle in the last one before contact and touch down
+    faster than any of its states shows."""
+    import jax.numpy as jnp
+
+    from ..models.lander import GRAVITY, MASS, MAX_THRUST
+
+    dt = make("lander").spec.dt_super
+
+    def fn(st, u):
+        s = st[:-1]
+        h = s[:, 2] - rest_height
+        rzz = 1.0 - 2.0 * (s[:, 4] ** 2 + s[:, 5] ** 2)  # body z-axis, world z component
+        a = u[:, 0] * (MAX_THRUST / MASS) * rzz - GRAVITY
+        excess = jnp.maximum(0.0, -(s[:, 9] + jnp.minimum(a, 0.0) * dt) - safe_speed)
+        return jnp.sum(jnp.reciprocal(1 + jnp.exp((h - near) / width)) * excess**2)
+
+    return _term("braking", fn, mu)
+
+
+def _lander_stoppable(rest_height: float, mu: float, *, accel: float, speed: float) -> Objective:
+    """μ Σ_t max(0, −vz_t − √(speed² + 2·accel·h_t))²: descending faster than braking at
+    ``accel`` (m/s², a margin below what the thrust can) could bring down to ``speed`` (m/s) by the
+    ground, h_t = max(0, z_t − rest_height), every step after the start. Without it, plans
+    sometimes dive through the thin band near the ground that the touch-down penalties watch
+    between two super steps and crash (at 4-5 m/s) where the emulator cushions the impact."""
+    import jax.numpy as jnp
+
+    def fn(st, u):
+        h = jnp.maximum(st[1:, 2] - rest_height, 0.0)
+        vmax = jnp.sqrt(speed**2 + 2.0 * accel * h)
+        return jnp.sum(jnp.maximum(0.0, -st[1:, 9] - vmax) ** 2)
+
+    return _term("stoppable", fn, mu)
+
+
 def _lander_tasks() -> list[Task]:
     """``land``. Besides the final-state terms, the objective has dense guides along the way
-    (drift towards the pad, a descent rate falling with height, staying upright) and a soft
-    penalty on descending faster than 0.5 m/s within ~2 m of the ground. Not yet solved
-    reliably: the shipped emulator cushions the last few decimetres before contact (it
-    predicts a slower descent than the teacher's), so plans soft on the emulator land hard."""
+    (drift towards the pad, a descent rate falling with height, v*(h) = −(0.45 + 0.45·h) m/s
+    blended to 0 on the ground, staying upright) and, within ~1 m of the ground, soft
+    penalties on descending faster than 0.5 m/s at the super steps' ends and at the end of a
+    super step with the thrust short of the weight (``_lander_braking``), and everywhere a
+    penalty on descending faster than braking at 1.2 m/s² (under half the 2.7 m/s² that full
+    thrust leaves over the weight) could stop by the ground (``_lander_stoppable``). The
+    descent guide is steep enough that plans reach the ground with seconds to spare (with a
+    gentler one, 0.4 + 0.3·h at weight 0.2 and the near-ground penalty over ~2 m, plans crept
+    down and touched down hard in the last super steps, 1-2 of 5 seeds)."""
     from ..models.lander import HOVER, REST_HEIGHT
 
     T = 80  # 10 s
@@ -430,12 +477,14 @@ def _lander_tasks() -> list[Task]:
     objective = (
         _state(target, 1.0, np.eye(13)[0] + np.eye(13)[1] + 10 * np.eye(13)[2])  # 1/m²
         + _state(target, 0.05, np.eye(13)[0] + np.eye(13)[1], along_the_way=True)
-        + _descent(2, 9, REST_HEIGHT, 0.2, touchdown_speed=0.4, rate=0.3)
+        + _descent(2, 9, REST_HEIGHT, 0.5, touchdown_speed=0.45, rate=0.45)
         + _vel((7, 8, 9), 2.0)
         + _vel((10, 11, 12), 0.5)
         + _tilt(3, 20.0)
         + _tilt(3, 2.0, along_the_way=True)
-        + _touchdown(2, 9, REST_HEIGHT, 2.0, safe_speed=0.5)
+        + _touchdown(2, 9, REST_HEIGHT, 2.0, safe_speed=0.5, near=0.8, width=0.25)
+        + _lander_braking(REST_HEIGHT, 2.0, safe_speed=0.5, near=0.8, width=0.25)
+        + _lander_stoppable(REST_HEIGHT, 5.0, accel=1.2, speed=0.5)
         + _effort(0.02, (0.01, 1.0, 1.0, 1.0))  # mostly on the attitude jets
     )
     return [

@@ -36,14 +36,23 @@ class Lander(FreeBodyFrame, MjcfTeacher):
     within 1 % of the length of 0.625 ms, median and 90th percentile; 5 ms misses the 90th
     percentile); super step 50 steps = 0.125 s.
 
-    Typical use, as sampled: 35 % standing on or just above the ground (up to 1 m, slow), 65 %
-    in flight at 1-30 m; anywhere within ±50 m, heading uniform, tilt normal with standard
-    deviation 0.2 rad; horizontal velocity normal (2 m/s), vertical velocity normal around a
-    descent of 1.5 m/s, angular velocity normal (0.3 rad/s). Throttle piecewise constant over
-    1-6 super steps: near hover (30 %), uniform (40 %), off or full (30 %); attitude jets
+    Typical use, as sampled: the first ``LANDING_FRACTION`` (20 %) of every batch are landing
+    approaches, what a landing controller flies: 0.1-3 m above the rest height, nearly upright
+    (tilt 0.05 rad), descending slowly (0-1.5 m/s, uniform), drifting little (0.5 m/s) and
+    turning little (0.1 rad/s), with the throttle held 1-4 super steps near hover (75 %, normal
+    around HOVER + 0.02, standard deviation 0.06), uniform (15 %) or off or full (10 %) and the
+    attitude jets small (within ±0.5, idle half the time); so touch-downs at controlled speeds
+    and the contact transition under thrust are well covered. Of the rest, 35 % stand on or
+    just above the ground (up to 1 m, slow) and 65 % fly at 1-30 m, tilt normal with standard
+    deviation 0.2 rad, horizontal velocity normal (2 m/s), vertical velocity normal around a
+    descent of 1.5 m/s, angular velocity normal (0.3 rad/s), throttle piecewise constant over
+    1-6 super steps: near hover (30 %), uniform (40 %), off or full (30 %), attitude jets
     uniform (35 %), full either way (15 %) or idle (50 %); so descents, hovering, attitude
-    manoeuvres, touch-downs and hard landings all occur. Pushes of standard deviation 150 N act
-    20 % of the time.
+    manoeuvres, touch-downs and hard landings all occur. All anywhere within ±50 m, heading
+    uniform. Pushes of standard deviation 150 N act 20 % of the time. ``sample_states`` and
+    ``sample_controls`` agree on which rows are approaches (the first
+    ``landing_rows(batch)``), so drawing both for one batch pairs approach states with
+    approach throttles.
     """
 
     point_names = tuple(f"hull corner {i + 1}" for i in range(8)) + tuple(
@@ -86,7 +95,33 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         )
 
     # ---- typical use ------------------------------------------------------------------------
+    #: share of every sampled batch (its first rows) that are landing approaches
+    LANDING_FRACTION = 0.2
+
+    def landing_rows(self, batch: int) -> int:
+        """How many of the first rows of a sampled batch of ``batch`` are landing approaches."""
+        return int(round(self.LANDING_FRACTION * batch))
+
     def sample_states(self, rng, batch):
+        """(batch, 13) typical states: the first ``landing_rows(batch)`` landing approaches,
+        the rest on the ground (35 %) or in flight (65 %); see the class docstring."""
+        k = self.landing_rows(batch)
+        s = np.zeros((batch, 13))
+        s[:k] = self._approach_states(rng, k)
+        s[k:] = self._free_states(rng, batch - k)
+        return s
+
+    def _approach_states(self, rng, batch):
+        s = np.zeros((batch, 13))
+        s[:, 0:2] = rng.uniform(-50, 50, size=(batch, 2))
+        s[:, 2] = REST_HEIGHT + rng.uniform(0.1, 3.0, batch)
+        s[:, 3:7] = random_quat_tilt(rng, rng.uniform(-np.pi, np.pi, batch), 0.05)
+        s[:, 7:9] = rng.normal(scale=0.5, size=(batch, 2))
+        s[:, 9] = -rng.uniform(0.0, 1.5, batch)
+        s[:, 10:13] = rng.normal(scale=0.1, size=(batch, 3))
+        return s
+
+    def _free_states(self, rng, batch):
         s = np.zeros((batch, 13))
         ground = rng.random(batch) < 0.35
         psi = rng.uniform(-np.pi, np.pi, batch)
@@ -103,11 +138,22 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         return s
 
     def sample_controls(self, rng, batch, steps):
-        main = held_values(rng, batch, steps, 1, 6, 0.0, 1.0, p=(0.4, 0.3, 0.3), rest=HOVER)
+        """(batch, steps, 4) typical controls: approach throttles and small attitude jets for
+        the first ``landing_rows(batch)`` rows, the general mix for the rest."""
+        k = self.landing_rows(batch)
+        # approaches: mostly near hover (a little above, to brake), sometimes anything
+        main_a = held_values(rng, k, steps, 1, 4, 0.0, 1.0, p=(0.15, 0.1, 0.75), rest=HOVER)
+        near_a = rng.normal(HOVER + 0.02, 0.06, size=main_a.shape)
+        main_a = np.where(main_a == HOVER, np.clip(near_a, 0.0, 1.0), main_a)
+        jets_a = held_values(rng, k, steps, 3, 4, -0.5, 0.5, p=(0.4, 0.1, 0.5))
+        main = held_values(rng, batch - k, steps, 1, 6, 0.0, 1.0, p=(0.4, 0.3, 0.3), rest=HOVER)
         near = rng.normal(HOVER, 0.08, size=main.shape)
         main = np.where(main == HOVER, np.clip(near, 0.0, 1.0), main)
-        jets = held_values(rng, batch, steps, 3, 6, -1.0, 1.0, p=(0.35, 0.15, 0.5))
-        return np.concatenate([main, jets], axis=-1)
+        jets = held_values(rng, batch - k, steps, 3, 6, -1.0, 1.0, p=(0.35, 0.15, 0.5))
+        return np.concatenate(
+            [np.concatenate([main_a, jets_a], axis=-1), np.concatenate([main, jets], axis=-1)],
+            axis=0,
+        )
 
     def sample_forces(self, rng, batch, steps):
         return held_pushes(rng, batch, steps, 1, 3, self.FORCE_STD, 0.2, 6)
