@@ -63,7 +63,7 @@ def plot_point_paths(
             label=f"{name}: emulator",
         )
     ax.plot([0], [0], "ko", ms=4)
-    ax.set_aspect("equal")
+    ax.set_aspect("equal", adjustable="datalim")  # widen the limits, not shrink the axes
     ax.set_xlabel("x (m)")
     ax.set_ylabel("z (m)")
     ax.legend(fontsize=7, loc="best")
