@@ -287,6 +287,20 @@ def test_truck_mpc_parks_on_the_teacher():  # ~20 s on two cores, mostly compila
     assert np.all(np.abs(res.controls) <= 1.0)
 
 
+@pytest.mark.slow
+def test_lander_mpc_lands_on_the_teacher(lander):  # ~30 s, compilation included
+    emu, task = na.load("lander"), na.control.get_task("lander")
+    cfg = na.control.MPCConfig(
+        plan=na.control.SynthConfig(iterations=400, chunk=50, restarts=8), replan_every=2
+    )
+    res = na.control.mpc(emu, task, cfg, key=jax.random.key(1))
+    e = res.verdict.errors
+    assert res.verdict.success, e
+    assert 0 < e["touchdown_step"] < task.horizon and e["touchdown_speed_mps"] <= 1.0
+    assert np.all(res.controls >= lander.spec.control_low)
+    assert np.all(res.controls <= lander.spec.control_high)
+
+
 # ---- nominal (warm-start) controls ----------------------------------------------------------
 def test_nominal_start_is_respected(lander):
     from neuroanimator.control.synthesize import initial_params, squash

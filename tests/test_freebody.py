@@ -257,6 +257,32 @@ def test_lander_touches_down_and_stands():
     assert np.abs(s[0, -1, 7:]).max() < 0.05
 
 
+def test_lander_typical_use_covers_landing_approaches():
+    """A fifth of every sampled batch are slow, upright approaches near the ground flown with
+    near-hover throttle (what a landing controller does), and the teacher touches down from
+    them at controlled speeds; the rest is the general mix."""
+    from neuroanimator.control.tasks import in_contact
+    from neuroanimator.models.lander import HOVER, REST_HEIGHT
+
+    t = na.models.make("lander")
+    rng = np.random.default_rng(3)
+    B, T = 500, 16
+    s0, u = t.sample_states(rng, B), t.sample_controls(rng, B, T)
+    k = t.landing_rows(B)
+    assert k == 100
+    a, rest = s0[:k], s0[k:]
+    h = a[:, 2] - REST_HEIGHT
+    assert np.all((h >= 0.1) & (h <= 3.0)) and np.all((a[:, 9] <= 0) & (a[:, 9] >= -1.5))
+    tilt = 2 * np.arcsin(np.clip(np.hypot(a[:, 4], a[:, 5]), 0, 1))
+    assert np.quantile(tilt, 0.9) < 0.15
+    assert np.median(np.abs(u[:k, :, 0] - HOVER)) < 0.08  # near hover
+    assert np.median(np.abs(u[k:, :, 0] - HOVER)) > 0.1  # the general mix is wider
+    assert (rest[:, 2] > 5.0).mean() > 0.4  # flights high up are still there
+    s = t.simulate(a[:32], u[:32])  # 2 s
+    touched = in_contact(t, s).any(axis=1)
+    assert touched.mean() > 0.45, touched.mean()  # half touch down within 2 s
+
+
 # ---- rendering ---------------------------------------------------------------------------------
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
 def test_render_follows_the_body(tmp_path):
