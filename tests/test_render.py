@@ -171,3 +171,18 @@ def test_plots(tmp_path):
     hist = [{"epoch": k, "train_loss": 1 / k, "val_loss": 1.2 / k} for k in range(1, 6)]
     p = plot_training_curves([("stage 1", hist), ("stage 2", hist)], tmp_path / "tr.png")
     assert p.read_bytes()[:8] == PNG
+
+
+@needs_zoo
+def test_cli_control_video_shows_the_goal_in_green(tmp_path):
+    r = cli(
+        "control", "pendulum", "--task", "reach", "--iterations", 50, "--restarts", 2,
+        "--out", "C", "--video", "--json", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    _, frames = read_mp4(tmp_path / "C" / "control.mp4")
+    assert res["video"].endswith("control.mp4") and len(frames) > 10
+    f = frames[0].astype(int)  # at the start the pendulum hangs; the goal (an L) is elsewhere
+    green = (f[..., 1] > f[..., 0] + 40) & (f[..., 1] > f[..., 2] + 40)
+    assert green.sum() > 200, green.sum()  # the goal pose, drawn in both panels

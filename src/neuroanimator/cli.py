@@ -479,6 +479,10 @@ def render(
         )
 
 
+#: colour of a control task's goal pose in its video
+GOAL = (0.2, 0.85, 0.3, 0.3)
+
+
 @app.command()
 def control(
     model: Annotated[str, typer.Argument(help="Model name (its shipped emulator is used).")],
@@ -531,6 +535,7 @@ def control(
     """Synthesize controls for a task by gradient descent through the emulator; judge them on
     the teacher (the real physics)."""
     import jax
+    import numpy as np
 
     import neuroanimator as na
     from neuroanimator.errors import ConfigError
@@ -622,13 +627,16 @@ def control(
         if video:
             from neuroanimator.render.video import render_trajectories
 
+            goal = None if task.target is None else np.asarray(task.target, dtype=np.float64)
             with _progress(as_json) as prog:
                 render_trajectories(
                     teacher,
                     [verdict.states, emu_states],
                     ["teacher", "emulator (open-loop replay)"],
                     out_dir / "control.mp4",
-                    title=f"{model} {task.name} ({method})",
+                    title=f"{model} {task.name} ({method}; green: the goal)",
+                    # the task's goal pose, a translucent green copy of the model
+                    decorate=None if goal is None else lambda r, i, k: r.add_ghost(goal, GOAL),
                     progress_fn=_lazy_bar(prog, "rendering"),
                 )
             result["video"] = str(out_dir / "control.mp4")
