@@ -479,10 +479,6 @@ def render(
         )
 
 
-#: colour of a control task's goal pose in its video
-GOAL = (0.2, 0.85, 0.3, 0.3)
-
-
 @app.command()
 def control(
     model: Annotated[str, typer.Argument(help="Model name (its shipped emulator is used).")],
@@ -635,8 +631,7 @@ def control(
                     ["teacher", "emulator (open-loop replay)"],
                     out_dir / "control.mp4",
                     title=f"{model} {task.name} ({method}; green: the goal)",
-                    # the task's goal pose, a translucent green copy of the model
-                    decorate=None if goal is None else lambda r, i, k: r.add_ghost(goal, GOAL),
+                    goal=goal,
                     progress_fn=_lazy_bar(prog, "rendering"),
                 )
             result["video"] = str(out_dir / "control.mp4")

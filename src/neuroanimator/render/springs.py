@@ -24,6 +24,7 @@ def spring_frames(
     elev: float = 25.0,
     azim: float = -60.0,
     extent: float | None = None,
+    goal: np.ndarray | None = None,
 ) -> Iterator[np.ndarray]:
     """Yield RGB frames (height, width·P, 3) uint8, one per row of the trajectories.
 
@@ -35,6 +36,7 @@ def spring_frames(
         reference: panel whose centre of mass the camera follows (in every panel).
         elev, azim: viewing direction (degrees, matplotlib's convention).
         extent: half-width of the view box in metres (default: 0.75 of the body length).
+        goal: a state (nstate,) drawn in every panel in translucent green (a goal pose).
     """
     import matplotlib
 
@@ -52,6 +54,7 @@ def spring_frames(
     axes = [fig.add_subplot(1, len(pts), k + 1, projection="3d") for k in range(len(pts))]
     i, j = body.springs[:, 0], body.springs[:, 1]
     marks = [body.nose, *body.flukes]
+    g = None if goal is None else np.asarray(teacher.points(np.asarray(goal, np.float64)))
     try:
         for f in range(pts[0].shape[0]):
             for ax, p, lab in zip(axes, pts, labels, strict=True):
@@ -62,6 +65,9 @@ def spring_frames(
                     ax.plot(*np.stack([a, b]).T, color="tab:blue", lw=0.8)
                 ax.scatter(*x.T, s=6, color="k")
                 ax.scatter(*x[marks].T, s=18, color="tab:red")
+                if g is not None:
+                    for a, b in np.stack([g[i], g[j]], axis=1):
+                        ax.plot(*np.stack([a, b]).T, color="tab:green", lw=0.8, alpha=0.35)
                 c = centre[f]
                 ax.set_xlim(c[0] - half, c[0] + half)
                 ax.set_ylim(c[1] - half, c[1] + half)

@@ -42,6 +42,7 @@ BACKGROUND = ((46, 52, 64), (18, 20, 26))  # top and bottom of the background gr
 POINT_RGBA = (1.0, 0.72, 0.2, 1.0)
 GHOST_RGBA = (0.92, 0.92, 0.92, 0.3)  # the reference pose, overlaid on the other panels
 ANCHOR_RGBA = (0.55, 0.58, 0.62, 1.0)  # where the model is fixed to the world
+GOAL_RGBA = (0.2, 0.85, 0.3, 0.3)  # a control task's goal pose
 
 
 def check_video_path(path: str | os.PathLike) -> str:
@@ -201,6 +202,7 @@ def render_trajectories(
     title: str | None = None,
     markers: bool = True,
     decorate: Callable[[SceneRenderer, int, int], None] | None = None,
+    goal: np.ndarray | None = None,
     progress_fn: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Render trajectories of ``teacher`` side by side into a video (.mp4 or .gif).
@@ -223,6 +225,8 @@ def render_trajectories(
         markers: mark each panel's key points (``teacher.points``).
         decorate: called as decorate(renderer, panel, frame) after the scene of a panel is
             built and before it is drawn, to add geoms (e.g. a target) to ``renderer.scene``.
+        goal: a state (nstate,) drawn in every panel as a translucent green copy of the model
+            (a control task's goal pose).
         progress_fn: called as progress_fn(frames done, frames in all).
     Returns:
         dict: path, frames, fps, seconds (simulated), width, height (of the video frame),
@@ -287,7 +291,7 @@ def render_trajectories(
 
     def captions(k: int, t: float) -> tuple[list[str], str]:
         labs = [
-            f"{lab} (grey: {labels[reference]})" if i in compared else lab
+            f"{lab} (grey: {labels[reference]})" if i in compared and not springs else lab
             for i, lab in enumerate(labels)
         ]
         caption = f"{name}   t = {t:.2f} s"
@@ -309,6 +313,7 @@ def render_trajectories(
             width=width,
             height=height,
             reference=reference or 0,
+            goal=goal,
         )
         for k, (t, row) in enumerate(zip(times, rows, strict=True)):
             panels = [row[:, i * width : (i + 1) * width] for i in range(len(trajs))]
@@ -335,6 +340,8 @@ def render_trajectories(
                         if ghost is not None:
                             mk += [(p, radius, GHOST_RGBA) for p in pts[reference, k]]
                     r.update_scene(frames[i, k], mk, ghost, GHOST_RGBA)
+                    if goal is not None:
+                        r.add_ghost(goal, GOAL_RGBA)
                     if decorate is not None:
                         decorate(r, i, k)
                     panels.append(r.draw())
