@@ -82,7 +82,8 @@ def test_refine_repairs_a_damaged_emulator(emu):
     bad = dataclasses.replace(
         emu, out_norm=Normalizer(emu.out_norm.mean + 0.5 * emu.out_norm.std, emu.out_norm.std)
     )
-    task = _custom_task(teacher, "unreachable", [2.5, 0.0, 0.0], horizon=20)
+    # shorter than the window: the gathered trajectories are one window each
+    task = _custom_task(teacher, "unreachable", [2.5, 0.0, 0.0], horizon=8)
     r = refine(bad, task, SMALL)
     assert not r.verdict.success  # an impossible task stays a failure
     assert r.rounds == 1 and len(r.history) == 2 and r.history[0]["windows"] > 16

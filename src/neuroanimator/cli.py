@@ -624,13 +624,14 @@ def control(
             from neuroanimator.render.video import render_trajectories
 
             goal = None if task.target is None else np.asarray(task.target, dtype=np.float64)
+            shown = "" if goal is None else "; green: the goal"
             with _progress(as_json) as prog:
                 render_trajectories(
                     teacher,
                     [verdict.states, emu_states],
                     ["teacher", "emulator (open-loop replay)"],
                     out_dir / "control.mp4",
-                    title=f"{model} {task.name} ({method}; green: the goal)",
+                    title=f"{model} {task.name} ({method}{shown})",
                     goal=goal,
                     progress_fn=_lazy_bar(prog, "rendering"),
                 )

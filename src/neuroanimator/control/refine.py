@@ -47,7 +47,7 @@ class RefineConfig:
             range (held for 1–4 super steps at a time).
         typical: typical-use trajectories drawn afresh each round and mixed in.
         window: super steps per training trajectory; gathered trajectories are cut into
-            windows overlapping by half.
+            windows overlapping by half (a task shorter than this is one window).
         plan: settings of the open-loop planner (also the MPC's planner when ``closed_loop``).
         closed_loop: plan with MPC (``mpc``) instead of one open-loop plan.
         replan_every: MPC's super steps between re-plans.
@@ -162,6 +162,7 @@ def refine(
     history: list[dict] = []
     teacher_evals = 0.0
     emu, r = emulator, 0
+    window = min(config.window, task.horizon)  # a short task's trajectories are one window
     while True:
         key, k = jax.random.split(key)
         if config.closed_loop:
@@ -193,17 +194,17 @@ def refine(
         teacher_evals += len(U)
         if not np.all(np.isfinite(S)):
             raise ConfigError(f"the {sp.name} teacher diverged under the jittered plans")
-        s, u = _windows(S, U, config.window)
+        s, u = _windows(S, U, window)
         gathered_s.append(s)
         gathered_u.append(u)
         # ... mixed with a fresh typical-use sample of the same length
         parts_s, parts_u = list(gathered_s), list(gathered_u)
         if config.typical:
             s0 = teacher.sample_states(rng, config.typical)
-            ut = np.clip(teacher.sample_controls(rng, config.typical, config.window), lo, hi)
+            ut = np.clip(teacher.sample_controls(rng, config.typical, window), lo, hi)
             parts_s.append(teacher.simulate(s0, ut))
             parts_u.append(ut)
-            teacher_evals += config.typical * config.window / task.horizon
+            teacher_evals += config.typical * window / task.horizon
         states, ctrls = np.concatenate(parts_s), np.concatenate(parts_u)
         data = Dataset(
             spec=sp,
