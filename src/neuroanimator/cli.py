@@ -54,6 +54,11 @@ def _lazy_bar(prog: Progress, description: str):
     return update
 
 
+def _command_line() -> str:
+    """This invocation as a shell command (recorded in what it writes, to reproduce it)."""
+    return "neuroanimator " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
 def _emit(obj: dict) -> None:
     sys.stdout.write(json.dumps(obj, indent=1) + "\n")
 
@@ -218,7 +223,7 @@ def train(
     config.validate()
     ds = load_dataset(data, teacher)
     start = na.load(init, teacher) if init else None
-    command = "neuroanimator " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = _command_line()
 
     def metadata(info: dict) -> dict:
         return {
@@ -617,8 +622,7 @@ def control(
         if refine and res.rounds:
             from neuroanimator.emulator.io import save
 
-            command = "neuroanimator " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-            save(emu.with_metadata(refine_command=command), out_dir / "emulator")
+            save(emu.with_metadata(refine_command=_command_line()), out_dir / "emulator")
             result["emulator"] = str(out_dir / "emulator")
         if video:
             from neuroanimator.render.video import render_trajectories

@@ -163,6 +163,12 @@ def tilt_error(quat: int, mu: float = 1.0, *, along_the_way: bool = False) -> Ob
     return term("tilt", fn, mu)
 
 
+def near_ground(h, near: float, width: float):
+    """σ((near − h)/width): 1 well below ``near`` metres above rest, 0 well above, the blend
+    ``width`` metres wide (the weight of the touch-down penalties)."""
+    return jnp.reciprocal(1 + jnp.exp((h - near) / width))
+
+
 def soft_touchdown(
     height: int,
     vz: int,
@@ -180,7 +186,7 @@ def soft_touchdown(
     def fn(st, u):
         h = st[1:, height] - rest_height
         excess = jnp.maximum(0.0, -st[1:, vz] - safe_speed)
-        return jnp.sum(jnp.reciprocal(1 + jnp.exp((h - near) / width)) * excess**2)
+        return jnp.sum(near_ground(h, near, width) * excess**2)
 
     return term("touchdown", fn, mu)
 

@@ -417,19 +417,18 @@ def land_on_pad(
 
 
 def _lander_braking(
-    rest_height: float, mu: float, *, safe_speed: float, near: float, width: float
+    rest_height: float, dt: float, mu: float, *, safe_speed: float, near: float, width: float
 ) -> Objective:
     """μ Σ_t σ((near − h_t)/width) · max(0, −(vz_t + min(0, a_t)·Δt) − safe_speed)²: the
     descent speed a super step would end with if the thrust fell short of the weight all
     through it (a_t = throttle_t · MAX_THRUST/MASS · R_zz(s_t) − g), penalized near the ground
-    (h_t = z_t − rest_height). The plan's states see only the ends of the super steps, so
-    without it a plan can cut the throttle in the last one before contact and touch down
-    faster than any of its states shows."""
+    (h_t = z_t − rest_height), Δt = ``dt`` the super step. The plan's states see only the
+    ends of the super steps, so without it a plan can cut the throttle in the last one
+    before contact and touch down faster than any of its states shows."""
     import jax.numpy as jnp
 
     from ..models.lander import GRAVITY, MASS, MAX_THRUST
-
-    dt = make("lander").spec.dt_super
+    from .objectives import near_ground
 
     def fn(st, u):
         s = st[:-1]
@@ -437,7 +436,7 @@ def _lander_braking(
         rzz = 1.0 - 2.0 * (s[:, 4] ** 2 + s[:, 5] ** 2)  # body z-axis, world z component
         a = u[:, 0] * (MAX_THRUST / MASS) * rzz - GRAVITY
         excess = jnp.maximum(0.0, -(s[:, 9] + jnp.minimum(a, 0.0) * dt) - safe_speed)
-        return jnp.sum(jnp.reciprocal(1 + jnp.exp((h - near) / width)) * excess**2)
+        return jnp.sum(near_ground(h, near, width) * excess**2)
 
     return _term("braking", fn, mu)
 
@@ -471,6 +470,7 @@ def _lander_tasks() -> list[Task]:
     down and touched down hard in the last super steps, 1-2 of 5 seeds)."""
     from ..models.lander import HOVER, REST_HEIGHT
 
+    dt = make("lander").spec.dt_super
     T = 80  # 10 s
     start = (2.0, -1.5, 10.0, 1.0, 0.0, 0.0, 0.0, -0.3, 0.3, -1.0, 0.0, 0.0, 0.0)
     target = (0.0, 0.0, REST_HEIGHT, 1.0) + (0.0,) * 9
@@ -483,7 +483,7 @@ def _lander_tasks() -> list[Task]:
         + _tilt(3, 20.0)
         + _tilt(3, 2.0, along_the_way=True)
         + _touchdown(2, 9, REST_HEIGHT, 2.0, safe_speed=0.5, near=0.8, width=0.25)
-        + _lander_braking(REST_HEIGHT, 2.0, safe_speed=0.5, near=0.8, width=0.25)
+        + _lander_braking(REST_HEIGHT, dt, 2.0, safe_speed=0.5, near=0.8, width=0.25)
         + _lander_stoppable(REST_HEIGHT, 5.0, accel=1.2, speed=0.5)
         + _effort(0.02, (0.01, 1.0, 1.0, 1.0))  # mostly on the attitude jets
     )

@@ -24,6 +24,15 @@ POINTS = np.array(
 )
 
 
+def _throttle(rng, batch, steps, max_hold, p, mean, sd) -> np.ndarray:
+    """(batch, steps, 1) throttle held 1..``max_hold`` super steps: uniform, off or full, or
+    near hover (normal around ``mean``, standard deviation ``sd``, clipped to [0, 1]), with
+    probabilities ``p`` (see ``held_values``)."""
+    main = held_values(rng, batch, steps, 1, max_hold, 0.0, 1.0, p=p, rest=HOVER)
+    near = rng.normal(mean, sd, size=main.shape)
+    return np.where(main == HOVER, np.clip(near, 0.0, 1.0), main)
+
+
 class Lander(FreeBodyFrame, MjcfTeacher):
     """Lunar lander: a 560 kg rigid body (a 1.2 m × 1.2 m × 1 m hull on four splayed legs with
     round feet, 2.4 m across) in lunar gravity, 1.62 m/s². A main thruster along the body axis
@@ -142,13 +151,9 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         the first ``landing_rows(batch)`` rows, the general mix for the rest."""
         k = self.landing_rows(batch)
         # approaches: mostly near hover (a little above, to brake), sometimes anything
-        main_a = held_values(rng, k, steps, 1, 4, 0.0, 1.0, p=(0.15, 0.1, 0.75), rest=HOVER)
-        near_a = rng.normal(HOVER + 0.02, 0.06, size=main_a.shape)
-        main_a = np.where(main_a == HOVER, np.clip(near_a, 0.0, 1.0), main_a)
+        main_a = _throttle(rng, k, steps, 4, (0.15, 0.1, 0.75), HOVER + 0.02, 0.06)
         jets_a = held_values(rng, k, steps, 3, 4, -0.5, 0.5, p=(0.4, 0.1, 0.5))
-        main = held_values(rng, batch - k, steps, 1, 6, 0.0, 1.0, p=(0.4, 0.3, 0.3), rest=HOVER)
-        near = rng.normal(HOVER, 0.08, size=main.shape)
-        main = np.where(main == HOVER, np.clip(near, 0.0, 1.0), main)
+        main = _throttle(rng, batch - k, steps, 6, (0.4, 0.3, 0.3), HOVER, 0.08)
         jets = held_values(rng, batch - k, steps, 3, 6, -1.0, 1.0, p=(0.35, 0.15, 0.5))
         return np.concatenate(
             [np.concatenate([main_a, jets_a], axis=-1), np.concatenate([main, jets], axis=-1)],

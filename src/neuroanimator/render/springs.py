@@ -55,19 +55,21 @@ def spring_frames(
     i, j = body.springs[:, 0], body.springs[:, 1]
     marks = [body.nose, *body.flukes]
     g = None if goal is None else np.asarray(teacher.points(np.asarray(goal, np.float64)))
+
+    def springs(ax, x, **style) -> None:
+        for a, b in np.stack([x[i], x[j]], axis=1):  # (S, 2, 3)
+            ax.plot(*np.stack([a, b]).T, **style)
+
     try:
         for f in range(pts[0].shape[0]):
             for ax, p, lab in zip(axes, pts, labels, strict=True):
                 ax.cla()
                 x = p[f]
-                seg = np.stack([x[i], x[j]], axis=1)  # (S, 2, 3)
-                for a, b in seg:
-                    ax.plot(*np.stack([a, b]).T, color="tab:blue", lw=0.8)
+                springs(ax, x, color="tab:blue", lw=0.8)
                 ax.scatter(*x.T, s=6, color="k")
                 ax.scatter(*x[marks].T, s=18, color="tab:red")
                 if g is not None:
-                    for a, b in np.stack([g[i], g[j]], axis=1):
-                        ax.plot(*np.stack([a, b]).T, color="tab:green", lw=0.8, alpha=0.35)
+                    springs(ax, g, color="tab:green", lw=0.8, alpha=0.35)
                 c = centre[f]
                 ax.set_xlim(c[0] - half, c[0] + half)
                 ax.set_ylim(c[1] - half, c[1] + half)
