@@ -1,0 +1,627 @@
+"""A compiled host kernel derived from the emulator's own step: the batch-1 fast path.
+
+XLA:CPU runs every op of a small loop body as its own kernel, so at batch 1 a super step costs
+several microseconds of dispatch for well under one of arithmetic. This module takes the step
+function itself (``Emulator.step``, traced by ``jax.make_jaxpr``) and translates its jaxpr into
+one straight-line numba function: no second hand-written copy of the chain, so whatever the
+step does — frame operators, features, normalizers, the network, the Δ operator — the kernel
+does too, and a primitive it does not know is refused (``Unsupported``) rather than guessed.
+
+The translation:
+- values known at trace time (weights, index arrays, anything computed from constants only)
+  are evaluated once with JAX (constant folding);
+- ops that only move elements (slice, reshape, concatenate, gather and scatter with constant
+  indices, broadcasts, ...) cost nothing: they are evaluated on index arrays and the result
+  just renames elements;
+- elementwise ops on small arrays become scalar statements; on large ones (hidden layers) a
+  loop over a workspace buffer;
+- ``dot_general`` becomes scalar sums when small, else a loop nest whose inner loop runs over
+  the wider free dimension with the constant operand laid out contiguously (it vectorizes).
+
+numba compiles the generated source with LLVM for the host CPU, so the ISA (AVX-512, AVX2) is
+picked at run time; the source is written to a cache directory and numba's cache keeps the
+machine code between processes. Set ``NEUROANIMATOR_KERNEL=xla`` to turn the kernel off (the
+callers fall back to XLA), which CI does for the fallback path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import re
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+#: arrays up to this many elements are scalarized; larger ones live in workspace buffers
+SMALL = 48
+#: dot products up to this many multiply-adds become scalar sums
+SMALL_DOT = 64
+_REF = re.compile(r"^([wc])\[(\d+)\]$")
+
+
+class Unsupported(Exception):
+    """The step uses something the kernel translator does not handle (it then falls back)."""
+
+
+def enabled() -> bool:
+    """Whether the compiled kernel may be used: numba importable and not turned off by
+    ``NEUROANIMATOR_KERNEL=xla``."""
+    if os.environ.get("NEUROANIMATOR_KERNEL", "auto").lower() in ("xla", "off", "0", "none"):
+        return False
+    return importlib.util.find_spec("numba") is not None
+
+
+def _lit(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "True" if v else "False"
+    if np.issubdtype(type(v), np.integer):
+        return str(int(v))
+    x = float(np.float32(v))
+    if np.isnan(x):
+        return "NAN"
+    if np.isinf(x):
+        return "INF" if x > 0 else "(-INF)"
+    return f"np.float32({x!r})"
+
+
+class _Sym:
+    """A traced value: an object array of element expressions, with its dtype."""
+
+    def __init__(self, elems: np.ndarray, dtype):
+        self.elems = elems
+        self.dtype = np.dtype(dtype)
+
+    @property
+    def shape(self):
+        return self.elems.shape
+
+
+_UNARY = {
+    "neg": "(-{0})",
+    "sin": "np.sin({0})",
+    "cos": "np.cos({0})",
+    "tan": "np.tan({0})",
+    "tanh": "_tanh({0})",
+    "exp": "np.exp({0})",
+    "exp2": "np.exp2({0})",
+    "log": "np.log({0})",
+    "log1p": "np.log1p({0})",
+    "expm1": "np.expm1({0})",
+    "sqrt": "np.sqrt({0})",
+    "rsqrt": "(ONE / np.sqrt({0}))",
+    "cbrt": "np.cbrt({0})",
+    "abs": "np.abs({0})",
+    "sign": "np.sign({0})",
+    "floor": "np.floor({0})",
+    "ceil": "np.ceil({0})",
+    "logistic": "(HALF + HALF * _tanh(HALF * {0}))",
+    "asin": "np.arcsin({0})",
+    "acos": "np.arccos({0})",
+    "atan": "np.arctan({0})",
+    "sinh": "np.sinh({0})",
+    "cosh": "np.cosh({0})",
+    "asinh": "np.arcsinh({0})",
+    "acosh": "np.arccosh({0})",
+    "atanh": "np.arctanh({0})",
+    "square": "({0} * {0})",
+    "not": "(not {0})",
+    "is_finite": "np.isfinite({0})",
+    "copy": "{0}",
+    "copy_p": "{0}",
+    "stop_gradient": "{0}",
+    "optimization_barrier": "{0}",
+    "reduce_precision": "{0}",
+}
+_BINARY = {
+    "add": "({0} + {1})",
+    "sub": "({0} - {1})",
+    "mul": "({0} * {1})",
+    "div": "({0} / {1})",
+    "max": "np.maximum({0}, {1})",
+    "min": "np.minimum({0}, {1})",
+    "pow": "({0} ** {1})",
+    "atan2": "np.arctan2({0}, {1})",
+    "rem": "np.fmod({0}, {1})",
+    "lt": "({0} < {1})",
+    "le": "({0} <= {1})",
+    "gt": "({0} > {1})",
+    "ge": "({0} >= {1})",
+    "eq": "({0} == {1})",
+    "ne": "({0} != {1})",
+    "and": "({0} and {1})",
+    "or": "({0} or {1})",
+}
+#: ops that only move elements; the operand positions holding data (the rest must be constant)
+_STRUCTURAL: dict[str, Callable[[int], tuple[int, ...]]] = {
+    "slice": lambda n: (0,),
+    "squeeze": lambda n: (0,),
+    "reshape": lambda n: (0,),
+    "broadcast_in_dim": lambda n: (0,),
+    "transpose": lambda n: (0,),
+    "rev": lambda n: (0,),
+    "expand_dims": lambda n: (0,),
+    "concatenate": lambda n: tuple(range(n)),
+    "stack": lambda n: tuple(range(n)),
+    "split": lambda n: (0,),
+    "pad": lambda n: (0, 1),
+    "gather": lambda n: (0,),
+    "dynamic_slice": lambda n: (0,),
+    "scatter": lambda n: (0, 2),
+    "dynamic_update_slice": lambda n: (0, 1),
+}
+_CALLS = {"jit": "jaxpr", "pjit": "jaxpr", "closed_call": "call_jaxpr", "remat": "jaxpr"}
+_CUSTOM = {"custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr"}
+
+
+class _Gen:
+    """Generates the body of one step from a jaxpr."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self.nvar = 0
+        self.consts: list[np.ndarray] = []
+        self.nconst = 0
+        self.iconsts: list[np.ndarray] = []
+        self.niconst = 0
+        self.nwork = 0
+        self._const_memo: dict[tuple, int] = {}
+
+    # ---- storage ----------------------------------------------------------------------------
+    def var(self, expr: str) -> str:
+        v = f"v{self.nvar}"
+        self.nvar += 1
+        self.lines.append(f"{v} = {expr}")
+        return v
+
+    def const(self, arr: np.ndarray) -> int:
+        arr = np.ascontiguousarray(arr, dtype=np.float32).ravel()
+        key = (arr.shape, arr.tobytes())
+        if key not in self._const_memo:
+            self._const_memo[key] = self.nconst
+            self.consts.append(arr)
+            self.nconst += arr.size
+        return self._const_memo[key]
+
+    def iconst(self, arr: np.ndarray) -> int:
+        arr = np.ascontiguousarray(arr, dtype=np.int64).ravel()
+        off = self.niconst
+        self.iconsts.append(arr)
+        self.niconst += arr.size
+        return off
+
+    def work(self, n: int) -> int:
+        off = self.nwork
+        self.nwork += int(n)
+        return off
+
+    # ---- values -----------------------------------------------------------------------------
+    def sym(self, v) -> _Sym:
+        """A value as element expressions (constants as literals or constant-buffer refs)."""
+        if isinstance(v, _Sym):
+            return v
+        a = np.asarray(v)
+        if a.size <= SMALL or a.dtype == np.bool_:
+            el = np.array([_lit(x) for x in a.ravel()], dtype=object).reshape(a.shape)
+        else:
+            off = self.const(a)
+            el = np.array([f"c[{off + i}]" for i in range(a.size)], dtype=object)
+            el = el.reshape(a.shape)
+        return _Sym(el, a.dtype)
+
+    def address(self, elems: np.ndarray) -> str:
+        """An expression of the loop index ``k_`` for the flat elements ``elems``."""
+        flat = list(elems.ravel())
+        if all(e == flat[0] for e in flat):
+            return flat[0]
+        refs = [_REF.match(e) for e in flat]
+        if all(refs) and len({m.group(1) for m in refs}) == 1:
+            buf = refs[0].group(1)
+            offs = np.array([int(m.group(2)) for m in refs])
+            if np.array_equal(offs, offs[0] + np.arange(offs.size)):
+                return f"{buf}[{offs[0]} + k_]"
+            return f"{buf}[ci[{self.iconst(offs)} + k_]]"
+        off = self.materialize(elems)
+        return f"w[{off} + k_]"
+
+    def materialize(self, elems: np.ndarray) -> int:
+        """Copy elements into a fresh contiguous workspace buffer (reusing one if they are)."""
+        flat = list(elems.ravel())
+        refs = [_REF.match(e) for e in flat]
+        if all(refs) and len({m.group(1) for m in refs}) == 1 and refs[0].group(1) == "w":
+            offs = np.array([int(m.group(2)) for m in refs])
+            if np.array_equal(offs, offs[0] + np.arange(offs.size)):
+                return int(offs[0])
+        off = self.work(len(flat))
+        if len(flat) > SMALL and all(refs) and len({m.group(1) for m in refs}) == 1:
+            src = self.address(elems)
+            self.lines.append(f"for k_ in range({len(flat)}):")
+            self.lines.append(f"    w[{off} + k_] = {src}")
+        else:
+            for i, e in enumerate(flat):
+                self.lines.append(f"w[{off + i}] = {e}")
+        return off
+
+    def buffer(self, v, order: np.ndarray) -> tuple[str, int]:
+        """(buffer name, offset) holding the flat elements of ``v`` in the order of the flat
+        indices ``order``: a new constant buffer for constants, else workspace."""
+        if not isinstance(v, _Sym):
+            return "c", self.const(np.asarray(v, np.float32).ravel()[order.ravel()])
+        el = v.elems.ravel()[order.ravel()]
+        refs = [_REF.match(e) for e in el]
+        if all(refs) and len({m.group(1) for m in refs}) == 1:
+            offs = np.array([int(m.group(2)) for m in refs])
+            if np.array_equal(offs, offs[0] + np.arange(offs.size)):
+                return refs[0].group(1), int(offs[0])
+        return "w", self.materialize(el)
+
+    # ---- ops --------------------------------------------------------------------------------
+    def elementwise(self, fmt: str, ins: list, out_aval) -> _Sym:
+        shape = tuple(out_aval.shape)
+        syms = [self.sym(v) for v in ins]
+        els = [np.broadcast_to(s.elems, shape) for s in syms]
+        preds = [s.dtype == np.bool_ for s in syms]
+        n = int(np.prod(shape, dtype=np.int64))
+
+        def fix(e, is_pred):
+            return f"({e} != 0)" if is_pred and _REF.match(e) else e
+
+        if n <= SMALL:
+            out = np.empty(n, dtype=object)
+            flat = [e.ravel() for e in els]
+            for i in range(n):
+                args = [fix(f[i], p) for f, p in zip(flat, preds, strict=True)]
+                out[i] = self.var(fmt.format(*args))
+            return _Sym(out.reshape(shape), out_aval.dtype)
+        args = [fix(self.address(e), p) for e, p in zip(els, preds, strict=True)]
+        off = self.work(n)
+        self.lines.append(f"for k_ in range({n}):")
+        self.lines.append(f"    w[{off} + k_] = {fmt.format(*args)}")
+        el = np.array([f"w[{off + i}]" for i in range(n)], dtype=object).reshape(shape)
+        return _Sym(el, out_aval.dtype)
+
+    def structural(self, eqn, ins: list) -> list[_Sym]:
+        data = _STRUCTURAL[eqn.primitive.name](len(ins))
+        srcs, args, base = [], [], 0
+        for i, v in enumerate(ins):
+            if i in data:
+                el = self.sym(v).elems
+                srcs.append(el.ravel())
+                args.append(
+                    jnp.asarray(base + np.arange(el.size, dtype=np.int32).reshape(el.shape))
+                )
+                base += el.size
+            elif isinstance(v, _Sym):
+                raise Unsupported(f"{eqn.primitive.name} with indices computed from the state")
+            else:
+                args.append(v)
+        outs = eqn.primitive.bind(*args, **eqn.params)
+        outs = outs if eqn.primitive.multiple_results else [outs]
+        allsrc = np.concatenate(srcs) if srcs else np.array([], dtype=object)
+        res = []
+        for o, ov in zip(outs, eqn.outvars, strict=True):
+            idx = np.asarray(o)
+            if idx.size and (idx.min() < 0 or idx.max() >= base):
+                raise Unsupported(f"{eqn.primitive.name} reads outside its operand")
+            res.append(_Sym(allsrc[idx.reshape(-1)].reshape(idx.shape), ov.aval.dtype))
+        return res
+
+    def select(self, eqn, ins: list) -> _Sym:
+        pred, cases = ins[0], ins[1:]
+        if not isinstance(pred, _Sym):
+            shape = tuple(eqn.outvars[0].aval.shape)
+            choice = np.broadcast_to(np.asarray(pred).astype(np.int64), shape)
+            els = [np.broadcast_to(self.sym(c).elems, shape) for c in cases]
+            out = np.empty(shape, dtype=object)
+            for k, e in enumerate(els):
+                out[choice == k] = e[choice == k]
+            return _Sym(out, eqn.outvars[0].aval.dtype)
+        if len(cases) != 2:
+            raise Unsupported("select_n with more than two cases on a traced predicate")
+        return self.elementwise("({2} if {0} else {1})", [pred, *cases], eqn.outvars[0].aval)
+
+    def dot(self, eqn, lhs, rhs) -> _Sym:
+        (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
+        lshape, rshape = (
+            np.shape(lhs) if not isinstance(lhs, _Sym) else lhs.shape,
+            (np.shape(rhs) if not isinstance(rhs, _Sym) else rhs.shape),
+        )
+        lfree = [d for d in range(len(lshape)) if d not in (*lc, *lb)]
+        rfree = [d for d in range(len(rshape)) if d not in (*rc, *rb)]
+        NB = int(np.prod([lshape[d] for d in lb], dtype=np.int64))
+        NI = int(np.prod([lshape[d] for d in lfree], dtype=np.int64))
+        NJ = int(np.prod([rshape[d] for d in rfree], dtype=np.int64))
+        NK = int(np.prod([lshape[d] for d in lc], dtype=np.int64))
+        li = np.arange(int(np.prod(lshape))).reshape(lshape).transpose((*lb, *lfree, *lc))
+        ri = np.arange(int(np.prod(rshape))).reshape(rshape).transpose((*rb, *rfree, *rc))
+        li, ri = li.reshape(NB, NI, NK), ri.reshape(NB, NJ, NK)
+        out_shape = tuple(eqn.outvars[0].aval.shape)
+        dtype = eqn.outvars[0].aval.dtype
+        if NB * NI * NJ * NK <= SMALL_DOT:
+            L = np.asarray(lhs, np.float32).ravel() if not isinstance(lhs, _Sym) else None
+            R = np.asarray(rhs, np.float32).ravel() if not isinstance(rhs, _Sym) else None
+            le = self.sym(lhs).elems.ravel()
+            re_ = self.sym(rhs).elems.ravel()
+            out = np.empty((NB, NI, NJ), dtype=object)
+            for b in range(NB):
+                for i in range(NI):
+                    for j in range(NJ):
+                        terms = []
+                        for k in range(NK):
+                            a, c = li[b, i, k], ri[b, j, k]
+                            if (L is not None and L[a] == 0) or (R is not None and R[c] == 0):
+                                continue
+                            terms.append(f"{le[a]} * {re_[c]}")
+                        out[b, i, j] = self.var(" + ".join(terms)) if terms else _lit(0.0)
+            return _Sym(out.reshape(out_shape), dtype)
+        # loop nest: the wider free dimension gives the rows, each a dot product over k laid
+        # out contiguously; 8 rows at a time share the loads of the other operand
+        rows_are_rhs = NJ >= NI
+        if rows_are_rhs:
+            vec, vidx, mat, midx, NO, NR = lhs, li, rhs, ri, NI, NJ
+        else:
+            vec, vidx, mat, midx, NO, NR = rhs, ri, lhs, li, NJ, NI
+        vb, vo = self.buffer(vec, vidx)  # (b, o, k)
+        mb, mo = self.buffer(mat, midx)  # (b, row, k)
+        off = self.work(NB * NO * NR)
+        R8 = NR - NR % 8
+        L = self.lines
+        L.append(f"for b_ in range({NB}):")
+        L.append(f"    for o_ in range({NO}):")
+        L.append(f"        vb_ = {vo} + (b_ * {NO} + o_) * {NK}")
+        L.append(f"        ob_ = {off} + (b_ * {NO} + o_) * {NR}")
+        if R8:
+            L.append(f"        for r_ in range(0, {R8}, 8):")
+            L.append(f"            mb_ = {mo} + (b_ * {NR} + r_) * {NK}")
+            for q in range(8):
+                L.append(f"            a{q}_ = ZERO")
+            L.append(f"            for k_ in range({NK}):")
+            L.append(f"                x_ = {vb}[vb_ + k_]")
+            for q in range(8):
+                L.append(f"                a{q}_ += x_ * {mb}[mb_ + {q * NK} + k_]")
+            for q in range(8):
+                L.append(f"            w[ob_ + r_ + {q}] = a{q}_")
+        if R8 < NR:
+            L.append(f"        for r_ in range({R8}, {NR}):")
+            L.append(f"            mb_ = {mo} + (b_ * {NR} + r_) * {NK}")
+            L.append("            a0_ = ZERO")
+            L.append(f"            for k_ in range({NK}):")
+            L.append(f"                a0_ += {vb}[vb_ + k_] * {mb}[mb_ + k_]")
+            L.append("            w[ob_ + r_] = a0_")
+        buf = np.array([f"w[{off + i}]" for i in range(NB * NO * NR)], dtype=object)
+        buf = buf.reshape(NB, NO, NR)
+        out = buf if rows_are_rhs else buf.transpose(0, 2, 1)
+        return _Sym(np.ascontiguousarray(out).reshape(out_shape), dtype)
+
+    def reduce(self, eqn, x, how: str) -> _Sym:
+        axes = tuple(eqn.params["axes"])
+        el = self.sym(x).elems
+        keep = [d for d in range(el.ndim) if d not in axes]
+        groups = el.transpose((*keep, *axes)).reshape(int(np.prod([el.shape[d] for d in keep])), -1)
+        out = np.empty(groups.shape[0], dtype=object)
+        for g in range(groups.shape[0]):
+            terms = list(groups[g])
+            if how == "sum":
+                out[g] = self.var(" + ".join(terms)) if terms else _lit(0.0)
+            else:
+                e = terms[0]
+                for t in terms[1:]:
+                    e = f"np.{how}imum({e}, {t})"
+                out[g] = self.var(e)
+        return _Sym(out.reshape(tuple(eqn.outvars[0].aval.shape)), eqn.outvars[0].aval.dtype)
+
+    # ---- the interpreter --------------------------------------------------------------------
+    def run(self, jaxpr, consts, args) -> list:
+        env: dict = {}
+
+        def read(a):
+            if isinstance(a, jax.extend.core.Literal):
+                return np.asarray(a.val)
+            return env[a]
+
+        for v, c in zip(jaxpr.constvars, consts, strict=True):
+            env[v] = np.asarray(c)
+        for v, a in zip(jaxpr.invars, args, strict=True):
+            env[v] = a
+        for eqn in jaxpr.eqns:
+            ins = [read(a) for a in eqn.invars]
+            outs = self.eqn(eqn, ins)
+            for v, o in zip(eqn.outvars, outs, strict=True):
+                env[v] = o
+        return [read(v) for v in jaxpr.outvars]
+
+    def eqn(self, eqn, ins: list) -> list:
+        name = eqn.primitive.name
+        if not any(isinstance(v, _Sym) for v in ins):  # constant folding
+            outs = eqn.primitive.bind(*[jnp.asarray(v) for v in ins], **eqn.params)
+            outs = outs if eqn.primitive.multiple_results else [outs]
+            return [np.asarray(o) for o in outs]
+        if name in _CALLS or name in _CUSTOM:
+            key = _CALLS.get(name) or _CUSTOM[name]
+            sub = eqn.params[key]
+            if hasattr(sub, "jaxpr"):
+                return self.run(sub.jaxpr, sub.consts, ins)
+            return self.run(sub, (), ins)
+        if name == "select_n":
+            return [self.select(eqn, ins)]
+        if name in _STRUCTURAL:
+            return self.structural(eqn, ins)
+        aval = eqn.outvars[0].aval
+        if name in _UNARY:
+            return [self.elementwise(_UNARY[name], ins, aval)]
+        if name in _BINARY:
+            return [self.elementwise(_BINARY[name], ins, aval)]
+        if name == "integer_pow":
+            y = int(eqn.params["y"])
+            body = " * ".join(["{0}"] * abs(y)) if y else "ONE"
+            fmt = f"({body})" if y >= 0 else f"(ONE / ({body}))"
+            return [self.elementwise(fmt, ins, aval)]
+        if name == "convert_element_type":
+            if np.issubdtype(aval.dtype, np.floating):
+                return [self.elementwise("np.float32({0})", ins, aval)]
+            if aval.dtype == np.bool_ and ins[0].dtype == np.bool_:
+                return [ins[0]]
+            raise Unsupported(f"conversion of a traced value to {aval.dtype}")
+        if name == "clamp":
+            return [self.elementwise("np.minimum(np.maximum({1}, {0}), {2})", ins, aval)]
+        if name == "dot_general":
+            return [self.dot(eqn, *ins)]
+        if name in ("reduce_sum", "reduce_max", "reduce_min"):
+            return [self.reduce(eqn, ins[0], name[7:])]
+        raise Unsupported(f"the kernel translator does not know the primitive {name!r}")
+
+
+#: tanh(x) ~ x·P(x²)/Q(x²) on |x| <= 7.905 (beyond, tanh rounds to ±1 in float32): a rational
+#: least-squares fit made for this module (degrees 4/3 in x², Q >= 1 so no poles), max abs
+#: error 4.7e-7 evaluated in float32; unlike libm's scalar tanhf it vectorizes
+_TANH = """
+_TP = (np.float32(0.999999153874124), np.float32(0.12708129999637502),
+       np.float32(0.0026929382234110763), np.float32(7.146324642672706e-06),
+       np.float32(-6.1322772325333516e-09))
+_TQ = (np.float32(0.46041152474144675), np.float32(0.02283346606959278),
+       np.float32(0.00019637905925010864))
+_TCLAMP = np.float32(7.90531110763549805)
+
+
+@njit(inline="always", **_OPTS)
+def _tanh(x):
+    x = min(max(x, -_TCLAMP), _TCLAMP)
+    x2 = x * x
+    p = x * (_TP[0] + x2 * (_TP[1] + x2 * (_TP[2] + x2 * (_TP[3] + x2 * _TP[4]))))
+    return p / (ONE + x2 * (_TQ[0] + x2 * (_TQ[1] + x2 * _TQ[2])))
+"""
+
+_HEADER = """\
+# generated by neuroanimator.emulator.kernel from a traced emulator step; do not edit
+import numpy as np
+from numba import njit
+
+ONE = np.float32(1.0)
+ZERO = np.float32(0.0)
+NAN = np.float32(np.nan)
+INF = np.float32(np.inf)
+HALF = np.float32(0.5)
+_OPTS = dict(cache=True, nogil=True, fastmath={{"contract", "reassoc"}}, error_model="numpy")
+{tanh}
+
+@njit(inline="always", **_OPTS)
+def _step(w, c, ci):
+{body}
+
+
+@njit(**_OPTS)
+def rollout(s0, u, f, out, c, ci):
+    w = np.zeros({nwork}, np.float32)
+    for b in range(s0.shape[0]):
+        for j in range({S}):
+            out[b, 0, j] = s0[b, j]
+        for t in range(u.shape[1]):
+            for j in range({S}):
+                w[{so} + j] = out[b, t, j]
+            for j in range({U}):
+                w[{uo} + j] = u[b, t, j]
+            for j in range({F}):
+                w[{fo} + j] = f[b, t, j]
+            _step(w, c, ci)
+            for j in range({S}):
+                out[b, t + 1, j] = w[{oo} + j]
+
+
+@njit(**_OPTS)
+def step(s, u, f, out, c, ci):
+    w = np.zeros({nwork}, np.float32)
+    for j in range({S}):
+        w[{so} + j] = s[j]
+    for j in range({U}):
+        w[{uo} + j] = u[j]
+    for j in range({F}):
+        w[{fo} + j] = f[j]
+    _step(w, c, ci)
+    for j in range({S}):
+        out[j] = w[{oo} + j]
+"""
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("NEUROANIMATOR_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "neuroanimator"
+    )
+    d = Path(root) / "kernels"
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / ".probe"
+        probe.write_text("")
+        probe.unlink()
+    except OSError:
+        d = Path(tempfile.gettempdir()) / "neuroanimator-kernels"
+        d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _load(source: str):
+    name = "na_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
+    if name in sys.modules:
+        return sys.modules[name]
+    path = _cache_dir() / f"{name}.py"
+    if not path.exists() or path.read_text() != source:
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(source)
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+class StepKernel:
+    """A compiled host function of one step ``fn(s (S,), u (U,), f (F,)) -> s' (S,)``.
+
+    ``rollout(s0 (B,S), u (B,T,U), f (B,T,F)) -> (B,T+1,S)`` and ``step(s, u, f) -> (S,)``
+    take float32 numpy arrays (C-contiguous) and run the whole loop in machine code.
+    Raises ``Unsupported`` at construction when the step cannot be translated.
+    """
+
+    def __init__(self, fn: Callable, nstate: int, ncontrol: int, nforce: int):
+        self.shapes = (int(nstate), int(ncontrol), int(nforce))
+        S, U, F = self.shapes
+        closed = jax.make_jaxpr(fn)(
+            jnp.zeros(S, jnp.float32), jnp.zeros(U, jnp.float32), jnp.zeros(F, jnp.float32)
+        )
+        g = _Gen()
+        so, uo, fo = g.work(S), g.work(U), g.work(F)
+        ins = [
+            _Sym(np.array([f"w[{o + i}]" for i in range(n)], dtype=object), np.float32)
+            for o, n in ((so, S), (uo, U), (fo, F))
+        ]
+        (out,) = g.run(closed.jaxpr, closed.consts, ins)
+        out = g.sym(out)
+        if out.shape != (S,):
+            raise Unsupported(f"the step returns shape {out.shape}, not ({S},)")
+        oo = g.work(S)
+        for i, e in enumerate(out.elems.ravel()):
+            g.lines.append(f"w[{oo + i}] = {e}")
+        body = "\n".join("    " + ln for ln in g.lines) or "    pass"
+        self.source = _HEADER.format(
+            tanh=_TANH, body=body, nwork=max(1, g.nwork), S=S, U=U, F=F, so=so, uo=uo, fo=fo, oo=oo
+        )
+        self.c = np.concatenate(g.consts) if g.consts else np.zeros(1, np.float32)
+        self.ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
+        self.n_statements = len(g.lines)
+        self._mod = _load(self.source)
+
+    def rollout(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray:
+        out = np.empty((s0.shape[0], u.shape[1] + 1, self.shapes[0]), np.float32)
+        self._mod.rollout(s0, u, f, out, self.c, self.ci)
+        return out
+
+    def step(self, s: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray:
+        out = np.empty(self.shapes[0], np.float32)
+        self._mod.step(s, u, f, out, self.c, self.ci)
+        return out
