@@ -399,6 +399,28 @@ class _Gen:
         out = buf if rows_are_rhs else buf.transpose(0, 2, 1)
         return _Sym(np.ascontiguousarray(out).reshape(out_shape), dtype)
 
+    def scatter_add(self, eqn, ins: list) -> _Sym:
+        """operand + A·updates, with the 0/1 matrix A of the (constant) indices."""
+        operand, idx, updates = ins
+        if isinstance(idx, _Sym):
+            raise Unsupported("scatter-add with indices computed from the state")
+        op, up = self.sym(operand), self.sym(updates)
+        n, m = op.elems.size, up.elems.size
+        if n * m > 1_000_000:
+            raise Unsupported("scatter-add too large for the kernel translator")
+        zeros = jnp.zeros(op.shape, jnp.float32)
+
+        def place(u):
+            return eqn.primitive.bind(zeros, jnp.asarray(idx), u, **eqn.params)
+
+        A = np.asarray(jax.jacfwd(place)(jnp.zeros(up.shape, jnp.float32))).reshape(n, m)
+        oe, ue = op.elems.ravel(), up.elems.ravel()
+        out = np.empty(n, dtype=object)
+        for i in range(n):
+            terms = [oe[i]] + [ue[j] for j in np.flatnonzero(A[i])]
+            out[i] = self.var(" + ".join(terms)) if len(terms) > 1 else oe[i]
+        return _Sym(out.reshape(op.shape), eqn.outvars[0].aval.dtype)
+
     def reduce(self, eqn, x, how: str) -> _Sym:
         axes = tuple(eqn.params["axes"])
         el = self.sym(x).elems
@@ -474,6 +496,8 @@ class _Gen:
             return [self.dot(eqn, *ins)]
         if name in ("reduce_sum", "reduce_max", "reduce_min"):
             return [self.reduce(eqn, ins[0], name[7:])]
+        if name in ("scatter-add", "scatter_add"):
+            return [self.scatter_add(eqn, ins)]
         raise Unsupported(f"the kernel translator does not know the primitive {name!r}")
 
 
@@ -510,27 +534,32 @@ HALF = np.float32(0.5)
 _OPTS = dict(cache=True, nogil=True, fastmath={{"contract", "reassoc"}}, error_model="numpy")
 {tanh}
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _step(w, c, ci):
 {body}
+
+
+@njit(inline="always", **_OPTS)
+def _sample(w, s0, u, f, out, c, ci, b):
+    for j in range({S}):
+        out[b, 0, j] = s0[b, j]
+    for t in range(u.shape[1]):
+        for j in range({S}):
+            w[{so} + j] = out[b, t, j]
+        for j in range({U}):
+            w[{uo} + j] = u[b, t, j]
+        for j in range({F}):
+            w[{fo} + j] = f[b, t, j]
+        _step(w, c, ci)
+        for j in range({S}):
+            out[b, t + 1, j] = w[{oo} + j]
 
 
 @njit(**_OPTS)
 def rollout(s0, u, f, out, c, ci):
     w = np.zeros({nwork}, np.float32)
     for b in range(s0.shape[0]):
-        for j in range({S}):
-            out[b, 0, j] = s0[b, j]
-        for t in range(u.shape[1]):
-            for j in range({S}):
-                w[{so} + j] = out[b, t, j]
-            for j in range({U}):
-                w[{uo} + j] = u[b, t, j]
-            for j in range({F}):
-                w[{fo} + j] = f[b, t, j]
-            _step(w, c, ci)
-            for j in range({S}):
-                out[b, t + 1, j] = w[{oo} + j]
+        _sample(w, s0, u, f, out, c, ci, b)
 
 
 @njit(**_OPTS)
@@ -604,9 +633,7 @@ class StepKernel:
         out = g.sym(out)
         if out.shape != (S,):
             raise Unsupported(f"the step returns shape {out.shape}, not ({S},)")
-        oo = g.work(S)
-        for i, e in enumerate(out.elems.ravel()):
-            g.lines.append(f"w[{oo + i}] = {e}")
+        oo = g.materialize(out.elems)
         body = "\n".join("    " + ln for ln in g.lines) or "    pass"
         self.source = _HEADER.format(
             tanh=_TANH, body=body, nwork=max(1, g.nwork), S=S, U=U, F=F, so=so, uo=uo, fo=fo, oo=oo

@@ -1,0 +1,121 @@
+"""The host kernel translated from a traced step, against JAX evaluating the same function."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import inputs
+
+import neuroanimator as na
+from neuroanimator.emulator import kernel, rollout_jax
+from neuroanimator.emulator.kernel import StepKernel, Unsupported
+
+pytestmark = pytest.mark.skipif(not kernel.enabled(), reason="numba kernel turned off")
+
+
+def _check(fn, S, U, F, seed=0, n=16, atol=2e-6, rtol=2e-6):
+    """The kernel's one-step results against jax.jit(fn) on random inputs."""
+    k = StepKernel(fn, S, U, F)
+    rng = np.random.default_rng(seed)
+    ref = jax.jit(fn)
+    for _ in range(n):
+        s, u, f = (rng.normal(size=m).astype(np.float32) * 2 for m in (S, U, F))
+        got, want = k.step(s, u, f), np.asarray(ref(s, u, f))
+        np.testing.assert_allclose(got, want, atol=atol, rtol=rtol)
+    return k
+
+
+def test_elementwise_structural_and_reductions():
+    W = np.random.default_rng(1).normal(size=(5, 9)).astype(np.float32)
+
+    def fn(s, u, f):
+        a = jnp.concatenate([jnp.sin(s[:3]), jnp.cos(s[3:]), u * f[0]])  # (9,)
+        b = jnp.where(a > 0.1, a**3, jnp.arctan2(a, 1.0 + a * a))
+        m = jnp.stack([s[:2], u[:2]], axis=-1)  # (2, 2)
+        q = (m @ m.T).reshape(-1)  # batch-free small dot
+        g = jnp.sqrt(jnp.sum(s * s) + 1e-3) + jnp.max(a) - jnp.min(b)
+        out = W @ b + q[0] * g
+        return s.at[jnp.array([0, 2, 4])].set(out[:3]).at[1].add(jnp.tanh(out[3]) - out[4])
+
+    _check(fn, 6, 3, 2)
+
+
+def test_large_layers_every_activation():
+    rng = np.random.default_rng(2)
+    W1 = rng.normal(size=(67, 20)).astype(np.float32) / 4
+    W2 = rng.normal(size=(9, 67)).astype(np.float32) / 8
+    acts = [jnp.tanh, jax.nn.sigmoid, jax.nn.relu, jax.nn.gelu, jax.nn.silu]
+    for act in acts:
+
+        def fn(s, u, f, act=act):
+            x = jnp.concatenate([s, u, f, s * s])
+            h = act(W1 @ x + 0.1)
+            return s + 0.1 * (W2 @ h)
+
+        _check(fn, 9, 1, 1, atol=2e-5, rtol=2e-5)
+
+
+def test_batched_dot_general():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(4, 3, 60)).astype(np.float32)
+
+    def fn(s, u, f):
+        v = jnp.broadcast_to(jnp.concatenate([s, u]), (4, 60))
+        y = jnp.einsum("bik,bk->bi", A, v)  # batch dims, rows from the constant
+        z = jnp.einsum("bk,bik->ib", v, A)
+        return s + 0.01 * jnp.concatenate([y.reshape(-1), z.reshape(-1)] * 3)[:50] * u[0]
+
+    _check(fn, 50, 10, 1, atol=1e-4, rtol=1e-4)
+
+
+def test_tanh_approximation_is_float_accurate():
+    x = np.linspace(-12, 12, 64 * 64).astype(np.float32).reshape(64, 1, 64)
+    k = StepKernel(lambda s, u, f: jnp.tanh(s), 64, 1, 1)
+    got = k.rollout(x[:, 0], np.zeros((64, 1, 1), np.float32), np.zeros((64, 1, 1), np.float32))
+    assert np.max(np.abs(got[:, 1] - np.tanh(x[:, 0].astype(np.float64)))) < 1e-6
+
+
+def test_unknown_primitive_is_refused():
+    with pytest.raises(Unsupported, match="cumsum"):
+        StepKernel(lambda s, u, f: jnp.cumsum(s), 4, 1, 1)
+    with pytest.raises(Unsupported):
+        StepKernel(lambda s, u, f: s[jnp.argmax(s)] * s, 4, 1, 1)
+
+
+def test_switch_turns_it_off(monkeypatch):
+    monkeypatch.setenv("NEUROANIMATOR_KERNEL", "xla")
+    assert not kernel.enabled()
+
+
+@pytest.mark.parametrize("model", na.models.names())
+def test_zoo_steps_and_rollouts(model):
+    """Every shipped emulator (frame operators, features, quaternion kinematics, dolphin):
+    one step equal to the JAX step, and short rollouts equal to ``emu.rollout``."""
+    emu = na.load(model)
+    sp, teacher = emu.spec, emu.teacher
+    k = StepKernel(lambda s, u, f: emu.step(s, u, f), sp.nstate, sp.ncontrol, sp.nforce)
+    s0, u, f = inputs(teacher, 4, 3, seed=5)
+    u = np.clip(u, sp.control_low, sp.control_high)
+    s0, u, f = (np.ascontiguousarray(a, np.float32) for a in (s0, u, f))
+    step = jax.jit(lambda s, u, f: emu.step(s, u, f))
+    scale = float(np.max(np.abs(s0))) + 1.0
+    for b in range(4):
+        np.testing.assert_allclose(
+            k.step(s0[b], u[b, 0], f[b, 0]),
+            np.asarray(step(s0[b], u[b, 0], f[b, 0])),
+            atol=2e-5 * scale,
+            rtol=1e-5,
+        )
+    loop = [s0]
+    for t in range(u.shape[1]):
+        rows = zip(loop[-1], u[:, t], f[:, t], strict=True)
+        nxt = [np.asarray(step(a, b, c)) for a, b, c in rows]
+        loop.append(np.stack(nxt))
+    loop = np.stack(loop, axis=1)
+    # rounding differences grow along a rollout (the truck's wheel spins amplify them most):
+    # the kernel may stray from the step-by-step loop no further than XLA's own batched scan
+    xla = np.asarray(jax.jit(jax.vmap(lambda a, b, c: rollout_jax(emu, a, b, c)))(s0, u, f))
+    own = np.max(np.abs(xla - loop), axis=(0, 1))
+    assert np.all(np.abs(k.rollout(s0, u, f) - loop) <= 10 * own + 1e-4 * scale)
