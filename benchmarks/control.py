@@ -103,7 +103,7 @@ def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
     plan = SynthConfig(iterations=n, chunk=g["mpc_chunk"], restarts=g["restarts"])
     cfg = MPCConfig(plan=plan, replan_every=g["replan_every"])
     warm_s = None
-    if (id(emu), task) not in _WARM:  # compile once: later seeds reuse the cached planner
+    if (id(emu), task) not in _WARM:  # compile once: later seeds reuse JAX's compilations
         t0 = time.perf_counter()
         mpc(emu, task, cfg, key=jax.random.key(seed + 1000))
         warm_s = _r(time.perf_counter() - t0)

@@ -20,12 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import neuroanimator as na
-from neuroanimator.emulator.rollout import compiled_rollout
 from neuroanimator.evaluate import HELD_OUT_SEED, held_out
 
 
 def emulator_us_per_super_step(emu, steps: int = 40, repeats: int = 7) -> float:
-    fn = compiled_rollout(emu)
+    fn = emu.compile().rollout_arrays
     s0, u, f = (jnp.asarray(a, jnp.float32) for a in held_out(emu.teacher, 1, steps, HELD_OUT_SEED))
     fn(s0, u, f).block_until_ready()
     ts = []

@@ -33,7 +33,6 @@ import numpy as np  # noqa: E402
 
 from neuroanimator.emulator import Emulator, Normalizer  # noqa: E402
 from neuroanimator.emulator.networks import MLP  # noqa: E402
-from neuroanimator.emulator.rollout import compiled_rollout  # noqa: E402
 from neuroanimator.models.dolphin import Dolphin  # noqa: E402
 
 
@@ -74,7 +73,7 @@ def main() -> None:
         N = t.body.nnode
         hidden = int(round(128 * N / 23))
         emu = untrained_emulator(t, hidden)
-        fn = compiled_rollout(emu)
+        fn = emu.compile().rollout_arrays
         rng = np.random.default_rng(0)
         dts = t.spec.dt_super
         row = {

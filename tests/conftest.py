@@ -124,3 +124,41 @@ def dir_bytes(path: Path) -> dict[str, bytes]:
     return {
         str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
     }
+
+
+def check_window_loss(emu, data, K: int = 3, n: int = 3):
+    """``train._window_loss`` (one ``rollout_jax``, errors vectorized over the window) against
+    the loss accumulated by a Python loop over ``emu.step``, in value and gradient, on ``n``
+    K-step windows of ``data``."""
+    from neuroanimator.emulator.train import _window_loss
+
+    def oracle(emu, s, u, f, scale):
+        st, acc = s[0], 0.0
+        for k in range(u.shape[0]):
+            st = emu.step(st, u[k], f[k])
+            loc = emu.teacher.to_local_next
+            err = (loc(s[k + 1], st) - loc(s[k + 1], s[k + 1])) / scale
+            acc = acc + jnp.mean(err**2)
+        return acc / u.shape[0]
+
+    got_fn = eqx.filter_jit(eqx.filter_value_and_grad(_window_loss))
+    want_fn = eqx.filter_jit(eqx.filter_value_and_grad(oracle))
+    S = data.states.shape[-1]
+    rng = np.random.default_rng(0)
+    scale = jnp.asarray(rng.uniform(0.5, 2.0, S), jnp.float32)
+    for i in range(n):
+        t = i % (data.states.shape[1] - K)
+        s, u, f = (
+            jnp.asarray(a[i, t : t + K + extra], jnp.float32)
+            for a, extra in ((data.states, 1), (data.controls, 0), (data.forces, 0))
+        )
+        got, g = got_fn(emu, s, u, f, scale)
+        want, h = want_fn(emu, s, u, f, scale)
+        assert float(want) > 1e-4  # the random emulator is wrong: the comparison is not 0 = 0
+        np.testing.assert_allclose(float(got), float(want), rtol=1e-5)
+        for a, b in zip(
+            jax.tree_util.tree_leaves(g.net), jax.tree_util.tree_leaves(h.net), strict=True
+        ):
+            # float32 rounding, amplified through the window, in both
+            atol = 1e-4 * float(np.max(np.abs(np.asarray(b))))
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-3, atol=atol)

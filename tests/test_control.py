@@ -15,7 +15,7 @@ from test_cli import cli
 
 import neuroanimator as na
 from neuroanimator.control import objectives as J
-from neuroanimator.control.synthesize import _loss_fn, masked_rollout, unsquash
+from neuroanimator.control.synthesize import _loss_fn, unsquash
 from neuroanimator.emulator import rollout_jax
 from neuroanimator.errors import ConfigError
 
@@ -75,13 +75,13 @@ def test_gradient_through_emulator_matches_finite_differences(emu, teacher):
         assert fd == pytest.approx(float(g[t, j]), rel=3e-2, abs=2e-3)
 
 
-def test_masked_rollout_is_rollout_jax_shifted(emu):
+def test_rollout_from_t0_is_rollout_jax_shifted(emu):
     u = 0.7 * jnp.sin(jnp.arange(24.0).reshape(8, 3))
     f = jnp.zeros((8, 6))
     s0 = jnp.asarray([0.1, -0.2, 0.3, 0.0, 0.5, 0.0])
     ref = rollout_jax(emu, s0, u, f)
-    np.testing.assert_allclose(masked_rollout(emu, s0, u, f, 0), ref, atol=1e-5)
-    held = masked_rollout(emu, s0, u, f, 3)
+    np.testing.assert_allclose(rollout_jax(emu, s0, u, f, t0=0), ref, atol=1e-5)
+    held = jax.jit(lambda t0: rollout_jax(emu, s0, u, f, t0=t0))(3)  # t0 traced, as in MPC
     np.testing.assert_allclose(held[:4], np.broadcast_to(s0, (4, 6)))
     np.testing.assert_allclose(held[3:], rollout_jax(emu, s0, u[3:], f[3:]), atol=1e-5)
 

@@ -11,19 +11,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import dir_bytes, inputs, with_meta
+from conftest import check_window_loss, dir_bytes, inputs, with_meta
 
 import neuroanimator as na
 from neuroanimator.emulator import (
     MLP,
     STRUCTURES,
+    CompiledEmulator,
     Normalizer,
     TrainConfig,
-    compiled_rollout,
+    batch_rollout,
+    fold,
     rollout_jax,
 )
 from neuroanimator.emulator.io import zoo_path
-from neuroanimator.emulator.rollout import rollout_batch, rollout_batch_generic
 from neuroanimator.emulator.train import init_emulator
 
 #: batch and length of the rollouts of random emulators (one shape, so compilations are shared)
@@ -150,6 +151,7 @@ def test_rollout_clips_controls_and_checks_inputs(make_emulator, pendulum):
 
 
 def _loop(emu, s0, u, f):
+    """The oracle: a Python loop over ``emu.step`` (batched with vmap), (B, T+1, S)."""
     step = jax.jit(jax.vmap(emu.step))
     s = jnp.asarray(s0, jnp.float32)
     out = [s]
@@ -159,39 +161,44 @@ def _loop(emu, s0, u, f):
     return np.asarray(jnp.stack(out, axis=1))
 
 
+def _agree(emu, s0, u, f):
+    """fold(emu), batch_rollout, a vmap of rollout_jax and the compiled handle all equal the
+    Python loop over the unfolded chain; returns the loop's states."""
+    args = [jnp.asarray(a, jnp.float32) for a in (s0, u, f)]
+    folded = fold(emu)
+    assert folded.in_norm is None and folded.out_norm is None
+    loop = _loop(emu, s0, u, f)
+    # the random network really moves the state (the comparison is not between constants)
+    assert np.max(np.abs(loop[:, -1] - loop[:, 0])) > 0.1
+    scale = 1e-4 * max(1.0, float(np.max(np.abs(loop))))
+    ref = np.asarray(jax.jit(batch_rollout)(emu, *args))
+    fast = np.asarray(jax.jit(batch_rollout)(folded, *args))
+    one = np.asarray(jax.jit(jax.vmap(lambda a, b, c: rollout_jax(emu, a, b, c)))(*args))
+    compiled = np.asarray(emu.compile().rollout_arrays(*args))
+    assert fast.shape == ref.shape == loop.shape == compiled.shape == (len(s0), u.shape[1] + 1, 6)
+    for got in (ref, fast, one, compiled):
+        np.testing.assert_allclose(got, loop, rtol=1e-4, atol=scale)
+    # the folded chain step by step is the same chain
+    np.testing.assert_allclose(_loop(folded, s0, u, f), loop, rtol=1e-4, atol=scale)
+    # the host APIs take the same path
+    np.testing.assert_allclose(emu.rollout(s0, u, f), compiled, rtol=1e-5, atol=scale)
+    return loop
+
+
 # batch 1 and 5 take the unrolled loop, 20 the rolled one; every structure is covered
 @pytest.mark.parametrize(
     "structure,batch", [("suf", 1), ("suf", RB), ("suf", 20), ("sf", RB), ("su", 1), ("s", RB)]
 )
-def test_fused_rollout_matches_reference(make_emulator, pendulum, structure, batch):
-    emu = make_emulator(structure)
+def test_folded_rollout_matches_the_chain(make_emulator, pendulum, structure, batch):
     s0, u, f = inputs(pendulum, batch, RT, seed=batch)
-    u = np.clip(u, -1, 1)
-    args = [jnp.asarray(a, jnp.float32) for a in (s0, u, f)]
-    fast = np.asarray(compiled_rollout(emu)(*args))
-    ref = np.asarray(rollout_batch_generic(emu, *args))
-    loop = _loop(emu, s0, u, f)
-    assert fast.shape == ref.shape == loop.shape == (batch, RT + 1, 6)
-    # the random network really moves the state (the comparison is not between constants)
-    assert np.max(np.abs(loop[:, -1] - loop[:, 0])) > 0.1
-    scale = 1e-4 * max(1.0, float(np.max(np.abs(loop))))
-    np.testing.assert_allclose(ref, loop, rtol=1e-4, atol=scale)
-    np.testing.assert_allclose(fast, loop, rtol=1e-4, atol=scale)
-    # the host API goes through the same fast path
-    np.testing.assert_allclose(emu.rollout(s0, u, f), fast, rtol=1e-6, atol=1e-6)
-    if structure == "suf" and batch == RB:
-        np.testing.assert_allclose(
-            np.asarray(rollout_batch(emu, *args)), loop, rtol=1e-4, atol=scale
-        )
-        one = jax.jit(jax.vmap(lambda a, b, c: rollout_jax(emu, a, b, c)))(*args)
-        np.testing.assert_allclose(np.asarray(one), loop, rtol=1e-4, atol=scale)
+    _agree(make_emulator(structure), s0, np.clip(u, -1, 1), f)
 
 
 HAS_DELTA = "delta" in {f.name for f in dataclasses.fields(TrainConfig)}
 
 
 @pytest.mark.skipif(not HAS_DELTA, reason="no Δ operators in this version")
-def test_kinematic_delta_fused_matches_loop_and_round_trips(make_emulator, pendulum, tmp_path):
+def test_kinematic_delta_folded_matches_loop_and_round_trips(make_emulator, pendulum, tmp_path):
     from neuroanimator.emulator.transforms import make_delta
 
     op = make_delta("kinematic", pendulum)
@@ -204,12 +211,7 @@ def test_kinematic_delta_fused_matches_loop_and_round_trips(make_emulator, pendu
     emu = make_emulator("suf", delta="kinematic")
     assert emu.delta == "kinematic"
     s0, u, f = inputs(pendulum, RB, RT, seed=6)
-    args = [jnp.asarray(a, jnp.float32) for a in (s0, u, f)]
-    loop = _loop(emu, s0, u, f)
-    scale = 1e-4 * max(1.0, float(np.max(np.abs(loop))))
-    np.testing.assert_allclose(
-        np.asarray(compiled_rollout(emu)(*args)), loop, rtol=1e-4, atol=scale
-    )
+    loop = _agree(emu, s0, np.clip(u, -1, 1), f)
     plain = make_emulator("suf")  # same network and key, other operator: other motion
     assert not np.allclose(_loop(plain, s0, u, f), loop, atol=1e-3)
     na.save(emu, tmp_path / "K")
@@ -221,26 +223,70 @@ def test_kinematic_delta_fused_matches_loop_and_round_trips(make_emulator, pendu
 
 
 @pytest.mark.parametrize("hidden", [(8, 6), ()])
-def test_fused_rollout_other_depths(make_emulator, pendulum, hidden):
+def test_folded_rollout_other_depths(make_emulator, pendulum, hidden):
     emu = make_emulator("suf", hidden=hidden, seed=4, activation="tanh")
     s0, u, f = inputs(pendulum, RB, RT, seed=4)
-    args = [jnp.asarray(a, jnp.float32) for a in (s0, u, f)]
-    fast = np.asarray(compiled_rollout(emu)(*args))
-    loop = _loop(emu, s0, u, f)
-    np.testing.assert_allclose(
-        fast, loop, rtol=1e-4, atol=1e-4 * max(1.0, float(np.max(np.abs(loop))))
-    )
+    _agree(emu, s0, np.clip(u, -1, 1), f)
+    # without a skip path too
+    noskip = eqx.tree_at(lambda e: e.net.skip, emu, None, is_leaf=lambda x: x is None)
+    assert fold(noskip).net.skip is None
+    _agree(noskip, s0, np.clip(u, -1, 1), f)
 
 
-def test_compiled_rollout_is_specific_to_the_emulator(make_emulator, pendulum):
+def test_fold_is_idempotent_and_a_folded_emulator_is_not_saved(make_emulator, tmp_path):
+    folded = fold(make_emulator("suf"))
+    assert fold(folded) is folded
+    with pytest.raises(na.EmulatorError, match="fold"):
+        na.save(folded, tmp_path / "F")
+    assert not (tmp_path / "F").exists()
+
+
+def test_compiled_emulator_is_the_emulators_own(make_emulator, pendulum):
     a, b = make_emulator("suf"), make_emulator("suf", seed=11)
-    s0, u, f = (jnp.asarray(x, jnp.float32) for x in inputs(pendulum, RB, RT))
-    assert compiled_rollout(a) is compiled_rollout(a)
-    ra, rb = np.asarray(compiled_rollout(a)(s0, u, f)), np.asarray(compiled_rollout(b)(s0, u, f))
+    s0, u, f = inputs(pendulum, RB, RT)
+    ca, cb = a.compile(), b.compile()
+    assert isinstance(ca, CompiledEmulator) and ca.emulator is a
+    ra, rb = ca.rollout(s0, u, f), cb.rollout(s0, u, f)
+    assert ra.dtype == np.float64 and ra.shape == (RB, RT + 1, 6)
     assert not np.allclose(ra, rb)
-    np.testing.assert_allclose(
-        ra, _loop(a, *(np.asarray(x) for x in (s0, u, f))), rtol=1e-4, atol=1e-4
+    np.testing.assert_allclose(ra, a.rollout(s0, u, f), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(rb, b.rollout(s0, u, f), rtol=1e-5, atol=1e-5)
+    # the host API's checks and clipping, as Emulator.rollout's
+    np.testing.assert_array_equal(
+        ca.rollout(s0, 4 * u, f), ca.rollout(s0, np.clip(4 * u, -1, 1), f)
     )
+    np.testing.assert_array_equal(ca.rollout(s0, u), ca.rollout(s0, u, np.zeros_like(f)))
+    with pytest.raises(na.ModelError):
+        ca.rollout(s0[:, :3], u, f)
+    # one super step of one sample is rollout_jax's first step
+    uc = np.clip(u, -1, 1)
+    for i in range(RB):
+        one = ca.step(s0[i], uc[i, 0], f[i, 0])
+        assert one.dtype == np.float64 and one.shape == (6,)
+        ref = rollout_jax(a, *(jnp.asarray(x, jnp.float32) for x in (s0[i], uc[i, :1], f[i, :1])))
+        np.testing.assert_allclose(one, np.asarray(ref[1]), rtol=1e-5, atol=1e-5)
+    big = 4 * u[0, 0]
+    np.testing.assert_array_equal(
+        ca.step(s0[0], big), ca.step(s0[0], np.clip(big, -1, 1), np.zeros_like(f[0, 0]))
+    )
+    with pytest.raises(na.ModelError):
+        ca.step(s0[0, :3], u[0, 0])
+
+
+def test_rollout_jax_t0_holds_the_state_then_rolls_out(make_emulator, pendulum):
+    emu = make_emulator("suf")
+    s0, u, f = (jnp.asarray(a[0], jnp.float32) for a in inputs(pendulum, 1, RT, seed=2))
+    u = jnp.clip(u, -1, 1)
+    ref = rollout_jax(emu, s0, u, f)
+    np.testing.assert_allclose(rollout_jax(emu, s0, u, f, t0=0), ref, atol=1e-6)
+    held_fn = jax.jit(lambda t0: rollout_jax(emu, s0, u, f, t0=t0))  # t0 traced
+    for k in (1, 3, RT):
+        held = held_fn(k)
+        assert held.shape == (RT + 1, 6)
+        np.testing.assert_array_equal(held[: k + 1], np.broadcast_to(s0, (k + 1, 6)))
+        np.testing.assert_allclose(
+            held[k:], rollout_jax(emu, s0, u[k:], f[k:]), rtol=1e-5, atol=1e-5
+        )
 
 
 def test_rollout_jax_is_differentiable(make_emulator, pendulum):
@@ -264,6 +310,11 @@ def test_rollout_jax_is_differentiable(make_emulator, pendulum):
     # and the gradient w.r.t. the initial state exists too
     gs = jax.grad(lambda s: jnp.sum(rollout_jax(emu, s, u, f)[-1]))(s0)
     assert np.all(np.isfinite(np.asarray(gs)))
+
+
+def test_window_loss_is_the_step_by_step_loss(make_emulator, dataset):
+    """The training loss through rollout_jax equals the loss accumulated step by step."""
+    check_window_loss(make_emulator("suf"), dataset)
 
 
 # ---- storage ---------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import inputs, randomize
+from conftest import check_window_loss, inputs, randomize
 
 import neuroanimator as na
 from neuroanimator.emulator.train import init_emulator
@@ -141,16 +141,42 @@ def test_emulator_invariance_exact(teacher, free_emulator):
     np.testing.assert_allclose(np.linalg.norm(ref[..., L.quat : L.quat + 4], axis=-1), 1, atol=1e-5)
 
 
-def test_emulator_generic_and_batched_paths_agree(teacher, free_emulator):
-    from neuroanimator.emulator.rollout import rollout_batch, rollout_batch_generic, rollout_jax
+def test_emulator_rollout_paths_agree(teacher, free_emulator):
+    """fold, batch_rollout, rollout_jax and the compiled handle against a loop over step, for
+    a model that is not fixed in the world (the frame operators run inside every step)."""
+    from neuroanimator.emulator import batch_rollout, fold, rollout_jax
 
     assert not teacher.fixed_frame
-    s0, u, f = (jnp.asarray(a, jnp.float32) for a in inputs(teacher, 3, 4, seed=7))
-    a = rollout_batch(free_emulator, s0, u, f)
-    b = rollout_batch_generic(free_emulator, s0, u, f)
-    c = jax.vmap(lambda *x: rollout_jax(free_emulator, *x))(s0, u, f)
-    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
-    np.testing.assert_allclose(np.asarray(a), np.asarray(c), atol=1e-5)
+    s0, u, f = inputs(teacher, 3, 4, seed=7)
+    u = np.clip(u, teacher.spec.control_low, teacher.spec.control_high)
+    js0, ju, jf = (jnp.asarray(a, jnp.float32) for a in (s0, u, f))
+    step = jax.jit(jax.vmap(free_emulator.step))
+    s, loop = js0, [js0]
+    for k in range(u.shape[1]):
+        s = step(s, ju[:, k], jf[:, k])
+        loop.append(s)
+    loop = np.asarray(jnp.stack(loop, axis=1))
+    assert np.max(np.abs(loop[:, -1] - loop[:, 0])) > 1e-2
+    folded = fold(free_emulator)
+    assert folded.in_norm is None and folded.out_norm is None
+    rb = jax.jit(batch_rollout)
+    a = rb(free_emulator, js0, ju, jf)
+    b = rb(folded, js0, ju, jf)
+    c = jax.vmap(lambda *x: rollout_jax(free_emulator, *x))(js0, ju, jf)
+    compiled = free_emulator.compile()
+    d = compiled.rollout_arrays(js0, ju, jf)
+    atol = 1e-5 * max(1.0, float(np.abs(loop).max()))
+    for got in (a, b, c, d):
+        np.testing.assert_allclose(np.asarray(got), loop, rtol=1e-5, atol=atol)
+    np.testing.assert_allclose(free_emulator.rollout(s0, u, f), loop, rtol=1e-5, atol=atol)
+    np.testing.assert_allclose(compiled.rollout(s0, u, f), loop, rtol=1e-5, atol=atol)
+    np.testing.assert_allclose(compiled.step(s0[0], u[0, 0], f[0, 0]), loop[0, 1], atol=atol)
+
+
+def test_window_loss_is_the_step_by_step_loss(teacher, free_emulator, tmp_path):
+    path = tmp_path / "w.h5"
+    na.data.generate(teacher, path, trajectories=4, steps=4, chunk=4, seed=9)
+    check_window_loss(free_emulator, na.data.load_dataset(path, teacher), K=3, n=4)
 
 
 # ---- MuJoCo plumbing -----------------------------------------------------------------------------

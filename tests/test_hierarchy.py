@@ -1,5 +1,5 @@
 """Hierarchical networks: the tree's composition against a hand-written oracle, its checks,
-the dolphin's segment groups, training, the save/load round trip and the unfused rollout."""
+the dolphin's segment groups, training, the save/load round trip and the rollout paths."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 
 import neuroanimator as na
 from neuroanimator.data import Dataset
+from neuroanimator.emulator import batch_rollout, fold, rollout_jax
 from neuroanimator.emulator.networks import MLP, Hierarchy, check_groups
-from neuroanimator.emulator.rollout import _fusable, rollout_batch_generic
 from neuroanimator.errors import ConfigError
 from neuroanimator.models.dolphin import Dolphin
 
@@ -116,16 +116,29 @@ def test_hierarchy_trains_saves_and_loads(dolphin_run, tmp_path):
     np.testing.assert_allclose(back.rollout(s0, u, f), emu.rollout(s0, u, f), rtol=0, atol=1e-5)
 
 
-def test_hierarchy_rollout_is_unfused_and_matches_steps(dolphin_run):
+def test_hierarchy_rollout_paths_match_steps(dolphin_run):
     t, ds, res = dolphin_run
     emu = res.emulator
-    assert not _fusable(emu)
+    assert fold(emu) is emu  # a hierarchy is not folded: its children read normalized outputs
     s0, u, f = (jnp.asarray(a[:2], jnp.float32) for a in (ds.states[:, 0], ds.controls, ds.forces))
-    ref = rollout_batch_generic(emu, s0, u, f)
-    s1 = jax.vmap(emu.step)(s0, u[:, 0], f[:, 0])
-    np.testing.assert_allclose(ref[:, 1], s1, rtol=1e-5, atol=1e-5)
+    ref = np.asarray(jax.jit(batch_rollout)(emu, s0, u, f))
+    step = jax.jit(jax.vmap(emu.step))
+    s, loop = s0, [s0]
+    for k in range(u.shape[1]):
+        s = step(s, u[:, k], f[:, k])
+        loop.append(s)
+    loop = np.asarray(jnp.stack(loop, axis=1))
+    np.testing.assert_allclose(ref, loop, rtol=1e-5, atol=1e-4)
+    one = jax.jit(jax.vmap(lambda a, b, c: rollout_jax(emu, a, b, c)))(s0, u, f)
+    np.testing.assert_allclose(np.asarray(one), loop, rtol=1e-5, atol=1e-4)
+    host = emu.rollout(ds.states[:2, 0], ds.controls[:2], ds.forces[:2])
+    np.testing.assert_allclose(host, loop, atol=1e-4)
+    compiled = emu.compile()
     np.testing.assert_allclose(
-        emu.rollout(ds.states[:2, 0], ds.controls[:2], ds.forces[:2]), np.asarray(ref), atol=1e-4
+        compiled.rollout(ds.states[:2, 0], ds.controls[:2], ds.forces[:2]), host, atol=1e-4
+    )
+    np.testing.assert_allclose(
+        compiled.step(ds.states[0, 0], ds.controls[0, 0], ds.forces[0, 0]), loop[0, 1], atol=1e-4
     )
 
 

@@ -18,7 +18,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .emulator.emulator import Emulator
-from .emulator.rollout import compiled_rollout
 from .evaluate import HELD_OUT_SEED, held_out
 from .models.base import AbstractTeacher
 
@@ -72,7 +71,7 @@ def bench(
     """
     teacher = emulator.teacher if teacher is None else teacher
     steps = 40 if steps is None else int(steps)
-    fn = compiled_rollout(emulator)
+    fn = emulator.compile().rollout_arrays
     by_batch = {}
     for B in batches:
         s0, u, f = held_out(teacher, B, steps, seed)

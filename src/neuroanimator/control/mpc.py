@@ -20,6 +20,7 @@ import numpy as np
 from ..emulator.emulator import Emulator
 from ..errors import ConfigError
 from .synthesize import (
+    Planner,
     ProgressFn,
     SynthConfig,
     Verdict,
@@ -27,7 +28,6 @@ from .synthesize import (
     _check_task,
     initial_params,
     judge,
-    planner,
     squash,
 )
 from .tasks import Task
@@ -96,12 +96,12 @@ def mpc(
     teacher = emulator.teacher
     pc = config.plan
     t_start = time.perf_counter()
-    init, run = planner(emulator, task, pc)
+    planner = Planner(emulator, task, pc)
     T, U = task.horizon, teacher.spec.ncontrol
     mid, half = _bounds(teacher)
     lo, hi = mid - half, mid + half
     key, k0 = jax.random.split(key)
-    state = init(initial_params(teacher, task, pc, key=k0))
+    state = planner.init(initial_params(teacher, task, pc, key=k0))
     s = task.start_state()
     executed = np.zeros((T, U))
     states = [s]
@@ -110,7 +110,7 @@ def mpc(
         s0 = jnp.asarray(s, jnp.float32)
         past = jnp.asarray(executed, jnp.float32)
         for _ in range(chunks):
-            state = run(state, s0, t, past)
+            state = planner.run(state, s0, t, past)
         e_evals += chunks * pc.chunk * pc.restarts
         replans += 1
         chunks = 1
@@ -126,7 +126,7 @@ def mpc(
         if t < T:
             key, kw = jax.random.split(key)
             warm = dataclasses.replace(pc, init_scale=config.replan_noise)
-            state = init(initial_params(teacher, task, warm, key=kw, warm=plan))
+            state = planner.init(initial_params(teacher, task, warm, key=kw, warm=plan))
     verdict = judge(teacher, task, np.asarray(states), executed)
     return MPCResult(
         verdict=verdict,

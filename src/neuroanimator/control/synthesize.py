@@ -12,6 +12,7 @@ is returned; ``validate`` plays it on the teacher, where success is judged.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 
@@ -21,6 +22,7 @@ import numpy as np
 import optax
 
 from ..emulator.emulator import Emulator
+from ..emulator.rollout import fold, rollout_jax
 from ..errors import ConfigError
 from ..models.base import AbstractTeacher
 from .tasks import Task
@@ -131,30 +133,18 @@ def unsquash(u, low, high, margin: float = 1e-3):
     return jnp.arctanh(jnp.clip(z, -1 + margin, 1 - margin))
 
 
-# ---- the emulated trajectory ----------------------------------------------------------------
-def masked_rollout(emulator: Emulator, s0, u, f, t0=0):
-    """Emulate from s0 (S,) at super step ``t0``: states (T+1, S) on the task's absolute time
-    axis, held at s0 for steps before ``t0`` (already executed), so a plan keeps its length
-    while its horizon shrinks (receding-horizon control). ``t0=0`` equals ``rollout_jax``."""
-
-    def body(s, x):
-        i, ui, fi = x
-        s1 = jnp.where(i >= t0, emulator.step(s, ui, fi), s)
-        return s1, s1
-
-    T = u.shape[0]
-    _, traj = jax.lax.scan(body, s0, (jnp.arange(T), u, f))
-    return jnp.concatenate([s0[None], traj], axis=0)
-
-
+# ---- the planner ----------------------------------------------------------------------------
 def _loss_fn(emulator: Emulator, task: Task):
+    """``loss(p (T, U), s0 (S,), t0, u_past (T, U), f (T, F))``: the task objective of the
+    emulated trajectory under ``squash(p)``, with the steps before ``t0`` already executed
+    (controls ``u_past``, state held at s0: ``rollout_jax(..., t0=t0)``)."""
     mid, half = _bounds(emulator.teacher)
     lo, hi = mid - half, mid + half
 
     def loss(p, s0, t0, u_past, f):
         u = squash(p, lo, hi)
         u = jnp.where((jnp.arange(u.shape[0]) < t0)[:, None], u_past, u)
-        return task.objective(masked_rollout(emulator, s0, u, f, t0), u)
+        return task.objective(rollout_jax(emulator, s0, u, f, t0=t0), u)
 
     return loss
 
@@ -165,26 +155,30 @@ def _optimizer(config: SynthConfig) -> optax.GradientTransformation:
     return optax.sgd(config.learning_rate, momentum=0.9, nesterov=True)
 
 
-_SOLVERS: dict[tuple, tuple[Emulator, Callable, Callable]] = {}
+def _solver_settings(config: SynthConfig) -> SynthConfig:
+    """The settings the compiled planner depends on (the others left at their defaults), so
+    that runs differing only in iterations, restarts or checks share one compilation."""
+    return SynthConfig(
+        learning_rate=config.learning_rate, optimizer=config.optimizer, chunk=config.chunk
+    )
 
 
-def planner(emulator: Emulator, task: Task, config: SynthConfig) -> tuple[Callable, Callable]:
-    """Jitted ``(init, run)`` for restarts batched with vmap.
-
-    ``init(p (R, T, U)) -> state``; ``run(state, s0 (S,), t0, u_past (T, U)) -> state`` takes
-    ``config.chunk`` optimizer steps per restart in one ``lax.scan``; the state is
-    ``(p, opt_state, best_p, best_loss (R,))``. Cached per emulator, task and settings.
-    """
-    key = (id(emulator), task, config.learning_rate, config.optimizer, config.chunk)
-    hit = _SOLVERS.get(key)
-    if hit is not None and hit[0] is emulator:
-        return hit[1], hit[2]
+# module-level jitted functions: the emulator is a traced argument, the task and the settings
+# static ones, so JAX's own compilation cache serves repeated plans (nothing kept per emulator)
+@functools.partial(jax.jit, static_argnames="config")
+def _plan_init(p, *, config: SynthConfig):
     opt = _optimizer(config)
-    loss = _loss_fn(emulator, task)
+    return p, jax.vmap(opt.init)(p), p, jnp.full(p.shape[:1], jnp.inf, jnp.float32)
+
+
+@functools.partial(jax.jit, static_argnames=("task", "config"))
+def _plan_run(emulator: Emulator, state, s0, t0, u_past, *, task: Task, config: SynthConfig):
+    opt = _optimizer(config)
+    loss = _loss_fn(fold(emulator), task)
     grad = jax.value_and_grad(loss)
     F = emulator.teacher.spec.nforce
 
-    def one(p, o, bp, bl, s0, t0, u_past):
+    def one(p, o, bp, bl):
         f = jnp.zeros((p.shape[0], F), jnp.float32)
 
         def it(c, _):
@@ -201,19 +195,29 @@ def planner(emulator: Emulator, task: Task, config: SynthConfig) -> tuple[Callab
         better = v < bl
         return p, o, jnp.where(better, p, bp), jnp.where(better, v, bl)
 
-    @jax.jit
-    def init(p):
-        return p, jax.vmap(opt.init)(p), p, jnp.full(p.shape[:1], jnp.inf, jnp.float32)
+    return jax.vmap(one)(*state)
 
-    @jax.jit
-    def run(state, s0, t0, u_past):
-        p, o, bp, bl = state
-        return jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None))(p, o, bp, bl, s0, t0, u_past)
 
-    if len(_SOLVERS) >= 16:
-        _SOLVERS.pop(next(iter(_SOLVERS)))
-    _SOLVERS[key] = (emulator, init, run)
-    return init, run
+@dataclasses.dataclass(frozen=True, eq=False)
+class Planner:
+    """Gradient planning on ``emulator`` for ``task``, restarts batched with vmap.
+
+    ``init(p (R, T, U)) -> state``; ``run(state, s0 (S,), t0, u_past (T, U)) -> state`` takes
+    ``config.chunk`` optimizer steps per restart in one jitted ``lax.scan``; the state is
+    ``(p, opt_state, best_p, best_loss (R,))``. Both call module-level jitted functions, so a
+    new planner for the same emulator structure, task and settings compiles nothing.
+    """
+
+    emulator: Emulator
+    task: Task
+    config: SynthConfig
+
+    def init(self, p):
+        return _plan_init(p, config=_solver_settings(self.config))
+
+    def run(self, state, s0, t0, u_past):
+        settings = _solver_settings(self.config)
+        return _plan_run(self.emulator, state, s0, t0, u_past, task=self.task, config=settings)
 
 
 def _check_task(emulator: Emulator, task: Task) -> None:
@@ -267,16 +271,16 @@ def synthesize(
     _check_task(emulator, task)
     teacher = emulator.teacher
     t_start = time.perf_counter()
-    init, run = planner(emulator, task, config)
+    plan = Planner(emulator, task, config)
     s0 = jnp.asarray(task.start, jnp.float32)
     u_past = jnp.zeros((task.horizon, teacher.spec.ncontrol), jnp.float32)
-    state = init(initial_params(teacher, task, config, key=key))
+    state = plan.init(initial_params(teacher, task, config, key=key))
     mid, half = _bounds(teacher)
     n_chunks = -(-config.iterations // config.chunk)
     done, history, compile_s, t_evals, verdict = 0, [], 0.0, 0, None
     for c in range(n_chunks):
         t0 = time.perf_counter()
-        state = run(state, s0, 0, u_past)
+        state = plan.run(state, s0, 0, u_past)
         bl = np.asarray(state[3])
         dt = time.perf_counter() - t0
         if c == 0:
@@ -316,17 +320,17 @@ def synthesize(
 
 
 # ---- evaluation on the emulator and the teacher ---------------------------------------------
-_OBJ: dict[Task, Callable] = {}
+@functools.partial(jax.jit, static_argnames="task")
+def _objectives(states, controls, *, task: Task):
+    return jax.vmap(task.objective)(states, controls)
 
 
 def objective_batch(task: Task, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
     """Task objective of trajectories: states (B, T+1, S), controls (B, T, U) -> (B,)."""
-    fn = _OBJ.get(task)
-    if fn is None:
-        fn = _OBJ[task] = jax.jit(jax.vmap(task.objective))
-    return np.asarray(
-        fn(jnp.asarray(states, jnp.float32), jnp.asarray(controls, jnp.float32)), np.float64
+    out = _objectives(
+        jnp.asarray(states, jnp.float32), jnp.asarray(controls, jnp.float32), task=task
     )
+    return np.asarray(out, np.float64)
 
 
 def emulator_objective(emulator: Emulator, task: Task, controls: np.ndarray) -> float:

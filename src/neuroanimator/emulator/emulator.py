@@ -5,6 +5,8 @@ z  = normalize_in(x)             T_x^σ
 dz = net(z)                      N_Φ^σ
 d  = unnormalize_out(dz)         T_y^σ
 s' = to_global(s, x_s + d)       T_y^Δ then T_y⁰
+
+A normalizer of None is the identity (``fold`` moves them into the network's layers).
 """
 
 from __future__ import annotations
@@ -17,7 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models.base import AbstractTeacher, ModelSpec
+from .compiled import CompiledEmulator
 from .networks import MLP, Hierarchy
+from .rollout import rollout
 from .transforms import DeltaOperator, Normalizer, check_structure, make_delta
 
 
@@ -25,12 +29,13 @@ class Emulator(eqx.Module):
     """A trained (or untrained) emulator of one teacher's super step.
 
     ``step`` is written for one sample and is pure; batch it with ``jax.vmap``. ``rollout`` is
-    the host API with exactly the shapes of ``teacher.simulate``.
+    the host API with exactly the shapes of ``teacher.simulate``; ``compile`` gives a handle
+    for repeated calls. ``in_norm`` / ``out_norm`` None: the identity.
     """
 
     net: MLP | Hierarchy
-    in_norm: Normalizer
-    out_norm: Normalizer
+    in_norm: Normalizer | None
+    out_norm: Normalizer | None
     teacher: AbstractTeacher = eqx.field(static=True)
     structure: str = eqx.field(static=True)
     metadata_json: str = eqx.field(static=True, default="{}")
@@ -61,11 +66,18 @@ class Emulator(eqx.Module):
     def step(self, s, u, f):
         """One super step: s (nstate,), u (ncontrol,), f (nforce,) -> s' (nstate,)."""
         x, xs = self.inputs(s, u, f)
-        d = self.out_norm.inverse(self.net(self.in_norm(x)))
+        z = x if self.in_norm is None else self.in_norm(x)
+        d = self.net(z)
+        if self.out_norm is not None:
+            d = self.out_norm.inverse(d)
         return self.teacher.to_global(s, xs + self.delta_op().apply(xs, d))
 
     def rollout(self, s0, u, f=None) -> np.ndarray:
-        """Emulate from s0 (B, S) under u (B, T, U), f (B, T, F) -> (B, T+1, S), as simulate."""
-        from .rollout import rollout
-
+        """Emulate from s0 (B, S) under u (B, T, U), f (B, T, F) or None -> (B, T+1, S) float64,
+        as ``teacher.simulate`` (inputs checked, controls clipped)."""
         return rollout(self, s0, u, f)
+
+    def compile(self) -> CompiledEmulator:
+        """A handle holding this emulator's compiled (folded) rollout and step; keep it for
+        repeated calls (see ``CompiledEmulator``)."""
+        return CompiledEmulator(self)

@@ -49,7 +49,16 @@ def library_versions() -> dict[str, str]:
 
 
 def save(emulator: Emulator, path: str | os.PathLike) -> Path:
-    """Write ``emulator`` to directory ``path`` atomically (replacing what was there)."""
+    """Write ``emulator`` to directory ``path`` atomically (replacing what was there).
+
+    Raises:
+        EmulatorError: the emulator has no normalizers (a ``fold``-ed one): save the original.
+    """
+    if emulator.in_norm is None or emulator.out_norm is None:
+        raise EmulatorError(
+            "cannot save an emulator without normalizers (a folded one, see fold): "
+            "save the emulator it was folded from"
+        )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     net = emulator.net

@@ -26,6 +26,7 @@ from ..errors import ConfigError, DatasetError
 from ..models.base import AbstractTeacher
 from .emulator import Emulator
 from .networks import ACTIVATIONS, MLP, Hierarchy
+from .rollout import rollout_jax
 from .transforms import DELTAS, Normalizer, check_structure, make_delta
 
 OPTIMIZERS = ("adam", "sgd", "lbfgs")
@@ -161,17 +162,10 @@ def _window_loss(emu: Emulator, s, u, f, scale):
     """Mean squared error of a K-step rollout, each local state component divided by
     ``scale`` (the spread of its one-step change): s (K+1, S), u (K, U), f (K, F). For K = 1
     and the plain Δ operator this is the paper's normalized-Δ mean squared error."""
-
-    def body(carry, inp):
-        st, acc = carry
-        ui, fi, target = inp
-        nxt = emu.step(st, ui, fi)
-        err = emu.teacher.to_local_next(target, nxt) - emu.teacher.to_local_next(target, target)
-        err = err / scale
-        return (nxt, acc + jnp.mean(err**2)), None
-
-    (_, acc), _ = jax.lax.scan(body, (s[0], 0.0), (u, f, s[1:]))
-    return acc / u.shape[0]
+    pred = rollout_jax(emu, s[0], u, f)[1:]  # (K, S), the emulator fed its own predictions
+    local = jax.vmap(emu.teacher.to_local_next)
+    err = (local(s[1:], pred) - local(s[1:], s[1:])) / scale
+    return jnp.mean(jnp.mean(err**2, axis=-1))
 
 
 def _batch_loss(params, static, S, U, F, idx, t0, K, scale):

@@ -86,8 +86,8 @@ class DeltaOperator:
     (quaternion, body angular velocity) pair, the orientation change by turning at the mean
     angular velocity, Δq = q ⊗ exp(½Δt(ω + Δω/2)) − q; the network only adds a correction.
     A small network then spends its precision on the accelerations, which is what the poses
-    follow from. The position part is linear in (x, d), so it folds into fused rollouts (models
-    with quaternions are free bodies, which are never fused).
+    follow from. It acts after the network, so ``fold`` (which only rewrites the network's
+    layers) leaves it as is.
     """
 
     def __init__(
