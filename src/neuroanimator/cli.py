@@ -494,13 +494,14 @@ def control(
         str | None, typer.Option(help="Emulator directory (default: the shipped one).")
     ] = None,
     closed_loop: Annotated[
-        bool,
+        bool | None,
         typer.Option(
             "--closed-loop/--open-loop",
             help="Re-plan on the emulator from the teacher's state every --replan-every super "
-            "steps (MPC), instead of playing one open-loop plan.",
+            "steps (MPC), instead of playing one open-loop plan (default: the task's own "
+            "method, MPC for swing-up, park and land).",
         ),
-    ] = False,
+    ] = None,
     teacher_checks: Annotated[
         bool,
         typer.Option(
@@ -549,6 +550,7 @@ def control(
     if video and out_dir is None:
         raise ConfigError("--video needs --out")
     task = na.control.get_task(model, task_name)
+    closed_loop = task.closed_loop if closed_loop is None else closed_loop
     emu = na.load(emulator if emulator else model)
     teacher = emu.teacher
     key = jax.random.key(seed)

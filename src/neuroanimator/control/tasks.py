@@ -62,6 +62,9 @@ class Task:
         nominal: control vector (ncontrol,) the optimizer's initial plan starts from at every
             super step (restarts are jittered around it in the unconstrained parameters);
             None: mid-range controls.
+        closed_loop: the method that solves the task by default: True for receding-horizon
+            control (MPC, re-planning from the teacher's state), False for one open-loop plan
+            (where feedback is not needed, open loop is the faster of the two).
     """
 
     name: str
@@ -73,6 +76,7 @@ class Task:
     description: str = ""
     target: tuple[float, ...] | None = None
     nominal: tuple[float, ...] | None = None
+    closed_loop: bool = False
 
     def start_state(self) -> np.ndarray:
         return np.asarray(self.start, dtype=np.float64)
@@ -86,6 +90,7 @@ class Task:
             "start": list(self.start),
             "target": None if self.target is None else list(self.target),
             "nominal": None if self.nominal is None else list(self.nominal),
+            "closed_loop": self.closed_loop,
             "description": self.description,
             "objective_terms": [[n, w] for n, w, _ in self.objective.terms],
         }
@@ -184,7 +189,12 @@ PENDULUM_MAX_SPEED = 1.0
 
 
 def _pendulum_pose_task(
-    name: str, target: Sequence[float], horizon: int, description: str, effort: float = 1e-3
+    name: str,
+    target: Sequence[float],
+    horizon: int,
+    description: str,
+    effort: float = 1e-3,
+    closed_loop: bool = False,
 ) -> Task:
     teacher = make("pendulum")
     tgt = np.asarray(target, dtype=np.float64)
@@ -205,6 +215,7 @@ def _pendulum_pose_task(
         success=success,
         description=description,
         target=tuple(float(x) for x in tgt),
+        closed_loop=closed_loop,
     )
 
 
@@ -217,6 +228,7 @@ def _pendulum_tasks() -> list[Task]:
             "from hanging at rest, all three links upright after 3 s (60 super steps): every "
             f"link tip within {PENDULUM_TIP_TOL * 100:g} cm of upright and every joint slower "
             f"than {PENDULUM_MAX_SPEED:g} rad/s",
+            closed_loop=True,  # open loop ends 0.47 m off: the swing needs feedback
         ),
         _pendulum_pose_task(
             "reach",
@@ -311,6 +323,7 @@ def _truck_tasks() -> list[Task]:
                 f"{TRUCK_MAX_SPEED:g} m/s, tilt below {MAX_TILT_DEG:g}°"
             ),
             target=tuple(float(x) for x in target),
+            closed_loop=True,  # open loop ends 0.76 m off the spot
         )
     ]
 
@@ -496,6 +509,7 @@ def _lander_tasks() -> list[Task]:
             objective=objective,
             success=land_on_pad((0.0, 0.0)),
             nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
+            closed_loop=True,  # 10 s of thrust without feedback drifts: open loop never lands
             description=(
                 "from 10 m up, 2.5 m off the pad and drifting (0.4 m/s sideways, 1 m/s down), "
                 "land on the pad within 10 s (80 super steps): touch down within "
