@@ -6,19 +6,21 @@ its converged configuration), the emulator as one jitted call — alternately, `
 the medians give seconds of wall time per simulated second of one trajectory. A slow teacher
 on a large batch rolls out fewer super steps (at least one) so that one call lasts at most
 about 4 s; both sides always run the same inputs. Also measured:
-the latency of one Python call per super step (the interactive case, dominated by dispatch).
+the latency of one Python call per super step (the interactive case), and the machine's
+floor: its fp32 matmul peak and the network's arithmetic, as GFLOP/s achieved.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .emulator.emulator import Emulator
 from .evaluate import HELD_OUT_SEED, held_out
+from .machine import cpu, flops, peak_gflops
 from .models.base import AbstractTeacher
 
 
@@ -61,68 +63,88 @@ def bench(
     steps: int | None = 40,
     repeats: int = 7,
     seed: int = HELD_OUT_SEED,
+    backend: str = "auto",
+    progress_fn: Callable[[str], None] | None = None,
 ) -> dict:
-    """Speedups of ``emulator`` over ``teacher`` (JSON-ready dict).
+    """Speedups of ``emulator`` over ``teacher`` (JSON-ready dict), and the emulator against
+    the machine's floor.
+
+    The emulator runs through its compiled handle (``emulator.compile(backend)``): the host
+    kernel at small batches, XLA at large ones (``backend`` per batch in ``by_batch``).
 
     Keys: ``speedup_batch1``, ``speedup_batch1024`` (where those batches are measured),
-    ``by_batch`` (per batch: teacher and emulator seconds per simulated second, speedup),
-    ``python_call_latency_us`` (one jitted emulator call per super step, batch 1),
-    ``teacher_call_latency_us`` (one ``simulate`` call per super step), ``teacher_config``.
+    ``by_batch`` (per batch: teacher and emulator seconds per simulated second, speedup, µs
+    per super step, achieved GFLOP/s and fraction of the peak, backend), ``call_latency_us``
+    (one ``compiled.step`` call per super step, batch 1, from Python),
+    ``teacher_call_latency_us`` (one ``simulate`` call per super step), ``peak_gflops`` (an
+    fp32 2048² matmul in the same run), ``flops_per_step`` (the network's multiply-adds ×2),
+    ``cpu``, ``teacher_config``.
     """
     teacher = emulator.teacher if teacher is None else teacher
     steps = 40 if steps is None else int(steps)
-    fn = emulator.compile().rollout_arrays
+    say = progress_fn or (lambda msg: None)
+    compiled = emulator.compile(backend)
+    sp = teacher.spec
+    zeros = [jnp.zeros(n, jnp.float32) for n in (sp.nstate, sp.ncontrol, sp.nforce)]
+    flops_per_step = flops(lambda s, u, f: compiled.folded.step(s, u, f), *zeros)
+    say("measuring the matmul peak")
+    peak = peak_gflops()
     by_batch = {}
     for B in batches:
+        say(f"batch {B}: compiling")
         s0, u, f = held_out(teacher, B, steps, seed)
         teacher.simulate(s0, u[:, :1], f[:, :1])  # compiles (JAX teachers), warms threads
         t0 = time.perf_counter()
         teacher.simulate(s0, u[:, :1], f[:, :1])
         k = int(min(steps, max(1, 4.0 // max(time.perf_counter() - t0, 1e-9))))
         u, f = u[:, :k], f[:, :k]
-        sim_s = k * teacher.spec.dt_super
-        js0, ju, jf = (jnp.asarray(a, jnp.float32) for a in (s0, u, f))
-        fn(js0, ju, jf).block_until_ready()  # compile
+        sim_s = k * sp.dt_super
+        es0, eu, ef = (np.ascontiguousarray(a, np.float32) for a in (s0, u, f))
+        eu = np.clip(eu, np.float32(sp.control_low), np.float32(sp.control_high))
+        compiled.rollout_raw(es0, eu, ef)  # compile
         tt, te = [], []
         t0 = time.perf_counter()
         teacher.simulate(s0, u, f)
         # an expensive teacher gets fewer repeats (each call is a long measurement already)
         reps = repeats if time.perf_counter() - t0 < 2.0 else min(repeats, 3)
-        for _ in range(reps):
+        for r in range(reps):
+            say(f"batch {B}: repeat {r + 1} of {reps}")
             tt.append(_time(lambda: teacher.simulate(s0, u, f)))  # noqa: B023
-            te.append(_time(lambda: fn(js0, ju, jf).block_until_ready()))  # noqa: B023
+            te.append(_time(lambda: compiled.rollout_raw(es0, eu, ef)))  # noqa: B023
         t_teacher = float(np.median(tt)) / sim_s / B
         t_emu = float(np.median(te)) / sim_s / B
+        us_step = t_emu * sp.dt_super * 1e6
         by_batch[str(B)] = {
             "steps": k,
+            "backend": compiled.backend_for(B),
             "teacher_s_per_sim_s": t_teacher,
             "emulator_s_per_sim_s": t_emu,
             "speedup": t_teacher / t_emu,
-            "teacher_us_per_super_step": t_teacher * teacher.spec.dt_super * 1e6,
-            "emulator_us_per_super_step": t_emu * teacher.spec.dt_super * 1e6,
+            "teacher_us_per_super_step": t_teacher * sp.dt_super * 1e6,
+            "emulator_us_per_super_step": us_step,
+            "gflops": flops_per_step / us_step / 1e3,
+            "fraction_of_peak": flops_per_step / us_step / 1e3 / peak,
         }
     # interactive case: one Python call per super step, batch 1
-    step = jax.jit(lambda s, u, f: emulator.step(s, u, f))
+    say("one call per super step")
     s0, u, f = held_out(teacher, 1, 1, seed)
-    js, ju, jf = (
-        jnp.asarray(s0[0], jnp.float32),
-        jnp.asarray(u[0, 0], jnp.float32),
-        jnp.asarray(f[0, 0], jnp.float32),
-    )
-    step(js, ju, jf).block_until_ready()
-    lat = float(
-        np.median([_time(lambda: step(js, ju, jf).block_until_ready()) for _ in range(repeats)])
-    )
+    cs, cu, cf = (np.asarray(a[0].reshape(-1), np.float32) for a in (s0, u, f))
+    compiled.step(cs, cu, cf)
+    lat = float(np.median([_time(lambda: compiled.step(cs, cu, cf)) for _ in range(repeats)]))
     tlat = float(np.median([_time(lambda: teacher.simulate(s0, u, f)) for _ in range(repeats)]))
     res = {
-        "model": teacher.spec.name,
+        "model": sp.name,
         "teacher_config": teacher_config(teacher),
+        "cpu": cpu(),
         "steps": steps,
         "repeats": repeats,
         "batches": list(batches),
         "by_batch": by_batch,
-        "python_call_latency_us": lat * 1e6,
+        "call_latency_us": lat * 1e6,
+        "call_backend": compiled.backend_for(1),
         "teacher_call_latency_us": tlat * 1e6,
+        "peak_gflops": peak,
+        "flops_per_step": flops_per_step,
         "n_params": emulator.net.n_params,
         "hidden": list(emulator.net.hidden),
         "activation": emulator.net.activation,

@@ -324,42 +324,98 @@ def evaluate(
 
 @app.command()
 def bench(
-    emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
+    emulator: Annotated[
+        str | None,
+        typer.Argument(help="Emulator directory or shipped model name (omit with --all)."),
+    ] = None,
+    all_models: Annotated[
+        bool, typer.Option("--all", help="Every shipped emulator, one table.")
+    ] = False,
     repeats: Annotated[int, typer.Option(help="Timed repeats per configuration.")] = 7,
     steps: Annotated[
         int,
         typer.Option(help="Super steps per rollout (fewer on large batches of slow teachers)."),
     ] = 40,
+    backend: Annotated[
+        str,
+        typer.Option(help="auto (host kernel at small batches, XLA at large), kernel or xla."),
+    ] = "auto",
     as_json: JsonOpt = False,
 ) -> None:
-    """Speed: teacher vs emulator seconds per simulated second, batch 1 and 1024."""
+    """Speed: teacher vs emulator seconds per simulated second at batch 1 and 1024, one call
+    per super step, and the emulator against the machine's matmul peak."""
     import neuroanimator as na
     from neuroanimator.bench import bench as run_bench
+    from neuroanimator.errors import ConfigError
 
-    emu = na.load(emulator)
-    res = run_bench(emu, repeats=repeats, steps=steps)
+    if all_models == (emulator is not None):
+        raise ConfigError("give one emulator or --all")
+    names = na.models.names() if all_models else [emulator]
+    results = []
+    with err.status("", spinner="dots") as status:
+        for name in names:
+            emu = na.load(name)
+
+            def say(msg: str, name=name) -> None:
+                if not as_json:
+                    status.update(f"{name}: {msg}")
+
+            results.append(
+                run_bench(emu, repeats=repeats, steps=steps, backend=backend, progress_fn=say)
+            )
     if as_json:
-        _emit(res)
+        _emit(results[0] if not all_models else {"models": results})
         return
+    if all_models:
+        table = Table(
+            "model",
+            "teacher µs/step",
+            "emulator µs/step, batch 1",
+            "µs/sample-step, 1024",
+            "speedup 1 / 1024",
+            "µs per call",
+            "% of peak, 1024",
+            title=f"the zoo on {results[0]['cpu']['model']} "
+            f"(fp32 peak {results[0]['peak_gflops']:.0f} GFLOP/s)",
+        )
+        for r in results:
+            b1, bk = r["by_batch"].get("1"), r["by_batch"].get("1024")
+            table.add_row(
+                r["model"],
+                f"{b1['teacher_us_per_super_step']:.1f}",
+                f"{b1['emulator_us_per_super_step']:.2f} ({b1['backend']})",
+                f"{bk['emulator_us_per_super_step']:.2f} ({bk['backend']})",
+                f"{r['speedup_batch1']:.0f}× / {r['speedup_batch1024']:.0f}×",
+                f"{r['call_latency_us']:.1f}",
+                f"{100 * bk['fraction_of_peak']:.0f} %",
+            )
+        out.print(table)
+        return
+    res = results[0]
     table = Table(
         "batch",
+        "backend",
         "teacher s/sim-s",
         "emulator s/sim-s",
         "speedup",
+        "GFLOP/s",
         title=f"{res['model']}: teacher {res['teacher_config']}",
     )
     for b in res["batches"]:
         r = res["by_batch"][str(b)]
         table.add_row(
             str(b),
+            r["backend"],
             f"{r['teacher_s_per_sim_s']:.3e}",
             f"{r['emulator_s_per_sim_s']:.3e}",
             f"{r['speedup']:.1f}×",
+            f"{r['gflops']:.1f} ({100 * r['fraction_of_peak']:.0f} % of peak)",
         )
     out.print(table)
     out.print(
-        f"one Python call per super step: {res['python_call_latency_us']:.1f} µs "
-        f"(teacher {res['teacher_call_latency_us']:.1f} µs)"
+        f"one Python call per super step: {res['call_latency_us']:.1f} µs "
+        f"(teacher {res['teacher_call_latency_us']:.1f} µs); fp32 matmul peak "
+        f"{res['peak_gflops']:.0f} GFLOP/s on {res['cpu']['model']}"
     )
 
 

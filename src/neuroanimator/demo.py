@@ -230,7 +230,7 @@ def _section(name: str, r: dict, base: Path) -> str:
         f'<p class="note">Teacher: {e(spd["teacher_config"])}. Wall time per simulated second '
         f"of one trajectory, medians of {spd['repeats']} alternating repeats in one process. "
         f"One Python call per super step (batch 1): emulator "
-        f"{spd['python_call_latency_us']:.1f} µs, teacher {spd['teacher_call_latency_us']:.1f} "
+        f"{spd['call_latency_us']:.1f} µs, teacher {spd['teacher_call_latency_us']:.1f} "
         "µs.</p>"
     )
     parts.append("<h3>Accuracy</h3>")

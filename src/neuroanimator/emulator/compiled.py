@@ -8,20 +8,29 @@ weights, which doubled the compile time and, at batch 1024, the run time (measur
 2 CPU cores). JAX's compilation cache, keyed by the emulator's structure and the shapes,
 serves every handle; nothing else is cached.
 
-Each public method calls a backend method (``_rollout_xla``, ``_step_xla``: the chain
-compiled by XLA), so another backend (a compiled host kernel for small batches and ``step``)
-can take over some calls without changing the API.
+Two backends run the same folded chain. XLA (``_rollout_xla``, ``_step_xla``) serves large
+batches, where its matrix products pay. The host kernel (``kernel.StepKernel``: numba code
+translated from the traced folded step, compiled for this CPU on first use and cached on disk)
+serves small batches and ``step``, where XLA's per-op and per-call dispatch would dominate.
+``backend="auto"`` (the default) uses the kernel for batches up to ``kernel_max_batch`` when
+numba is present, ``NEUROANIMATOR_KERNEL`` is not ``xla`` and the step translates (else it
+warns once and stays on XLA); ``"xla"`` and ``"kernel"`` force one.
 """
 
 from __future__ import annotations
 
 import functools
+import os
+import time
+import warnings
 from typing import TYPE_CHECKING
 
 import jax
 import numpy as np
 
+from ..errors import ConfigError
 from ..models.base import ModelError
+from . import kernel
 from .rollout import batch_rollout, fold, host_inputs
 
 if TYPE_CHECKING:
@@ -42,17 +51,88 @@ class CompiledEmulator:
     """An emulator compiled for repeated calls: ``rollout`` (host arrays, checked),
     ``rollout_arrays`` (device arrays, unchecked) and ``step`` (one super step of one sample).
 
+    Args:
+        backend: "auto", "kernel" (the host kernel, an error where it cannot be had) or "xla".
+        kernel_max_batch: with "auto", the largest batch the kernel runs (the kernel costs the
+            same per sample at any batch; XLA's per-sample cost falls with the batch and
+            crosses it near 32 for the pendulum, above 256 for the dolphin, on 2 cores).
+
     Attributes:
         emulator: the emulator as given; folded: ``fold(emulator)``, what runs.
     """
 
-    def __init__(self, emulator: Emulator):
+    def __init__(self, emulator: Emulator, backend: str = "auto", kernel_max_batch: int = 32):
+        if backend not in ("auto", "kernel", "xla"):
+            raise ConfigError(f"unknown backend {backend!r}; choose auto, kernel or xla")
         self.emulator = emulator
         self.folded = fold(emulator)
         self._leaves, self._treedef = jax.tree_util.tree_flatten(self.folded)
         sp = emulator.spec
         self._low = np.asarray(sp.control_low, np.float32)
         self._high = np.asarray(sp.control_high, np.float32)
+        self.backend = backend
+        self.kernel_max_batch = int(kernel_max_batch)
+        self._kernel: kernel.StepKernel | None = None
+        self._stepper = None  # the one-step function, resolved on the first ``step``
+        self._measured: dict[int, str] = {}  # batch -> the faster backend, measured
+        self._threads = os.cpu_count() or 1
+        self._shapes = ((sp.nstate,), (sp.ncontrol,), (sp.nforce,))
+        self._no_force = np.zeros(sp.nforce, np.float32)
+        self._kernel_failed = backend == "xla" or (backend == "auto" and not kernel.enabled())
+        if backend == "kernel" and not kernel.enabled():
+            raise ConfigError(
+                "the host kernel needs numba and NEUROANIMATOR_KERNEL not set to 'xla'"
+            )
+
+    # ---- the host-kernel backend -------------------------------------------------------------
+    def host_kernel(self) -> kernel.StepKernel | None:
+        """The host kernel of the folded step (translated and compiled on first use), or None
+        where this handle runs on XLA only."""
+        if self._kernel is None and not self._kernel_failed:
+            sp = self.emulator.spec
+            try:
+                self._kernel = kernel.StepKernel(
+                    lambda s, u, f: self.folded.step(s, u, f),
+                    sp.nstate,
+                    sp.ncontrol,
+                    sp.nforce,
+                    control_bounds=(self._low, self._high),
+                )
+            except kernel.Unsupported as e:
+                if self.backend == "kernel":
+                    raise ConfigError(f"no host kernel for this emulator: {e}") from None
+                warnings.warn(f"{e}; running on XLA only", stacklevel=2)
+                self._kernel_failed = True
+        return self._kernel
+
+    def backend_for(self, batch: int) -> str:
+        """The backend that runs a rollout of ``batch`` samples: "kernel" or "xla". Above
+        ``kernel_max_batch`` with backend "auto", the one measured faster on the first such
+        rollout of a batch of that size (the kernel then runs on every core)."""
+        if self._kernel_failed:
+            return "xla"
+        if self.backend == "kernel" or batch <= self.kernel_max_batch:
+            return "kernel" if self.host_kernel() is not None else "xla"
+        return self._measured.get(batch, "xla")
+
+    def _measure(self, s0, u, f) -> None:
+        """Time both backends on two super steps of this batch (after compiling each) and
+        keep the faster for this batch size."""
+        B = s0.shape[0]
+        if self._kernel_failed or B in self._measured or self.host_kernel() is None:
+            return
+        a = tuple(np.ascontiguousarray(x[:, :2]) for x in (u, f))
+        runs = {
+            "kernel": lambda: self._kernel.rollout(s0, *a, threads=self._threads),
+            "xla": lambda: np.asarray(self._rollout_xla(s0, *a)),
+        }
+        times = {}
+        for name, fn in runs.items():
+            fn()
+            t0 = time.perf_counter()
+            fn()
+            times[name] = time.perf_counter() - t0
+        self._measured[B] = min(times, key=times.get)
 
     # ---- the XLA backend ---------------------------------------------------------------------
     def _rollout_xla(self, s0, u, f):
@@ -64,29 +144,53 @@ class CompiledEmulator:
     # ---- public API --------------------------------------------------------------------------
     def rollout_arrays(self, s0, u, f):
         """s0 (B, S), u (B, T, U), f (B, T, F) float32 jax arrays -> (B, T+1, S) device array,
-        without checks or clipping (what a benchmark times)."""
+        on XLA, without checks or clipping."""
         return self._rollout_xla(s0, u, f)
+
+    def rollout_raw(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """s0 (B, S), u (B, T, U), f (B, T, F) C-contiguous float32 numpy arrays ->
+        (B, T+1, S) float32 numpy, on the backend ``backend_for(B)``, without checks or
+        clipping (what the host API runs after its checks, and what a benchmark times)."""
+        B = s0.shape[0]
+        if self.backend == "auto" and B > self.kernel_max_batch and B not in self._measured:
+            self._measure(s0, u, f)
+        if self.backend_for(B) == "kernel":
+            threads = 1 if B <= self.kernel_max_batch else self._threads
+            return self._kernel.rollout(s0, u, f, threads=threads)
+        return np.asarray(self._rollout_xla(s0, u, f))
 
     def rollout(self, s0, u, f=None) -> np.ndarray:
         """Host API, as ``Emulator.rollout``: numpy (B, S), (B, T, U), (B, T, F) (f optional)
         in, checked and the controls clipped as the teacher does; (B, T+1, S) float64 out."""
         s0, u, f = host_inputs(self.emulator.teacher, s0, u, f)
-        return np.asarray(self.rollout_arrays(s0, u, f), dtype=np.float64)
+        out = self.rollout_raw(*(np.ascontiguousarray(a) for a in (s0, u, f)))
+        return out.astype(np.float64)
+
+    def _xla_step_checked(self, s, u, f):
+        if np.isfinite(s).all() and np.isfinite(u).all() and np.isfinite(f).all():
+            out = self._step_xla(s, np.clip(u, self._low, self._high), f)
+            return np.asarray(out, dtype=np.float64)
+        return None
 
     def step(self, s, u, f=None) -> np.ndarray:
         """One super step of one sample: s (S,), u (U,), f (F,) or None (no force) ->
         s' (S,) float64. Shapes and finiteness are checked and the controls clipped as in
-        ``rollout``, with lighter code (this is the one-call-per-super-step path)."""
-        sp = self.emulator.spec
+        ``rollout``; on the host kernel the checks and the clipping run inside it (this is
+        the one-call-per-super-step path, a few microseconds a call)."""
         s = np.asarray(s, np.float32)
         u = np.asarray(u, np.float32)
-        f = np.zeros(sp.nforce, np.float32) if f is None else np.asarray(f, np.float32)
-        if s.shape != (sp.nstate,) or u.shape != (sp.ncontrol,) or f.shape != (sp.nforce,):
+        f = self._no_force if f is None else np.asarray(f, np.float32)
+        if s.shape != self._shapes[0] or u.shape != self._shapes[1] or f.shape != self._shapes[2]:
+            sp = self.emulator.spec
             raise ModelError(
                 f"{sp.name}: one step takes s ({sp.nstate},), u ({sp.ncontrol},) and f "
                 f"({sp.nforce},), got {s.shape}, {u.shape}, {f.shape}"
             )
-        if not (np.isfinite(s).all() and np.isfinite(u).all() and np.isfinite(f).all()):
+        if self._stepper is None:
+            kern = self._kernel if self.backend_for(1) == "kernel" else None
+            self._stepper = kern.step if kern is not None else self._xla_step_checked
+        out = self._stepper(s, u, f)
+        if out is None:
+            sp = self.emulator.spec
             raise ModelError(f"{sp.name}: state, controls or forces contain NaN or inf")
-        u = np.clip(u, self._low, self._high)
-        return np.asarray(self._step_xla(s, u, f), dtype=np.float64)
+        return out

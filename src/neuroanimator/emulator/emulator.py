@@ -77,7 +77,8 @@ class Emulator(eqx.Module):
         as ``teacher.simulate`` (inputs checked, controls clipped)."""
         return rollout(self, s0, u, f)
 
-    def compile(self) -> CompiledEmulator:
+    def compile(self, backend: str = "auto", kernel_max_batch: int = 32) -> CompiledEmulator:
         """A handle holding this emulator's compiled (folded) rollout and step; keep it for
-        repeated calls (see ``CompiledEmulator``)."""
-        return CompiledEmulator(self)
+        repeated calls. ``backend``: "auto" (host kernel for small batches and ``step``, XLA
+        for large batches), "kernel" or "xla" (see ``CompiledEmulator``)."""
+        return CompiledEmulator(self, backend, kernel_max_batch)

@@ -33,6 +33,7 @@ import re
 import sys
 import tempfile
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -565,15 +566,22 @@ def rollout(s0, u, f, out, c, ci):
 @njit(**_OPTS)
 def step(s, u, f, out, c, ci):
     w = np.zeros({nwork}, np.float32)
+    ok = True
     for j in range({S}):
+        ok = ok and np.isfinite(s[j])
         w[{so} + j] = s[j]
     for j in range({U}):
-        w[{uo} + j] = u[j]
+        ok = ok and np.isfinite(u[j])
+        w[{uo} + j] = min(max(u[j], c[{lo} + j]), c[{hi} + j])
     for j in range({F}):
+        ok = ok and np.isfinite(f[j])
         w[{fo} + j] = f[j]
+    if not ok:
+        return False
     _step(w, c, ci)
     for j in range({S}):
         out[j] = w[{oo} + j]
+    return True
 """
 
 
@@ -613,11 +621,21 @@ class StepKernel:
     """A compiled host function of one step ``fn(s (S,), u (U,), f (F,)) -> s' (S,)``.
 
     ``rollout(s0 (B,S), u (B,T,U), f (B,T,F)) -> (B,T+1,S)`` and ``step(s, u, f) -> (S,)``
-    take float32 numpy arrays (C-contiguous) and run the whole loop in machine code.
+    take float32 numpy arrays and run the whole loop in machine code (``step`` returns
+    float64, the host API's type). ``step`` is the
+    one-call-per-super-step path: it also clips u to ``control_bounds`` (low, high) and returns
+    None where an input is not finite, so its caller needs no numpy work of its own.
     Raises ``Unsupported`` at construction when the step cannot be translated.
     """
 
-    def __init__(self, fn: Callable, nstate: int, ncontrol: int, nforce: int):
+    def __init__(
+        self,
+        fn: Callable,
+        nstate: int,
+        ncontrol: int,
+        nforce: int,
+        control_bounds: tuple | None = None,
+    ):
         self.shapes = (int(nstate), int(ncontrol), int(nforce))
         S, U, F = self.shapes
         closed = jax.make_jaxpr(fn)(
@@ -634,21 +652,52 @@ class StepKernel:
         if out.shape != (S,):
             raise Unsupported(f"the step returns shape {out.shape}, not ({S},)")
         oo = g.materialize(out.elems)
+        low, high = (-np.inf, np.inf) if control_bounds is None else control_bounds
+        lo = g.const(np.broadcast_to(np.asarray(low, np.float32), (U,)))
+        hi = g.const(np.broadcast_to(np.asarray(high, np.float32), (U,)))
         body = "\n".join("    " + ln for ln in g.lines) or "    pass"
         self.source = _HEADER.format(
-            tanh=_TANH, body=body, nwork=max(1, g.nwork), S=S, U=U, F=F, so=so, uo=uo, fo=fo, oo=oo
+            tanh=_TANH,
+            body=body,
+            nwork=max(1, g.nwork),
+            S=S,
+            U=U,
+            F=F,
+            so=so,
+            uo=uo,
+            fo=fo,
+            oo=oo,
+            lo=lo,
+            hi=hi,
         )
         self.c = np.concatenate(g.consts) if g.consts else np.zeros(1, np.float32)
         self.ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
         self.n_statements = len(g.lines)
+        self._pool: ThreadPoolExecutor | None = None
         self._mod = _load(self.source)
 
-    def rollout(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray:
-        out = np.empty((s0.shape[0], u.shape[1] + 1, self.shapes[0]), np.float32)
-        self._mod.rollout(s0, u, f, out, self.c, self.ci)
+    def rollout(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray, threads: int = 1) -> np.ndarray:
+        """(B, T+1, S) float32; with ``threads`` > 1 the batch is split into that many
+        contiguous chunks run at once (the compiled code releases the GIL)."""
+        B = s0.shape[0]
+        out = np.empty((B, u.shape[1] + 1, self.shapes[0]), np.float32)
+        threads = max(1, min(int(threads), B))
+        if threads == 1:
+            self._mod.rollout(s0, u, f, out, self.c, self.ci)
+            return out
+        if self._pool is None or self._pool._max_workers < threads:
+            self._pool = ThreadPoolExecutor(threads, thread_name_prefix="na-kernel")
+        cuts = np.linspace(0, B, threads + 1).astype(int)
+        jobs = [
+            self._pool.submit(self._mod.rollout, s0[a:b], u[a:b], f[a:b], out[a:b], self.c, self.ci)
+            for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+        ]
+        for j in jobs:
+            j.result()
         return out
 
-    def step(self, s: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray:
-        out = np.empty(self.shapes[0], np.float32)
-        self._mod.step(s, u, f, out, self.c, self.ci)
-        return out
+    def step(self, s: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray | None:
+        """float32 s (S,), u (U,), f (F,) -> s' (S,) float64 (computed in float32), or None
+        where an input is not finite."""
+        out = np.empty(self.shapes[0], np.float64)
+        return out if self._mod.step(s, u, f, out, self.c, self.ci) else None
