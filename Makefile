@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench zoo zoo-pendulum zoo-truck zoo-lander zoo-dolphin system clean
+.PHONY: demo test test-slow test-fallback lint bench zoo zoo-pendulum zoo-truck zoo-lander zoo-dolphin system clean
 
 # System libraries for MuJoCo's offscreen renderer (EGL/Mesa) and video; installed when missing.
 SYSTEM_PKGS := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 libosmesa6 libglfw3 ffmpeg
@@ -33,6 +33,12 @@ demo: system $(STAMP)
 test: system $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q
 
+# The same rollout and control tests with the host kernel switched off (the XLA fallback that
+# machines without numba, or with NEUROANIMATOR_KERNEL=xla, run).
+test-fallback: system $(STAMP)
+	NEUROANIMATOR_KERNEL=xla MUJOCO_GL=egl $(BIN)/python -m pytest -q tests/test_emulator.py \
+	  tests/test_freebody.py tests/test_hierarchy.py tests/test_kernel.py
+
 test-slow: system $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q -m slow
 
@@ -41,7 +47,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check src tests benchmarks
 
 bench: $(STAMP)
-	$(BIN)/neuroanimator bench pendulum --json
+	$(BIN)/neuroanimator bench --all
 
 # Retrain the shipped emulators from scratch with the project's own commands (the same
 # commands are recorded in each src/neuroanimator/zoo/MODEL/emulator.json). Deterministic.

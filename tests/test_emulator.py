@@ -514,3 +514,37 @@ def test_load_shipped_pendulum(pendulum):
     s0, u, f = inputs(pendulum, 2, 4)
     out = emu.rollout(s0, u, f)
     assert out.shape == (2, 5, 6) and np.all(np.isfinite(out))
+
+
+@pytest.mark.parametrize("backend", ["kernel", "xla"])
+def test_compiled_backends_agree(make_emulator, pendulum, backend, monkeypatch):
+    """The host kernel and XLA run the same folded chain: same rollouts and steps, the same
+    checks; ``auto`` takes the kernel at small batches, measures above ``kernel_max_batch``,
+    and falls back to XLA when the kernel is switched off (what CI's fallback path runs)."""
+    from neuroanimator.emulator import kernel
+
+    if backend == "kernel" and not kernel.enabled():
+        pytest.skip("numba kernel turned off")
+    emu = make_emulator("suf", hidden=(40, 24), activation="tanh", seed=3)
+    s0, u, f = inputs(pendulum, 40, RT, seed=12)
+    ref = emu.rollout(s0, u, f)
+    c = emu.compile(backend=backend)
+    assert c.backend_for(1) == backend
+    np.testing.assert_allclose(c.rollout(s0[:3], u[:3], f[:3]), ref[:3], rtol=1e-4, atol=1e-4)
+    one = c.step(s0[0], u[0, 0], f[0, 0])  # unclipped controls: clipped inside
+    np.testing.assert_allclose(one, ref[0, 1], rtol=1e-4, atol=1e-4)
+    bad = s0[0].copy()
+    bad[2] = np.nan
+    with pytest.raises(na.ModelError, match="NaN"):
+        c.step(bad, u[0, 0], f[0, 0])
+    auto = emu.compile(kernel_max_batch=8)
+    np.testing.assert_allclose(auto.rollout(s0, u, f), ref, rtol=1e-4, atol=1e-4)
+    assert auto.backend_for(40) in ("kernel", "xla")  # measured on the first batch of 40
+    monkeypatch.setenv("NEUROANIMATOR_KERNEL", "xla")
+    off = emu.compile()
+    assert off.backend_for(1) == "xla" and off.host_kernel() is None
+    np.testing.assert_allclose(off.step(s0[0], u[0, 0], f[0, 0]), one, rtol=1e-4, atol=1e-4)
+    with pytest.raises(na.NeuroAnimatorError):
+        emu.compile(backend="kernel")
+    with pytest.raises(na.NeuroAnimatorError):
+        emu.compile(backend="gpu")

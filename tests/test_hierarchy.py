@@ -133,9 +133,11 @@ def test_hierarchy_rollout_paths_match_steps(dolphin_run):
     np.testing.assert_allclose(np.asarray(one), loop, rtol=1e-5, atol=1e-4)
     host = emu.rollout(ds.states[:2, 0], ds.controls[:2], ds.forces[:2])
     np.testing.assert_allclose(host, loop, atol=1e-4)
-    compiled = emu.compile()
+    compiled = emu.compile()  # the host kernel at this batch
+    # its float32 rounding differs from XLA's (a rational tanh within 5e-7, sums reordered),
+    # and 12 super steps of a random hierarchy amplify that a little
     np.testing.assert_allclose(
-        compiled.rollout(ds.states[:2, 0], ds.controls[:2], ds.forces[:2]), host, atol=1e-4
+        compiled.rollout(ds.states[:2, 0], ds.controls[:2], ds.forces[:2]), host, atol=5e-4
     )
     np.testing.assert_allclose(
         compiled.step(ds.states[0, 0], ds.controls[0, 0], ds.forces[0, 0]), loop[0, 1], atol=1e-4

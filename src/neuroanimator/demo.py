@@ -218,11 +218,19 @@ def _section(name: str, r: dict, base: Path) -> str:
                 f"{x['teacher_s_per_sim_s']:.3g}",
                 f"{x['emulator_s_per_sim_s']:.3g}",
                 f"{x['speedup']:.1f}×",
+                f"{x['backend']}, {x['emulator_us_per_super_step']:.2f} µs per super step, "
+                f"{100 * x['fraction_of_peak']:.0f} % of the fp32 peak",
             ]
         )
     parts.append(
         _table(
-            ["batch", "teacher (s per simulated s)", "emulator (s per simulated s)", "speedup"],
+            [
+                "batch",
+                "teacher (s per simulated s)",
+                "emulator (s per simulated s)",
+                "speedup",
+                "emulator",
+            ],
             rows,
         )
     )
@@ -231,7 +239,9 @@ def _section(name: str, r: dict, base: Path) -> str:
         f"of one trajectory, medians of {spd['repeats']} alternating repeats in one process. "
         f"One Python call per super step (batch 1): emulator "
         f"{spd['call_latency_us']:.1f} µs, teacher {spd['teacher_call_latency_us']:.1f} "
-        "µs.</p>"
+        f"µs. The machine's fp32 matmul peak, measured in the same run: "
+        f"{spd['peak_gflops']:.0f} GFLOP/s ({e(spd['cpu']['model'])}, "
+        f"{e(', '.join(spd['cpu']['isa']))}).</p>"
     )
     parts.append("<h3>Accuracy</h3>")
     rows = [

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 from typing import TYPE_CHECKING
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -87,12 +88,12 @@ def _fold_mlp(net: MLP, ni, no) -> MLP:
             skip = skip * no.std[:, None]
     if skip is not None and ni is not None:
         biases[-1] = biases[-1] - skip @ ni.mean
-    folded = MLP.__new__(MLP)
-    object.__setattr__(folded, "weights", weights)
-    object.__setattr__(folded, "biases", biases)
-    object.__setattr__(folded, "skip", skip)
-    object.__setattr__(folded, "activation", net.activation)
-    return folded
+    return eqx.tree_at(
+        lambda n: (n.weights, n.biases, n.skip),
+        net,
+        (weights, biases, skip),
+        is_leaf=lambda x: x is None,
+    )
 
 
 def fold(emulator: Emulator) -> Emulator:
