@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -352,12 +353,13 @@ def bench(
         raise ConfigError("give one emulator or --all")
     names = na.models.names() if all_models else [emulator]
     results = []
-    with err.status("", spinner="dots") as status:
+    quiet = as_json or not err.is_terminal
+    with contextlib.nullcontext() if quiet else err.status("", spinner="dots") as status:
         for name in names:
             emu = na.load(name)
 
             def say(msg: str, name=name) -> None:
-                if not as_json:
+                if not quiet:
                     status.update(f"{name}: {msg}")
 
             results.append(
