@@ -138,6 +138,17 @@ def test_bench_json(emu_dir, work):
         assert k in res
     assert res["speedup_batch1"] > 0 and res["speedup_batch1024"] > 0
     assert "RK4" in res["teacher_config"]
+    # against the machine's floor, measured in the same run
+    assert res["peak_gflops"] > 0 and res["flops_per_step"] > 0 and res["call_latency_us"] > 0
+    assert res["cpu"]["cores"] >= 1 and isinstance(res["cpu"]["isa"], list)
+    for b in ("1", "1024"):
+        r = res["by_batch"][b]
+        assert r["backend"] in ("kernel", "xla")
+        assert 0 < r["fraction_of_peak"] < 1.5  # a network step cannot beat a big matmul much
+        expect = res["flops_per_step"] / r["emulator_us_per_super_step"] / 1e3
+        assert abs(r["gflops"] - expect) < 1e-6 * expect
+    p = cli("bench", cwd=work)
+    assert p.returncode == 1 and "give one emulator or --all" in p.stderr
 
 
 def test_emulate_writes_npz(emu_dir, work):
