@@ -35,6 +35,24 @@ SIZES = [
         "delta": "kinematic",
         "label": "2×128 tanh, kinematic Δ",
     },
+    {
+        "hidden": (128, 128),
+        "activation": "softsign",
+        "delta": "kinematic",
+        "label": "2×128 softsign, kinematic Δ",
+    },
+    {
+        "hidden": (128, 128),
+        "activation": "relu",
+        "delta": "kinematic",
+        "label": "2×128 ReLU, kinematic Δ",
+    },
+    {
+        "hidden": (64, 64),
+        "activation": "softsign",
+        "delta": "kinematic",
+        "label": "2×64 softsign, kinematic Δ",
+    },
 ]
 
 
@@ -84,6 +102,10 @@ def main() -> None:
             "speedup_batch1": spd["speedup_batch1"],
             "speedup_batch1024": spd["speedup_batch1024"],
             "emulator_us_per_super_step_batch1": spd["by_batch"]["1"]["emulator_us_per_super_step"],
+            "emulator_us_per_super_step_batch1024": spd["by_batch"]["1024"][
+                "emulator_us_per_super_step"
+            ],
+            "call_latency_us": spd["call_latency_us"],
             "teacher_config": spd["teacher_config"],
         }
         rows.append(row)

@@ -46,7 +46,7 @@ def test_large_layers_every_activation():
     rng = np.random.default_rng(2)
     W1 = rng.normal(size=(67, 20)).astype(np.float32) / 4
     W2 = rng.normal(size=(9, 67)).astype(np.float32) / 8
-    acts = [jnp.tanh, jax.nn.sigmoid, jax.nn.relu, jax.nn.gelu]  # silu: logistic, as sigmoid
+    acts = [jnp.tanh, jax.nn.sigmoid, jax.nn.relu, jax.nn.gelu, jax.nn.soft_sign]  # silu: logistic
     for act in acts:
 
         def fn(s, u, f, act=act):

@@ -19,6 +19,8 @@ ACTIVATIONS = {
     "relu": jax.nn.relu,
     "gelu": jax.nn.gelu,
     "silu": jax.nn.silu,
+    # x / (1 + |x|): tanh's shape without a transcendental function, the cheapest smooth one
+    "softsign": jax.nn.soft_sign,
 }
 
 
