@@ -157,7 +157,9 @@ def train(
     hidden: Annotated[
         str, typer.Option(help="Hidden widths, comma separated (e.g. 64 or 128,128).")
     ] = "64",
-    activation: Annotated[str, typer.Option(help="sigmoid, tanh, relu, gelu or silu.")] = "sigmoid",
+    activation: Annotated[
+        str, typer.Option(help="sigmoid, tanh, relu, gelu, silu or softsign.")
+    ] = "sigmoid",
     skip: Annotated[
         bool, typer.Option("--skip/--no-skip", help="Linear input-to-output path.")
     ] = True,
