@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .emulator.emulator import Emulator
+from .emulator.rollout import host_inputs
 from .evaluate import HELD_OUT_SEED, held_out
 from .machine import cpu, flops, peak_gflops
 from .models.base import AbstractTeacher
@@ -99,8 +100,7 @@ def bench(
         k = int(min(steps, max(1, 4.0 // max(time.perf_counter() - t0, 1e-9))))
         u, f = u[:, :k], f[:, :k]
         sim_s = k * sp.dt_super
-        es0, eu, ef = (np.ascontiguousarray(a, np.float32) for a in (s0, u, f))
-        eu = np.clip(eu, np.float32(sp.control_low), np.float32(sp.control_high))
+        es0, eu, ef = (np.ascontiguousarray(a) for a in host_inputs(teacher, s0, u, f))
         compiled.rollout_raw(es0, eu, ef)  # compile
         tt, te = [], []
         t0 = time.perf_counter()

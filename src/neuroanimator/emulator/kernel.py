@@ -216,34 +216,42 @@ class _Gen:
             el = el.reshape(a.shape)
         return _Sym(el, a.dtype)
 
+    @staticmethod
+    def _source(elems) -> tuple[str, np.ndarray] | None:
+        """(buffer name, flat offsets) where every element is a ref into one buffer (w or c),
+        else None."""
+        refs = [_REF.match(e) for e in elems]
+        if not refs or not all(refs) or len({m.group(1) for m in refs}) != 1:
+            return None
+        return refs[0].group(1), np.array([int(m.group(2)) for m in refs])
+
+    @staticmethod
+    def _contiguous(offs: np.ndarray) -> bool:
+        return bool(np.array_equal(offs, offs[0] + np.arange(offs.size)))
+
     def address(self, elems: np.ndarray) -> str:
         """An expression of the loop index ``k_`` for the flat elements ``elems``."""
         flat = list(elems.ravel())
         if all(e == flat[0] for e in flat):
             return flat[0]
-        refs = [_REF.match(e) for e in flat]
-        if all(refs) and len({m.group(1) for m in refs}) == 1:
-            buf = refs[0].group(1)
-            offs = np.array([int(m.group(2)) for m in refs])
-            if np.array_equal(offs, offs[0] + np.arange(offs.size)):
-                return f"{buf}[{offs[0]} + k_]"
-            return f"{buf}[ci[{self.iconst(offs)} + k_]]"
-        off = self.materialize(elems)
-        return f"w[{off} + k_]"
+        src = self._source(flat)
+        if src is None:
+            return f"w[{self.materialize(elems)} + k_]"
+        buf, offs = src
+        if self._contiguous(offs):
+            return f"{buf}[{offs[0]} + k_]"
+        return f"{buf}[ci[{self.iconst(offs)} + k_]]"
 
     def materialize(self, elems: np.ndarray) -> int:
         """Copy elements into a fresh contiguous workspace buffer (reusing one if they are)."""
         flat = list(elems.ravel())
-        refs = [_REF.match(e) for e in flat]
-        if all(refs) and len({m.group(1) for m in refs}) == 1 and refs[0].group(1) == "w":
-            offs = np.array([int(m.group(2)) for m in refs])
-            if np.array_equal(offs, offs[0] + np.arange(offs.size)):
-                return int(offs[0])
+        src = self._source(flat)
+        if src is not None and src[0] == "w" and self._contiguous(src[1]):
+            return int(src[1][0])
         off = self.work(len(flat))
-        if len(flat) > SMALL and all(refs) and len({m.group(1) for m in refs}) == 1:
-            src = self.address(elems)
+        if len(flat) > SMALL and src is not None:
             self.lines.append(f"for k_ in range({len(flat)}):")
-            self.lines.append(f"    w[{off} + k_] = {src}")
+            self.lines.append(f"    w[{off} + k_] = {self.address(elems)}")
         else:
             for i, e in enumerate(flat):
                 self.lines.append(f"w[{off + i}] = {e}")
@@ -255,11 +263,9 @@ class _Gen:
         if not isinstance(v, _Sym):
             return "c", self.const(np.asarray(v, np.float32).ravel()[order.ravel()])
         el = v.elems.ravel()[order.ravel()]
-        refs = [_REF.match(e) for e in el]
-        if all(refs) and len({m.group(1) for m in refs}) == 1:
-            offs = np.array([int(m.group(2)) for m in refs])
-            if np.array_equal(offs, offs[0] + np.arange(offs.size)):
-                return refs[0].group(1), int(offs[0])
+        src = self._source(el)
+        if src is not None and self._contiguous(src[1]):
+            return src[0], int(src[1][0])
         return "w", self.materialize(el)
 
     # ---- ops --------------------------------------------------------------------------------
@@ -674,6 +680,7 @@ class StepKernel:
         self.ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
         self.n_statements = len(g.lines)
         self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0
         self._mod = _load(self.source)
 
     def rollout(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray, threads: int = 1) -> np.ndarray:
@@ -685,8 +692,9 @@ class StepKernel:
         if threads == 1:
             self._mod.rollout(s0, u, f, out, self.c, self.ci)
             return out
-        if self._pool is None or self._pool._max_workers < threads:
+        if self._pool_size < threads:
             self._pool = ThreadPoolExecutor(threads, thread_name_prefix="na-kernel")
+            self._pool_size = threads
         cuts = np.linspace(0, B, threads + 1).astype(int)
         jobs = [
             self._pool.submit(self._mod.rollout, s0[a:b], u[a:b], f[a:b], out[a:b], self.c, self.ci)
