@@ -16,7 +16,8 @@ pytestmark = pytest.mark.skipif(not kernel.enabled(), reason="numba kernel turne
 
 
 def _check(fn, S, U, F, seed=0, n=16, atol=2e-6, rtol=2e-6):
-    """The kernel's one-step results against jax.jit(fn) on random inputs."""
+    """The kernel's one-step results against jax.jit(fn) on random inputs, one sample at a
+    time (``step``) and in the batched kernel (a full pass of lanes and a partial one)."""
     k = StepKernel(fn, S, U, F)
     rng = np.random.default_rng(seed)
     ref = jax.jit(fn)
@@ -24,6 +25,12 @@ def _check(fn, S, U, F, seed=0, n=16, atol=2e-6, rtol=2e-6):
         s, u, f = (rng.normal(size=m).astype(np.float32) * 2 for m in (S, U, F))
         got, want = k.step(s, u, f), np.asarray(ref(s, u, f))
         np.testing.assert_allclose(got, want, atol=atol, rtol=rtol)
+    B = kernel.LANES + 5
+    s, u, f = (rng.normal(size=(B, 1, m)).astype(np.float32) * 2 for m in (S, U, F))
+    assert k.lanes() is not None
+    got = k.rollout(s[:, 0], u, f, threads=2)[:, 1]
+    want = np.asarray(jax.vmap(ref)(s[:, 0], u[:, 0], f[:, 0]))
+    np.testing.assert_allclose(got, want, atol=atol, rtol=rtol)
     return k
 
 
@@ -77,6 +84,19 @@ def test_tanh_approximation_is_float_accurate():
     assert np.max(np.abs(got[:, 1] - np.tanh(x[:, 0].astype(np.float64)))) < 1e-6
 
 
+@pytest.mark.parametrize("fn, ref", [(jnp.sin, np.sin), (jnp.cos, np.cos)])
+def test_sin_cos_are_float_accurate(fn, ref):
+    """The kernel's own (vectorizable) sin and cos, within about one float32 ulp of the
+    float64 value over a wide range of angles, in both kernels."""
+    x = np.concatenate([np.linspace(-7, 7, 64 * 64), np.linspace(-3e3, 3e3, 64 * 64)])
+    x = x.astype(np.float32).reshape(-1, 64)
+    z = np.zeros((x.shape[0], 1, 1), np.float32)
+    k = StepKernel(lambda s, u, f: fn(s), 64, 1, 1)
+    exact = ref(x.astype(np.float64))
+    assert np.max(np.abs(k.rollout(x, z, z)[:, 1] - exact)) < 1.2e-7  # batched kernel
+    assert np.max(np.abs(k.rollout(x[:2], z[:2], z[:2])[:, 1] - exact[:2])) < 1.2e-7
+
+
 def test_unknown_primitive_is_refused():
     with pytest.raises(Unsupported, match="cumsum"):
         StepKernel(lambda s, u, f: jnp.cumsum(s), 4, 1, 1)
@@ -108,6 +128,11 @@ def test_zoo_steps_and_rollouts(model):
             atol=2e-5 * scale,
             rtol=1e-5,
         )
+    B = kernel.LANES + 5  # rollouts: the batched kernel, a full pass of lanes and a partial one
+    s0, u, f = inputs(teacher, B, 3, seed=6)
+    u = np.clip(u, sp.control_low, sp.control_high)
+    s0, u, f = (np.ascontiguousarray(a, np.float32) for a in (s0, u, f))
+    scale = float(np.max(np.abs(s0))) + 1.0
     loop = [s0]
     for t in range(u.shape[1]):
         rows = zip(loop[-1], u[:, t], f[:, t], strict=True)
@@ -118,4 +143,5 @@ def test_zoo_steps_and_rollouts(model):
     # the kernel may stray from the step-by-step loop no further than XLA's own batched scan
     xla = np.asarray(jax.jit(jax.vmap(lambda a, b, c: rollout_jax(emu, a, b, c)))(s0, u, f))
     own = np.max(np.abs(xla - loop), axis=(0, 1))
-    assert np.all(np.abs(k.rollout(s0, u, f) - loop) <= 10 * own + 1e-4 * scale)
+    for got in (k.rollout(s0, u, f, threads=2), k.rollout(s0[:3], u[:3], f[:3])):
+        assert np.all(np.abs(got - loop[: len(got)]) <= 10 * own + 1e-4 * scale)

@@ -44,6 +44,10 @@ import numpy as np
 SMALL = 48
 #: dot products up to this many multiply-adds become scalar sums
 SMALL_DOT = 64
+#: samples per pass of the batched kernel (a larger pass makes OpenBLAS start its own
+#: threads inside ours, measured 2x slower at 64 on 2 cores), and the batch from which it runs
+LANES = 32
+LANE_MIN = 8
 _REF = re.compile(r"^([wc])\[(\d+)\]$")
 
 
@@ -86,8 +90,8 @@ class _Sym:
 
 _UNARY = {
     "neg": "(-{0})",
-    "sin": "np.sin({0})",
-    "cos": "np.cos({0})",
+    "sin": "_sin({0})",
+    "cos": "_cos({0})",
     "tan": "np.tan({0})",
     "tanh": "_tanh({0})",
     "exp": "np.exp({0})",
@@ -161,11 +165,17 @@ _CALLS = {"jit": "jaxpr", "pjit": "jaxpr", "closed_call": "call_jaxpr", "remat":
 _CUSTOM = {"custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr"}
 
 
-class _Gen:
-    """Generates the body of one step from a jaxpr."""
+class _Block(list):
+    """Lines of a lane-mode loop nest emitted as they are (no lane loop wrapped around)."""
 
-    def __init__(self):
-        self.lines: list[str] = []
+
+class _Gen:
+    """Generates the body of one step from a jaxpr: for one sample, or with ``lanes`` > 0
+    for that many samples at once (see ``_lane_body``)."""
+
+    def __init__(self, lanes: int = 0):
+        self.lanes = int(lanes)
+        self.lines: list = []
         self.nvar = 0
         self.consts: list[np.ndarray] = []
         self.nconst = 0
@@ -367,6 +377,8 @@ class _Gen:
                             terms.append(f"{le[a]} * {re_[c]}")
                         out[b, i, j] = self.var(" + ".join(terms)) if terms else _lit(0.0)
             return _Sym(out.reshape(out_shape), dtype)
+        if self.lanes:
+            return self._dot_lanes(lhs, rhs, li, ri, (NB, NI, NJ, NK), out_shape, dtype)
         # loop nest: the wider free dimension gives the rows, each a dot product over k laid
         # out contiguously; 8 rows at a time share the loads of the other operand
         rows_are_rhs = NJ >= NI
@@ -405,6 +417,56 @@ class _Gen:
         buf = buf.reshape(NB, NO, NR)
         out = buf if rows_are_rhs else buf.transpose(0, 2, 1)
         return _Sym(np.ascontiguousarray(out).reshape(out_shape), dtype)
+
+    def _dot_lanes(self, lhs, rhs, li, ri, dims, out_shape, dtype) -> _Sym:
+        """The dot over all lanes at once. With one operand constant (a layer's weights) it is
+        a matrix product per batch entry and free row, ``np.dot`` of the (rows, k) constant
+        and the (k, lanes) workspace rows (BLAS, each weight used once per lane); with both
+        traced, a loop nest whose inner loop runs over the lanes."""
+        NB, NI, NJ, NK = dims
+        lsym, rsym = isinstance(lhs, _Sym), isinstance(rhs, _Sym)
+        if lsym != rsym:  # traced operand t (NB, NT, NK), constant m (NB, NM, NK)
+            t, tidx, m, midx, NT, NM = (
+                (lhs, li, rhs, ri, NI, NJ) if lsym else (rhs, ri, lhs, li, NJ, NI)
+            )
+            tb, to = self.buffer(t, tidx)
+            if tb != "w":  # a traced value naming only constants: copy it into the lanes
+                to = self.materialize(t.elems.ravel()[tidx.ravel()])
+            mo = self.const(np.asarray(m, np.float32).ravel()[midx.ravel()])
+            off = self.work(NB * NT * NM)
+            blk = _Block()
+            for b in range(NB):
+                mat = f"c[{mo + b * NM * NK}:{mo + (b + 1) * NM * NK}].reshape(({NM}, {NK}))"
+                for i in range(NT):
+                    src, dst = to + (b * NT + i) * NK, off + (b * NT + i) * NM
+                    blk.append(f"np.dot({mat}, w[{src}:{src + NK}], w[{dst}:{dst + NM}])")
+            self.lines.append(blk)
+            buf = np.array([f"w[{off + i}]" for i in range(NB * NT * NM)], dtype=object)
+            buf = buf.reshape(NB, NT, NM)
+            out = buf if lsym else buf.transpose(0, 2, 1)
+            return _Sym(np.ascontiguousarray(out).reshape(out_shape), dtype)
+        vb, vo = self.buffer(lhs, li)  # (b, i, k)
+        mb, mo = self.buffer(rhs, ri)  # (b, j, k)
+
+        def ref(buf, idx):
+            return f"w[{idx}, l_]" if buf == "w" else f"c[{idx}]"
+
+        off = self.work(NB * NI * NJ)
+        blk = _Block()
+        blk.append(f"for b_ in range({NB}):")
+        blk.append(f"    for i_ in range({NI}):")
+        blk.append(f"        for j_ in range({NJ}):")
+        blk.append(f"            o_ = {off} + (b_ * {NI} + i_) * {NJ} + j_")
+        blk.append(f"            x_ = {vo} + (b_ * {NI} + i_) * {NK}")
+        blk.append(f"            y_ = {mo} + (b_ * {NJ} + j_) * {NK}")
+        blk.append(f"            for l_ in range({self.lanes}):")
+        blk.append("                w[o_, l_] = ZERO")
+        blk.append(f"            for k_ in range({NK}):")
+        blk.append(f"                for l_ in range({self.lanes}):")
+        blk.append(f"                    w[o_, l_] += {ref(vb, 'x_ + k_')} * {ref(mb, 'y_ + k_')}")
+        self.lines.append(blk)
+        buf = np.array([f"w[{off + i}]" for i in range(NB * NI * NJ)], dtype=object)
+        return _Sym(buf.reshape(out_shape), dtype)
 
     def scatter_add(self, eqn, ins: list) -> _Sym:
         """operand + A·updates, with the 0/1 matrix A of the (constant) indices."""
@@ -528,7 +590,46 @@ def _tanh(x):
     return p / (ONE + x2 * (_TQ[0] + x2 * (_TQ[1] + x2 * _TQ[2])))
 """
 
-_HEADER = """\
+#: sin and cos as arithmetic only, so that loops over them vectorize (libm's sinf/cosf are
+#: scalar calls): x = k·π/2 + r with the reduction in float64 (exact enough for |x| < 1e8),
+#: |r| <= π/4, then Taylor polynomials of degree 9 (sin) and 10 (cos) in float32, whose
+#: truncation error there is below 2e-9; the quadrant k mod 4 picks and signs the result
+_SINCOS = """
+_PIO2 = np.float64(1.5707963267948966)
+_2OPI = np.float64(0.6366197723675814)
+_SS = (np.float32(-1.0 / 6.0), np.float32(1.0 / 120.0), np.float32(-1.0 / 5040.0),
+       np.float32(1.0 / 362880.0))
+_CC = (np.float32(-0.5), np.float32(1.0 / 24.0), np.float32(-1.0 / 720.0),
+       np.float32(1.0 / 40320.0), np.float32(-1.0 / 3628800.0))
+
+
+@njit(inline="always", **_OPTS)
+def _sincos(x):
+    xd = np.float64(x)
+    k = np.floor(xd * _2OPI + 0.5)
+    r = np.float32(xd - k * _PIO2)
+    q = k - 4.0 * np.floor(k * 0.25)
+    r2 = r * r
+    s = r + r * r2 * (_SS[0] + r2 * (_SS[1] + r2 * (_SS[2] + r2 * _SS[3])))
+    c = ONE + r2 * (_CC[0] + r2 * (_CC[1] + r2 * (_CC[2] + r2 * (_CC[3] + r2 * _CC[4]))))
+    return s, c, q
+
+
+@njit(inline="always", **_OPTS)
+def _sin(x):
+    s, c, q = _sincos(x)
+    v = c if q - 2.0 * np.floor(q * 0.5) == 1.0 else s
+    return -v if q >= 2.0 else v
+
+
+@njit(inline="always", **_OPTS)
+def _cos(x):
+    s, c, q = _sincos(x)
+    v = s if q - 2.0 * np.floor(q * 0.5) == 1.0 else c
+    return -v if abs(q - 1.5) < 1.0 else v
+"""
+
+_PRELUDE = """\
 # generated by neuroanimator.emulator.kernel from a traced emulator step; do not edit
 import numpy as np
 from numba import njit
@@ -539,8 +640,11 @@ NAN = np.float32(np.nan)
 INF = np.float32(np.inf)
 HALF = np.float32(0.5)
 _OPTS = dict(cache=True, nogil=True, fastmath={{"contract", "reassoc"}}, error_model="numpy")
-{tanh}
+{math}
 
+"""
+
+_SCALAR = """
 @njit(**_OPTS)
 def _step(w, c, ci):
 {body}
@@ -589,6 +693,93 @@ def step(s, u, f, out, c, ci):
         out[j] = w[{oo} + j]
     return True
 """
+
+_LANES = """
+@njit(**_OPTS)
+def _step(w, c, ci):
+{body}
+
+
+@njit(**_OPTS)
+def rollout(s0, u, f, out, c, ci):
+    w = np.zeros(({nwork}, {L}), np.float32)
+    for b0 in range(0, s0.shape[0], {L}):
+        n = min({L}, s0.shape[0] - b0)
+        for l in range(n):
+            for j in range({S}):
+                out[b0 + l, 0, j] = s0[b0 + l, j]
+                w[{so} + j, l] = s0[b0 + l, j]
+        for t in range(u.shape[1]):
+            for l in range(n):
+                for j in range({U}):
+                    w[{uo} + j, l] = u[b0 + l, t, j]
+                for j in range({F}):
+                    w[{fo} + j, l] = f[b0 + l, t, j]
+            _step(w, c, ci)
+            for l in range(n):
+                for j in range({S}):
+                    out[b0 + l, t + 1, j] = w[{oo} + j, l]
+            for j in range({S}):
+                for l in range({L}):
+                    w[{so} + j, l] = w[{oo} + j, l]
+"""
+
+_VAR = re.compile(r"\bv\d+\b")
+_DEF = re.compile(r"^(v\d+) = ")
+
+
+def _in_lanes(line: str) -> str:
+    """Every workspace reference ``w[i]`` of a line as ``w[i, l_]`` (one lane of row i)."""
+    out, i = [], 0
+    while (j := line.find("w[", i)) >= 0:
+        if j and (line[j - 1].isalnum() or line[j - 1] == "_"):
+            out.append(line[i : j + 2])
+            i = j + 2
+            continue
+        depth, k = 1, j + 2
+        while depth:
+            depth += {"[": 1, "]": -1}.get(line[k], 0)
+            k += 1
+        out.append(line[i : k - 1] + ", l_]")
+        i = k
+    return "".join(out) + line[i:]
+
+
+def _lane_body(lines: list, lanes: int, nwork: int) -> tuple[list[str], int]:
+    """The lines of a lane-mode ``_Gen`` as a step over ``lanes`` samples, the workspace
+    holding one row per slot and one column per lane: runs of scalar statements inside one
+    loop over the lanes (so each statement vectorizes across samples), loops over a buffer
+    with the lane loop innermost, ``_Block`` nests as they are. Scalars used outside the run
+    that defines them get a workspace row. Returns the lines and the new workspace size."""
+    segs: list[tuple[str, list[str]]] = []
+    for item in lines:
+        if isinstance(item, _Block):
+            segs.append(("block", list(item)))
+        elif item.startswith(" "):
+            segs[-1][1].append(item)
+        elif item.startswith("for "):
+            segs.append(("loop", [item]))
+        elif segs and segs[-1][0] == "run":
+            segs[-1][1].append(item)
+        else:
+            segs.append(("run", [item]))
+    home = {m.group(1): i for i, (_, ls) in enumerate(segs) for ln in ls if (m := _DEF.match(ln))}
+    used = {(v, i) for i, (_, ls) in enumerate(segs) for ln in ls for v in _VAR.findall(ln)}
+    cross = sorted({v for v, i in used if home[v] != i}, key=lambda v: int(v[1:]))
+    slot = {v: nwork + n for n, v in enumerate(cross)}
+
+    def lane(ln: str) -> str:
+        return _in_lanes(_VAR.sub(lambda m: f"w[{slot[m[0]]}]" if m[0] in slot else m[0], ln))
+
+    out = []
+    for kind, ls in segs:
+        if kind == "block":
+            out += ls
+        elif kind == "loop":
+            out += [ls[0], f"    for l_ in range({lanes}):"] + ["    " + lane(ln) for ln in ls[1:]]
+        else:
+            out += [f"for l_ in range({lanes}):"] + ["    " + lane(ln) for ln in ls]
+    return out, nwork + len(cross)
 
 
 def _cache_dir() -> Path:
@@ -644,28 +835,43 @@ class StepKernel:
     ):
         self.shapes = (int(nstate), int(ncontrol), int(nforce))
         S, U, F = self.shapes
-        closed = jax.make_jaxpr(fn)(
+        self._jaxpr = jax.make_jaxpr(fn)(
             jnp.zeros(S, jnp.float32), jnp.zeros(U, jnp.float32), jnp.zeros(F, jnp.float32)
         )
-        g = _Gen()
+        self._bounds = (-np.inf, np.inf) if control_bounds is None else control_bounds
+        self.source, self.c, self.ci, self.n_statements = self._translate(0)
+        self._mod = _load(self.source)
+        self._lanes: tuple | None = None  # (module, c, ci), translated on the first batch
+        self._lanes_failed = False
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0
+
+    def _translate(self, lanes: int) -> tuple[str, np.ndarray, np.ndarray, int]:
+        """(source, constants, index constants, statements) of the step for one sample
+        (``lanes`` 0) or for ``lanes`` samples at once."""
+        S, U, F = self.shapes
+        g = _Gen(lanes)
         so, uo, fo = g.work(S), g.work(U), g.work(F)
         ins = [
             _Sym(np.array([f"w[{o + i}]" for i in range(n)], dtype=object), np.float32)
             for o, n in ((so, S), (uo, U), (fo, F))
         ]
-        (out,) = g.run(closed.jaxpr, closed.consts, ins)
+        (out,) = g.run(self._jaxpr.jaxpr, self._jaxpr.consts, ins)
         out = g.sym(out)
         if out.shape != (S,):
             raise Unsupported(f"the step returns shape {out.shape}, not ({S},)")
         oo = g.materialize(out.elems)
-        low, high = (-np.inf, np.inf) if control_bounds is None else control_bounds
+        low, high = self._bounds
         lo = g.const(np.broadcast_to(np.asarray(low, np.float32), (U,)))
         hi = g.const(np.broadcast_to(np.asarray(high, np.float32), (U,)))
-        body = "\n".join("    " + ln for ln in g.lines) or "    pass"
-        self.source = _HEADER.format(
-            tanh=_TANH,
+        lines, nwork = (g.lines, g.nwork) if not lanes else _lane_body(g.lines, lanes, g.nwork)
+        body = "\n".join("    " + ln for ln in lines) or "    pass"
+        template = _PRELUDE + (_LANES if lanes else _SCALAR)
+        source = template.format(
+            math=_TANH + _SINCOS,
             body=body,
-            nwork=max(1, g.nwork),
+            nwork=max(1, nwork),
+            L=lanes,
             S=S,
             U=U,
             F=F,
@@ -676,29 +882,46 @@ class StepKernel:
             lo=lo,
             hi=hi,
         )
-        self.c = np.concatenate(g.consts) if g.consts else np.zeros(1, np.float32)
-        self.ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
-        self.n_statements = len(g.lines)
-        self._pool: ThreadPoolExecutor | None = None
-        self._pool_size = 0
-        self._mod = _load(self.source)
+        c = np.concatenate(g.consts) if g.consts else np.zeros(1, np.float32)
+        ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
+        return source, c, ci, len(lines)
+
+    def lanes(self) -> tuple | None:
+        """The batched kernel (module, constants, index constants): ``LANES`` samples per
+        pass, translated and compiled on first use; None where the step does not translate
+        in lane mode (batches then run sample by sample)."""
+        if self._lanes is None and not self._lanes_failed:
+            try:
+                source, c, ci, _ = self._translate(LANES)
+                self._lanes = (_load(source), c, ci)
+            except Unsupported:
+                self._lanes_failed = True
+        return self._lanes
 
     def rollout(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray, threads: int = 1) -> np.ndarray:
-        """(B, T+1, S) float32; with ``threads`` > 1 the batch is split into that many
-        contiguous chunks run at once (the compiled code releases the GIL)."""
+        """(B, T+1, S) float32. Batches of ``LANE_MIN`` or more run ``LANES`` samples per pass
+        (the weights are read once per pass, and the elementwise work vectorizes across
+        samples); with ``threads`` > 1 the batch is split into that many contiguous chunks
+        run at once (the compiled code releases the GIL)."""
         B = s0.shape[0]
         out = np.empty((B, u.shape[1] + 1, self.shapes[0]), np.float32)
-        threads = max(1, min(int(threads), B))
+        run, c, ci, unit = self._mod.rollout, self.c, self.ci, 1
+        if B >= LANE_MIN and (lk := self.lanes()) is not None:
+            (mod, c, ci), unit = lk, LANES
+            run = mod.rollout
+        threads = max(1, min(int(threads), -(-B // unit)))
         if threads == 1:
-            self._mod.rollout(s0, u, f, out, self.c, self.ci)
+            run(s0, u, f, out, c, ci)
             return out
         if self._pool_size < threads:
             self._pool = ThreadPoolExecutor(threads, thread_name_prefix="na-kernel")
             self._pool_size = threads
-        cuts = np.linspace(0, B, threads + 1).astype(int)
+        cuts = np.minimum(B, unit * np.round(np.linspace(0, B / unit, threads + 1)).astype(int))
+        cuts[-1] = B
         jobs = [
-            self._pool.submit(self._mod.rollout, s0[a:b], u[a:b], f[a:b], out[a:b], self.c, self.ci)
+            self._pool.submit(run, s0[a:b], u[a:b], f[a:b], out[a:b], c, ci)
             for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+            if b > a
         ]
         for j in jobs:
             j.result()
