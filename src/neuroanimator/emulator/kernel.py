@@ -44,6 +44,11 @@ import numpy as np
 SMALL = 48
 #: dot products up to this many multiply-adds become scalar sums
 SMALL_DOT = 64
+#: in the batched kernel a scalar statement runs in a loop over the lanes that vectorizes, and
+#: a small BLAS call does not pay: dots of two traced values up to SMALL_DOT_LANES
+#: multiply-adds and with a constant up to LANE_DOT_C, with at most LANE_DOT_K terms per sum,
+#: are scalarized (more statements cost compile time: numba's grows faster than linearly)
+SMALL_DOT_LANES, LANE_DOT_C, LANE_DOT_K = 64, 256, 32
 #: samples per pass of the batched kernel (a larger pass makes OpenBLAS start its own
 #: threads inside ours, measured 2x slower at 64 on 2 cores), and the batch from which it runs
 LANES = 32
@@ -360,7 +365,10 @@ class _Gen:
         li, ri = li.reshape(NB, NI, NK), ri.reshape(NB, NJ, NK)
         out_shape = tuple(eqn.outvars[0].aval.shape)
         dtype = eqn.outvars[0].aval.dtype
-        if NB * NI * NJ * NK <= SMALL_DOT:
+        macs, traced = NB * NI * NJ * NK, isinstance(lhs, _Sym) and isinstance(rhs, _Sym)
+        if macs <= SMALL_DOT or (
+            self.lanes and NK <= LANE_DOT_K and macs <= (SMALL_DOT_LANES if traced else LANE_DOT_C)
+        ):
             L = np.asarray(lhs, np.float32).ravel() if not isinstance(lhs, _Sym) else None
             R = np.asarray(rhs, np.float32).ravel() if not isinstance(rhs, _Sym) else None
             le = self.sym(lhs).elems.ravel()
@@ -439,7 +447,8 @@ class _Gen:
                 mat = f"c[{mo + b * NM * NK}:{mo + (b + 1) * NM * NK}].reshape(({NM}, {NK}))"
                 for i in range(NT):
                     src, dst = to + (b * NT + i) * NK, off + (b * NT + i) * NM
-                    blk.append(f"np.dot({mat}, w[{src}:{src + NK}], w[{dst}:{dst + NM}])")
+                    x, y = _rows(src, NK, self.lanes), _rows(dst, NM, self.lanes)
+                    blk.append(f"np.dot({mat}, {x}, {y})")
             self.lines.append(blk)
             buf = np.array([f"w[{off + i}]" for i in range(NB * NT * NM)], dtype=object)
             buf = buf.reshape(NB, NT, NM)
@@ -449,7 +458,7 @@ class _Gen:
         mb, mo = self.buffer(rhs, ri)  # (b, j, k)
 
         def ref(buf, idx):
-            return f"w[{idx}, l_]" if buf == "w" else f"c[{idx}]"
+            return f"w[({idx}) * {self.lanes} + l_]" if buf == "w" else f"c[{idx}]"
 
         off = self.work(NB * NI * NJ)
         blk = _Block()
@@ -459,11 +468,11 @@ class _Gen:
         blk.append(f"            o_ = {off} + (b_ * {NI} + i_) * {NJ} + j_")
         blk.append(f"            x_ = {vo} + (b_ * {NI} + i_) * {NK}")
         blk.append(f"            y_ = {mo} + (b_ * {NJ} + j_) * {NK}")
-        blk.append(f"            for l_ in range({self.lanes}):")
-        blk.append("                w[o_, l_] = ZERO")
-        blk.append(f"            for k_ in range({NK}):")
-        blk.append(f"                for l_ in range({self.lanes}):")
-        blk.append(f"                    w[o_, l_] += {ref(vb, 'x_ + k_')} * {ref(mb, 'y_ + k_')}")
+        blk.append("            for l_ in range(nl_):")
+        blk.append("                a_ = ZERO")
+        blk.append(f"                for k_ in range({NK}):")
+        blk.append(f"                    a_ += {ref(vb, 'x_ + k_')} * {ref(mb, 'y_ + k_')}")
+        blk.append(f"                w[o_ * {self.lanes} + l_] = a_")
         self.lines.append(blk)
         buf = np.array([f"w[{off + i}]" for i in range(NB * NI * NJ)], dtype=object)
         return _Sym(buf.reshape(out_shape), dtype)
@@ -696,40 +705,63 @@ def step(s, u, f, out, c, ci):
 
 _LANES = """
 @njit(**_OPTS)
-def _step(w, c, ci):
+def _step(w, c, ci, nl_):
 {body}
 
 
 @njit(**_OPTS)
 def rollout(s0, u, f, out, c, ci):
-    w = np.zeros(({nwork}, {L}), np.float32)
+    w = np.zeros({nwork} * {L}, np.float32)
     for b0 in range(0, s0.shape[0], {L}):
         n = min({L}, s0.shape[0] - b0)
         for l in range(n):
             for j in range({S}):
                 out[b0 + l, 0, j] = s0[b0 + l, j]
-                w[{so} + j, l] = s0[b0 + l, j]
+                w[({so} + j) * {L} + l] = s0[b0 + l, j]
         for t in range(u.shape[1]):
             for l in range(n):
                 for j in range({U}):
-                    w[{uo} + j, l] = u[b0 + l, t, j]
+                    w[({uo} + j) * {L} + l] = u[b0 + l, t, j]
                 for j in range({F}):
-                    w[{fo} + j, l] = f[b0 + l, t, j]
-            _step(w, c, ci)
+                    w[({fo} + j) * {L} + l] = f[b0 + l, t, j]
+            _step(w, c, ci, n)
             for l in range(n):
                 for j in range({S}):
-                    out[b0 + l, t + 1, j] = w[{oo} + j, l]
+                    out[b0 + l, t + 1, j] = w[({oo} + j) * {L} + l]
             for j in range({S}):
                 for l in range({L}):
-                    w[{so} + j, l] = w[{oo} + j, l]
+                    w[({so} + j) * {L} + l] = w[({oo} + j) * {L} + l]
 """
 
+
+def _rows(first: int, n: int, lanes: int) -> str:
+    """Rows first .. first+n-1 of the flat lane workspace as an (n, lanes) view."""
+    return f"w[{first * lanes}:{(first + n) * lanes}].reshape(({n}, {lanes}))"
+
+
 _VAR = re.compile(r"\bv\d+\b")
+_CREF = re.compile(r"\bc\[[^\[\]]*\]")
+_IREF = re.compile(r"\bci\[[^\[\]]*\]")
 _DEF = re.compile(r"^(v\d+) = ")
 
 
-def _in_lanes(line: str) -> str:
-    """Every workspace reference ``w[i]`` of a line as ``w[i, l_]`` (one lane of row i)."""
+_AFFINE = re.compile(r"^(\d+)(?: \+ (k_))?$")
+
+
+def _lane_index(idx: str, lanes: int) -> str:
+    """The flat lane index of row ``idx``, with the row offset folded where it is a constant
+    (plus the row loop's ``k_``)."""
+    m = _AFFINE.match(idx)
+    if m is None:
+        return f"({idx}) * {lanes} + l_"
+    base = int(m[1]) * lanes
+    return f"{base} + kl_" if m[2] else f"{base} + l_"
+
+
+def _in_lanes(line: str, lanes: int) -> str:
+    """Every workspace reference ``w[i]`` of a line as ``w[i * lanes + l_]``: lane ``l_`` of
+    row i, in a flat buffer so that LLVM sees every row's offset (with 2-D indexing the row
+    stride is a run-time value, rows might overlap, and the lane loops did not vectorize)."""
     out, i = [], 0
     while (j := line.find("w[", i)) >= 0:
         if j and (line[j - 1].isalnum() or line[j - 1] == "_"):
@@ -740,7 +772,7 @@ def _in_lanes(line: str) -> str:
         while depth:
             depth += {"[": 1, "]": -1}.get(line[k], 0)
             k += 1
-        out.append(line[i : k - 1] + ", l_]")
+        out.append(line[i : j + 2] + _lane_index(line[j + 2 : k - 1], lanes) + "]")
         i = k
     return "".join(out) + line[i:]
 
@@ -769,16 +801,32 @@ def _lane_body(lines: list, lanes: int, nwork: int) -> tuple[list[str], int]:
     slot = {v: nwork + n for n, v in enumerate(cross)}
 
     def lane(ln: str) -> str:
-        return _in_lanes(_VAR.sub(lambda m: f"w[{slot[m[0]]}]" if m[0] in slot else m[0], ln))
+        ln = _VAR.sub(lambda m: f"w[{slot[m[0]]}]" if m[0] in slot else m[0], ln)
+        return _in_lanes(ln, lanes)
+
+    def hoist(ls: list[str], indent: str) -> tuple[list[str], list[str]]:
+        """Constants and indices read by lines as scalars loaded before the lane loop: LLVM
+        cannot tell those buffers from the workspace, and a check per such read in the loop
+        makes it give up vectorizing."""
+        names: dict[str, str] = {}
+
+        def name(m):
+            return names.setdefault(m[0], f"k{len(names)}_")
+
+        body = [_CREF.sub(name, _IREF.sub(name, ln)) for ln in ls]
+        return [f"{indent}{n} = {ref}" for ref, n in names.items()], body
 
     out = []
     for kind, ls in segs:
         if kind == "block":
             out += ls
         elif kind == "loop":
-            out += [ls[0], f"    for l_ in range({lanes}):"] + ["    " + lane(ln) for ln in ls[1:]]
+            pre, body = hoist(ls[1:], "    ")
+            out += [ls[0], *pre, "    for l_ in range(nl_):", f"        kl_ = k_ * {lanes} + l_"]
+            out += ["    " + lane(ln) for ln in body]
         else:
-            out += [f"for l_ in range({lanes}):"] + ["    " + lane(ln) for ln in ls]
+            pre, body = hoist(ls, "")
+            out += [*pre, "for l_ in range(nl_):"] + ["    " + lane(ln) for ln in body]
     return out, nwork + len(cross)
 
 
