@@ -8,13 +8,15 @@ weights, which doubled the compile time and, at batch 1024, the run time (measur
 2 CPU cores). JAX's compilation cache, keyed by the emulator's structure and the shapes,
 serves every handle; nothing else is cached.
 
-Two backends run the same folded chain. XLA (``_rollout_xla``, ``_step_xla``) serves large
-batches, where its matrix products pay. The host kernel (``kernel.StepKernel``: numba code
+Two backends run the same folded chain. The host kernel (``kernel.StepKernel``: numba code
 translated from the traced folded step, compiled for this CPU on first use and cached on disk)
-serves small batches and ``step``, where XLA's per-op and per-call dispatch would dominate.
-``backend="auto"`` (the default) uses the kernel for batches up to ``kernel_max_batch`` when
-numba is present, ``NEUROANIMATOR_KERNEL`` is not ``xla`` and the step translates (else it
-warns once and stays on XLA); ``"xla"`` and ``"kernel"`` force one.
+serves ``step`` and small batches, where XLA's per-op and per-call dispatch would dominate,
+and, with its batched form (32 samples per pass, on every core), large batches too where it
+measures faster. XLA (``_rollout_xla``, ``_step_xla``) is the fallback and serves large batches
+where it wins. ``backend="auto"`` (the default) uses the kernel for batches up to
+``kernel_max_batch`` when numba is present, ``NEUROANIMATOR_KERNEL`` is not ``xla`` and the
+step translates (else it warns once and stays on XLA), and above that whichever backend ran
+faster on the first rollout of that batch size; ``"xla"`` and ``"kernel"`` force one.
 """
 
 from __future__ import annotations
@@ -53,9 +55,9 @@ class CompiledEmulator:
 
     Args:
         backend: "auto", "kernel" (the host kernel, an error where it cannot be had) or "xla".
-        kernel_max_batch: with "auto", the largest batch the kernel runs (the kernel costs the
-            same per sample at any batch; XLA's per-sample cost falls with the batch and
-            crosses it near 32 for the pendulum, above 256 for the dolphin, on 2 cores).
+        kernel_max_batch: with "auto", the largest batch the kernel runs without measuring it
+            against XLA first (at batch 32 and below the kernel was faster for every zoo
+            model, on 2 cores).
 
     Attributes:
         emulator: the emulator as given; folded: ``fold(emulator)``, what runs.

@@ -1,11 +1,11 @@
-"""A compiled host kernel derived from the emulator's own step: the batch-1 fast path.
+"""A compiled host kernel derived from the emulator's own step: the host fast path.
 
 XLA:CPU runs every op of a small loop body as its own kernel, so at batch 1 a super step costs
 several microseconds of dispatch for well under one of arithmetic. This module takes the step
 function itself (``Emulator.step``, traced by ``jax.make_jaxpr``) and translates its jaxpr into
-one straight-line numba function: no second hand-written copy of the chain, so whatever the
-step does — frame operators, features, normalizers, the network, the Δ operator — the kernel
-does too, and a primitive it does not know is refused (``Unsupported``) rather than guessed.
+numba source: no second hand-written copy of the chain, so whatever the step does — frame
+operators, features, normalizers, the network, the Δ operator — the kernel does too, and a
+primitive it does not know is refused (``Unsupported``) rather than guessed.
 
 The translation:
 - values known at trace time (weights, index arrays, anything computed from constants only)
@@ -14,14 +14,24 @@ The translation:
   indices, broadcasts, ...) cost nothing: they are evaluated on index arrays and the result
   just renames elements;
 - elementwise ops on small arrays become scalar statements; on large ones (hidden layers) a
-  loop over a workspace buffer;
-- ``dot_general`` becomes scalar sums when small, else a loop nest whose inner loop runs over
-  the wider free dimension with the constant operand laid out contiguously (it vectorizes).
+  loop over a workspace buffer; sin, cos and tanh are evaluated by arithmetic of this module
+  (float32-accurate), not libm calls, so that loops over them vectorize;
+- ``dot_general`` becomes scalar sums when small, else a loop nest.
+
+Two kernels come from one translation. The one-sample kernel (``step``, small batches) is
+straight-line code with blocked dot loops. The batched kernel (``LANES`` samples per pass)
+keeps a workspace row per value and a column per sample: scalar statements run in loops over
+the samples that vectorize across them, and the layers are matrix products (``np.dot``, i.e.
+BLAS) of the weights with a (k, LANES) block, so each weight is read once per pass instead of
+once per sample — on this project's 2-core machine that took the pendulum's batch-1024 step
+from 19 % to 40–45 % of the machine's matmul peak.
 
 numba compiles the generated source with LLVM for the host CPU, so the ISA (AVX-512, AVX2) is
 picked at run time; the source is written to a cache directory and numba's cache keeps the
-machine code between processes. Set ``NEUROANIMATOR_KERNEL=xla`` to turn the kernel off (the
-callers fall back to XLA), which CI does for the fallback path.
+machine code between processes (the first compile of an emulator takes seconds: about 5 s for
+the one-sample kernel, 6–15 s for the batched one, measured on the zoo). Set
+``NEUROANIMATOR_KERNEL=xla`` to turn the kernel off (the callers fall back to XLA), which CI
+does for the fallback path.
 """
 
 from __future__ import annotations
