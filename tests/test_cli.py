@@ -111,6 +111,17 @@ def test_train_wrote_emulator(emu_dir):
     assert not any(p.name.startswith(".EMU") for p in emu_dir.parent.iterdir())  # no temporaries
 
 
+def test_evaluate_long(emu_dir, work):
+    """``--long``: 5 s and 10 s, blow-ups, and the passive check, in the table and the JSON."""
+    r = cli("evaluate", emu_dir, "--trajectories", 4, "--long", cwd=work)
+    assert r.returncode == 0, r.stderr
+    assert "10 s" in r.stdout and "blown up" in r.stdout and "passive" in r.stdout
+    res = ok_json(cli("evaluate", emu_dir, "--trajectories", 4, "--long", "--json", cwd=work))
+    assert res["long"]["horizons_s"] == [5.0, 10.0] and res["long"]["n_trajectories"] == 32
+    assert 0.0 <= res["long"]["blowup_fraction"] <= 1.0 and res["passive"]["seconds"] == 10.0
+    assert res["passive"]["final_speed_teacher_median"] >= 0.0
+
+
 def test_evaluate_json(emu_dir, work):
     res = ok_json(cli("evaluate", emu_dir, "--trajectories", 8, "--json", cwd=work))
     for k in (
@@ -297,6 +308,24 @@ def test_evaluate_truncated_weights(spot):
     data = (spot / "EMU" / "weights.npz").read_bytes()
     (spot / "EMU" / "weights.npz").write_bytes(data[: len(data) // 2])
     one_line_error(cli("evaluate", "EMU", "--trajectories", 4, cwd=spot))
+
+
+@pytest.mark.parametrize("where", ["weights", "normalizer"])
+def test_evaluate_refuses_non_finite_emulator(spot, where):
+    """NaN weights or a NaN normalizer: refused at load (one line, non-zero exit), not
+    evaluated into NaN medians with exit code 0."""
+    if where == "weights":
+        with np.load(spot / "EMU" / "weights.npz") as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays["w0"] = arrays["w0"].copy()
+        arrays["w0"][0, 0] = np.nan
+        np.savez(spot / "EMU" / "weights.npz", **arrays)
+    else:
+        meta = json.loads((spot / "EMU" / "emulator.json").read_text())
+        meta["normalizers"]["output"]["std"][0] = float("nan")
+        (spot / "EMU" / "emulator.json").write_text(json.dumps(meta))
+    line = one_line_error(cli("evaluate", "EMU", "--trajectories", 4, cwd=spot))
+    assert "non-finite" in line
 
 
 def test_evaluate_refuses_training_seed(spot):

@@ -548,3 +548,45 @@ def test_compiled_backends_agree(make_emulator, pendulum, backend, monkeypatch):
         emu.compile(backend="kernel")
     with pytest.raises(na.NeuroAnimatorError):
         emu.compile(backend="gpu")
+
+
+def test_non_finite_rollout_names_the_step(pendulum):
+    """An emulator whose state overflows: every host rollout path stops with ModelError naming
+    the super step, unless asked to keep the rollout; evaluate counts it as blown up."""
+    emu = na.load("pendulum")
+    bad = dataclasses.replace(
+        emu, out_norm=dataclasses.replace(emu.out_norm, std=emu.out_norm.std * 1e37)
+    )
+    s0 = np.zeros((3, emu.spec.nstate))
+    u = np.ones((3, 6, emu.spec.ncontrol))
+    for fn in (bad.rollout, bad.compile(backend="kernel").rollout, bad.compile("xla").rollout):
+        with pytest.raises(na.ModelError, match=r"non-finite at super step \d+ \(.* s\) of sample"):
+            fn(s0, u)
+        assert not np.isfinite(fn(s0, u, check_finite=False)).all()
+    res = na.evaluate(bad, n_trajectories=4, horizons_s=(0.5,))
+    assert res["blowup_fraction"] == 1.0 and res["median"] == [np.inf]
+    assert na.evaluate(emu, n_trajectories=4, horizons_s=(0.5,))["blowup_fraction"] == 0.0
+
+
+def test_save_over_an_emulator_swaps_it_in_one_step(make_emulator, tmp_path, monkeypatch):
+    """Saving over an existing emulator exchanges the directories atomically (Linux); where
+    the exchange is not available, two renames, and either way nothing is left behind."""
+    from neuroanimator.emulator import io
+
+    a, b = make_emulator(), make_emulator(seed=1)
+    path = tmp_path / "EMU"
+    na.save(a, path)
+    calls = []
+    real = io._exchange
+    monkeypatch.setattr(io, "_exchange", lambda x, y: calls.append((x, y)) or real(x, y))
+    na.save(b, path)
+    assert calls and calls[0][1] == path
+    got = na.load(path)
+    np.testing.assert_array_equal(np.asarray(got.net.weights[0]), np.asarray(b.net.weights[0]))
+    assert [p.name for p in tmp_path.iterdir()] == ["EMU"]
+    monkeypatch.setattr(io, "_RENAMEAT2", None)  # the fallback
+    na.save(a, path)
+    np.testing.assert_array_equal(
+        np.asarray(na.load(path).net.weights[0]), np.asarray(a.net.weights[0])
+    )
+    assert [p.name for p in tmp_path.iterdir()] == ["EMU"]

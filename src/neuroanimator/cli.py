@@ -294,6 +294,13 @@ def evaluate(
     emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
     trajectories: Annotated[int, typer.Option(help="Held-out trajectories.")] = 256,
     seed: Annotated[int | None, typer.Option(help="Held-out seed (never a training seed).")] = None,
+    long: Annotated[
+        bool,
+        typer.Option(
+            "--long",
+            help="Also 5 s and 10 s (32 rollouts), blow-ups, and passive motion coming to rest.",
+        ),
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Accuracy on fresh held-out rollouts: point error against the teacher at 0.25-2 s."""
@@ -301,9 +308,15 @@ def evaluate(
     from neuroanimator.evaluate import HELD_OUT_SEED
 
     emu = na.load(emulator)
-    res = na.evaluate(
-        emu, n_trajectories=trajectories, seed=HELD_OUT_SEED if seed is None else seed
-    )
+    quiet = as_json or not err.is_terminal
+    with contextlib.nullcontext() if quiet else err.status("", spinner="dots") as status:
+        res = na.evaluate(
+            emu,
+            n_trajectories=trajectories,
+            seed=HELD_OUT_SEED if seed is None else seed,
+            long_horizons_s=(5.0, 10.0) if long else (),
+            progress_fn=None if quiet else lambda msg: status.update(f"{emu.spec.name}: {msg}"),
+        )
     if as_json:
         _emit(res)
         return
@@ -322,7 +335,24 @@ def evaluate(
         strict=True,
     ):
         table.add_row(f"{h:g} s", m, p, s)
+    if "long" in res:
+        lg = res["long"]
+        for h, m, p in zip(
+            lg["horizons_s"], _fmt_pct(lg["median"]), _fmt_pct(lg["p90"]), strict=True
+        ):
+            table.add_row(f"{h:g} s ({lg['n_trajectories']} rollouts)", m, p, "")
     out.print(table)
+    blown = [f"{res['blowup_fraction']:.1%} of {trajectories}"]
+    if "long" in res:
+        blown.append(f"{res['long']['blowup_fraction']:.1%} of the long ones")
+    out.print(f"blown up (non-finite or > 10 lengths off): {', '.join(blown)}")
+    if "passive" in res:
+        pv = res["passive"]
+        speed, speed_t = pv["final_speed_emulator_median"], pv["final_speed_teacher_median"]
+        out.print(
+            f"passive {pv['seconds']:g} s: final key-point speed {speed:.3g} m/s (teacher "
+            f"{speed_t:.3g}), final error {pv['final_error_median']:.1%} of the length (medians)"
+        )
 
 
 @app.command()

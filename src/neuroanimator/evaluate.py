@@ -49,35 +49,106 @@ def evaluate(
     horizons_s: tuple[float, ...] = HORIZONS_S,
     seed: int = HELD_OUT_SEED,
     perturbation: float = 1e-6,
+    long_horizons_s: tuple[float, ...] = (),
+    n_long: int = 32,
+    progress_fn=None,
 ) -> dict:
     """Point error of ``emulator`` against ``teacher`` at several horizons (fractions of length).
 
     Returns a dict with ``horizons_s``, ``median``, ``p90``, ``mean``,
     ``teacher_sensitivity_median``, ``teacher_sensitivity_p90`` (lists aligned with
-    ``horizons_s``), ``n_trajectories``, ``seed`` and the model name.
+    ``horizons_s``), ``blowup_fraction`` (rollouts that turned non-finite or strayed more than
+    ``BLOWUP_LENGTHS`` lengths from the teacher within the longest horizon),
+    ``n_trajectories``, ``seed`` and the model name. With ``long_horizons_s`` (e.g. 5 and
+    10 s) also ``long``: the same errors and blow-up fraction over ``n_long`` longer held-out
+    rollouts, and ``passive``: from the same starts with zero controls and forces, the final
+    key-point speed of emulator and teacher (m/s) and the final point error — whether the
+    model comes to rest where its teacher does. ``progress_fn(message)``, if given, is
+    called as each stage starts.
     """
     teacher = emulator.teacher if teacher is None else teacher
     check_held_out_seed(emulator, seed)
     dts = teacher.spec.dt_super
+    say = progress_fn if progress_fn is not None else (lambda msg: None)
     steps = [max(1, round(h / dts)) for h in horizons_s]
-    H = max(steps)
-    s0, u, f = held_out(teacher, n_trajectories, H, seed)
+    s0, u, f = held_out(teacher, n_trajectories, max(steps), seed)
+    say(f"{n_trajectories} held-out rollouts of {max(steps) * dts:g} s")
     ref = teacher.simulate(s0, u, f)
-    out = emulator.rollout(s0, u, f)
+    out = emulator.rollout(s0, u, f, check_finite=False)
     pert = teacher.simulate(teacher.perturb(s0, perturbation), u, f)
-    err = point_error(teacher, out, ref)  # (B, H+1)
+    err = _finite_or_inf(point_error(teacher, out, ref))  # (B, H+1)
     sens = point_error(teacher, pert, ref)
-    err = np.where(np.isfinite(err), err, np.inf)
-    q = lambda e, p: [float(np.quantile(e[:, k], p)) for k in steps]  # noqa: E731
-    return {
+    q = lambda e, p, ks: [_quantile(e[:, k], p) for k in ks]  # noqa: E731
+    res = {
         "model": teacher.spec.name,
         "horizons_s": [float(k * dts) for k in steps],
-        "median": q(err, 0.5),
-        "p90": q(err, 0.9),
+        "median": q(err, 0.5, steps),
+        "p90": q(err, 0.9, steps),
         "mean": [float(np.mean(err[:, k])) for k in steps],
-        "teacher_sensitivity_median": q(sens, 0.5),
-        "teacher_sensitivity_p90": q(sens, 0.9),
+        "teacher_sensitivity_median": q(sens, 0.5, steps),
+        "teacher_sensitivity_p90": q(sens, 0.9, steps),
+        "blowup_fraction": blowup_fraction(err),
         "n_trajectories": int(n_trajectories),
         "seed": int(seed),
         "perturbation": perturbation,
     }
+    if long_horizons_s:
+        ls = [max(1, round(h / dts)) for h in long_horizons_s]
+        check_held_out_seed(emulator, seed + 1)
+        s0, u, f = held_out(teacher, n_long, max(ls), seed + 1)
+        say(f"{n_long} long rollouts of {max(ls) * dts:g} s")
+        err = _finite_or_inf(
+            point_error(
+                teacher, emulator.rollout(s0, u, f, check_finite=False), teacher.simulate(s0, u, f)
+            )
+        )
+        res["long"] = {
+            "horizons_s": [float(k * dts) for k in ls],
+            "median": q(err, 0.5, ls),
+            "p90": q(err, 0.9, ls),
+            "blowup_fraction": blowup_fraction(err),
+            "n_trajectories": int(n_long),
+            "seed": int(seed + 1),
+        }
+        say(f"{n_long} passive rollouts (no controls or forces)")
+        u, f = np.zeros_like(u), np.zeros_like(f)
+        ref = teacher.simulate(s0, u, f)
+        out = emulator.rollout(s0, u, f, check_finite=False)
+        res["passive"] = {
+            "seconds": float(max(ls) * dts),
+            "final_speed_emulator_median": float(np.median(_final_speed(teacher, out))),
+            "final_speed_teacher_median": float(np.median(_final_speed(teacher, ref))),
+            "final_error_median": float(
+                np.median(_finite_or_inf(point_error(teacher, out, ref))[:, -1])
+            ),
+        }
+    return res
+
+
+#: a rollout further than this many model lengths from its teacher has blown up
+BLOWUP_LENGTHS = 10.0
+
+
+def _finite_or_inf(err: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(err), err, np.inf)
+
+
+def _quantile(e: np.ndarray, p: float) -> float:
+    """The p-quantile; inf where it falls among rollouts that blew up (interpolating between
+    two infinite errors would give NaN)."""
+    with np.errstate(invalid="ignore"):
+        v = float(np.quantile(e, p))
+    return np.inf if np.isnan(v) else v
+
+
+def blowup_fraction(err: np.ndarray) -> float:
+    """Fraction of rollouts (rows of a (B, H+1) point-error array, lengths) that turned
+    non-finite or strayed more than ``BLOWUP_LENGTHS`` lengths from the teacher."""
+    return float(np.mean(np.any(err > BLOWUP_LENGTHS, axis=1)))
+
+
+def _final_speed(teacher: AbstractTeacher, traj: np.ndarray) -> np.ndarray:
+    """Mean key-point speed (m/s) over each rollout's last super step."""
+    p = np.asarray(teacher.points(traj[:, -2:]))
+    v = np.linalg.norm(p[:, 1] - p[:, 0], axis=-1).mean(axis=-1) / teacher.spec.dt_super
+    return np.where(np.isfinite(v), v, np.inf)

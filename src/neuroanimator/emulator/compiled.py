@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..models.base import ModelError
 from . import kernel
-from .rollout import batch_rollout, fold, host_inputs
+from .rollout import batch_rollout, fold, host_inputs, require_finite
 
 if TYPE_CHECKING:
     from .emulator import Emulator
@@ -161,12 +161,15 @@ class CompiledEmulator:
             return self._kernel.rollout(s0, u, f, threads=threads)
         return np.asarray(self._rollout_xla(s0, u, f))
 
-    def rollout(self, s0, u, f=None) -> np.ndarray:
+    def rollout(self, s0, u, f=None, *, check_finite: bool = True) -> np.ndarray:
         """Host API, as ``Emulator.rollout``: numpy (B, S), (B, T, U), (B, T, F) (f optional)
-        in, checked and the controls clipped as the teacher does; (B, T+1, S) float64 out."""
+        in, checked and the controls clipped as the teacher does; (B, T+1, S) float64 out; a
+        rollout that turns non-finite raises ModelError naming the step unless
+        ``check_finite`` is False."""
         s0, u, f = host_inputs(self.emulator.teacher, s0, u, f)
         out = self.rollout_raw(*(np.ascontiguousarray(a) for a in (s0, u, f)))
-        return out.astype(np.float64)
+        out = out.astype(np.float64)
+        return require_finite(self.emulator.spec, out) if check_finite else out
 
     def _xla_step_checked(self, s, u, f):
         if np.isfinite(s).all() and np.isfinite(u).all() and np.isfinite(f).all():

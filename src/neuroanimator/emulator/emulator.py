@@ -72,10 +72,12 @@ class Emulator(eqx.Module):
             d = self.out_norm.inverse(d)
         return self.teacher.to_global(s, xs + self.delta_op().apply(xs, d))
 
-    def rollout(self, s0, u, f=None) -> np.ndarray:
+    def rollout(self, s0, u, f=None, *, check_finite: bool = True) -> np.ndarray:
         """Emulate from s0 (B, S) under u (B, T, U), f (B, T, F) or None -> (B, T+1, S) float64,
-        as ``teacher.simulate`` (inputs checked, controls clipped)."""
-        return rollout(self, s0, u, f)
+        as ``teacher.simulate`` (inputs checked, controls clipped). A rollout that turns
+        non-finite raises ModelError naming the super step, unless ``check_finite`` is
+        False (then it is returned as it is)."""
+        return rollout(self, s0, u, f, check_finite=check_finite)
 
     def compile(self, backend: str = "auto", kernel_max_batch: int = 32) -> CompiledEmulator:
         """A handle holding this emulator's compiled (folded) rollout and step; keep it for

@@ -2,15 +2,20 @@
 (plain arrays, read with ``allow_pickle=False``: loading can never execute code).
 
 Writes are atomic: the directory is assembled under a temporary name beside the target and
-swapped in with renames, so an interrupted save leaves the previous emulator intact.
+swapped in with one atomic exchange (``renameat2``, Linux), so at every moment the path holds
+either the previous emulator or the new one; elsewhere two renames, so an interrupted save
+leaves the previous emulator intact (under a ``.name.old-PID`` name for that moment).
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import os
 import platform
 import shutil
+import sys
 import tempfile
 import zipfile
 from importlib import resources
@@ -26,6 +31,19 @@ from ..models.base import AbstractTeacher, ModelError, ModelSpec
 from .emulator import Emulator
 from .networks import MLP, Hierarchy, check_groups
 from .transforms import Normalizer, check_structure, make_delta
+
+
+def _find_renameat2():
+    """glibc's ``renameat2`` (Linux, glibc >= 2.28), or None."""
+    if sys.platform != "linux":
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return None
+
+
+_RENAMEAT2 = _find_renameat2()
 
 FORMAT = "neuroanimator-emulator-1"
 
@@ -46,6 +64,15 @@ def library_versions() -> dict[str, str]:
         "mujoco": mujoco.__version__,
         "numpy": np.__version__,
     }
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux ``renameat2`` with ``RENAME_EXCHANGE``); False where
+    the system or the file system cannot, and the caller falls back to two renames."""
+    if _RENAMEAT2 is None:
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return _RENAMEAT2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
 
 
 def save(emulator: Emulator, path: str | os.PathLike) -> Path:
@@ -103,12 +130,14 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         os.chmod(tmp, 0o755)
         np.savez(tmp / "weights.npz", **arrays)
         (tmp / "emulator.json").write_text(json.dumps(meta, indent=1) + "\n")
-        old = None
-        if path.exists():
+        if not path.exists():
+            os.replace(tmp, path)
+        elif _exchange(tmp, path):  # one atomic step: tmp now holds the previous emulator
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
             old = path.with_name(f".{path.name}.old-{os.getpid()}")
             os.replace(path, old)
-        os.replace(tmp, path)
-        if old is not None:
+            os.replace(tmp, path)
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -145,6 +174,20 @@ def _load_mlp(
     object.__setattr__(net, "skip", sk)
     object.__setattr__(net, "activation", activation)
     return net
+
+
+def _check_finite(p: Path, arrays: dict, in_norm: Normalizer, out_norm: Normalizer) -> None:
+    """Refuse weights or normalizers that are not finite (or a scale that is not positive):
+    such an emulator would only ever produce NaNs."""
+    bad = sorted(k for k, a in arrays.items() if a.dtype.kind == "f" and not np.isfinite(a).all())
+    if bad:
+        raise EmulatorError(f"{p}/weights.npz: non-finite values in {', '.join(bad)}")
+    for name, nm in (("input", in_norm), ("output", out_norm)):
+        mean, std = np.asarray(nm.mean), np.asarray(nm.std)
+        if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+            raise EmulatorError(
+                f"{p}/emulator.json: the {name} normalizer has non-finite or non-positive values"
+            )
 
 
 def zoo_path(name: str) -> Path:
@@ -235,6 +278,7 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         shapes = (in_norm.mean.shape, in_norm.std.shape, out_norm.mean.shape, out_norm.std.shape)
         if shapes != ((netm["n_in"],),) * 2 + ((netm["n_out"],),) * 2:
             raise EmulatorError(f"{p}/emulator.json: normalizer sizes do not match the network")
+        _check_finite(p, arrays, in_norm, out_norm)
     except EmulatorError:
         raise
     except FileNotFoundError:

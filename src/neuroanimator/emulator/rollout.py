@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..models.base import ModelError
 from .networks import MLP
 
 if TYPE_CHECKING:
@@ -128,9 +129,27 @@ def _folded_rollout(emulator: Emulator, s0, u, f):
     return batch_rollout(fold(emulator), s0, u, f)
 
 
-def rollout(emulator: Emulator, s0, u, f=None) -> np.ndarray:
+def require_finite(spec, traj: np.ndarray) -> np.ndarray:
+    """``traj`` (B, T+1, S) as is, or ModelError naming the first super step (and sample) at
+    which the emulated state stopped being finite."""
+    ok = np.isfinite(traj).all(axis=-1)
+    if ok.all():
+        return traj
+    t = int(np.argmin(ok.all(axis=0)))
+    b = int(np.argmin(ok[:, t]))
+    raise ModelError(
+        f"{spec.name}: the emulated state became non-finite at super step {t} "
+        f"({t * spec.dt_super:.3g} s) of sample {b}: the rollout left what the emulator "
+        "was trained on (pass check_finite=False to keep such rollouts)"
+    )
+
+
+def rollout(emulator: Emulator, s0, u, f=None, *, check_finite: bool = True) -> np.ndarray:
     """Host API, the shapes of ``teacher.simulate``: numpy (B, S), (B, T, U), (B, T, F) in,
-    numpy (B, T+1, S) float64 out. Inputs are checked and controls clipped as the teacher does.
-    For many calls on one emulator, ``emulator.compile()`` dispatches faster."""
+    numpy (B, T+1, S) float64 out. Inputs are checked and controls clipped as the teacher does;
+    a rollout that turns non-finite raises ModelError naming the step, unless
+    ``check_finite`` is False. For many calls on one emulator, ``emulator.compile()``
+    dispatches faster."""
     out = _folded_rollout(emulator, *host_inputs(emulator.teacher, s0, u, f))
-    return np.asarray(out, dtype=np.float64)
+    out = np.asarray(out, dtype=np.float64)
+    return require_finite(emulator.spec, out) if check_finite else out
