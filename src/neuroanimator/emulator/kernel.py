@@ -105,8 +105,8 @@ class _Sym:
 
 _UNARY = {
     "neg": "(-{0})",
-    "sin": "_sin({0})",
-    "cos": "_cos({0})",
+    "sin": "np.sin({0})",
+    "cos": "np.cos({0})",
     "tan": "np.tan({0})",
     "tanh": "_tanh({0})",
     "exp": "np.exp({0})",
@@ -139,6 +139,9 @@ _UNARY = {
     "optimization_barrier": "{0}",
     "reduce_precision": "{0}",
 }
+#: in the batched kernel, where loops over the lanes must vectorize, this module's own sin and
+#: cos (libm's are scalar calls; in the one-sample kernel they are faster, measured)
+_UNARY_LANES = {"sin": "_sin({0})", "cos": "_cos({0})"}
 _BINARY = {
     "add": "({0} + {1})",
     "sub": "({0} - {1})",
@@ -564,7 +567,8 @@ class _Gen:
             return self.structural(eqn, ins)
         aval = eqn.outvars[0].aval
         if name in _UNARY:
-            return [self.elementwise(_UNARY[name], ins, aval)]
+            fmt = (_UNARY_LANES if self.lanes else _UNARY).get(name, _UNARY[name])
+            return [self.elementwise(fmt, ins, aval)]
         if name in _BINARY:
             return [self.elementwise(_BINARY[name], ins, aval)]
         if name == "integer_pow":
