@@ -1,0 +1,61 @@
+"""A/B of two versions of the host kernel's translator on one model's folded step, in one
+process: both one-sample kernels are built from the same step and timed in alternating rounds
+(the best round of each), which separates a code change from this VM's run-to-run noise.
+
+    git show REV:src/neuroanimator/emulator/kernel.py > /tmp/kernel_old.py
+    python benchmarks/kernel_ab.py pendulum /tmp/kernel_old.py src/neuroanimator/emulator/kernel.py
+
+Prints JSON: µs per super step at batch 1 for A and B, the rounds and steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import time
+
+import numpy as np
+
+import neuroanimator as na
+from neuroanimator.emulator import fold
+
+
+def _kernel(path: str, tag: str, emu):
+    spec = importlib.util.spec_from_file_location(f"kernel_ab_{tag}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    folded, sp = fold(emu), emu.spec
+    return mod.StepKernel(lambda s, u, f: folded.step(s, u, f), sp.nstate, sp.ncontrol, sp.nforce)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("model")
+    ap.add_argument("a", help="kernel.py of version A")
+    ap.add_argument("b", help="kernel.py of version B")
+    ap.add_argument("--rounds", type=int, default=30)
+    ap.add_argument("--steps", type=int, default=2000)
+    args = ap.parse_args()
+    emu = na.load(args.model)
+    sp = emu.spec
+    kernels = {"A": _kernel(args.a, "a", emu), "B": _kernel(args.b, "b", emu)}
+    T = args.steps
+    s0 = np.zeros((1, sp.nstate), np.float32)
+    u = np.zeros((1, T, sp.ncontrol), np.float32)
+    f = np.zeros((1, T, sp.nforce), np.float32)
+    best = dict.fromkeys(kernels, np.inf)
+    for k in kernels.values():
+        k.rollout(s0, u, f)  # compile
+    for _ in range(args.rounds):
+        for tag, k in kernels.items():
+            t0 = time.perf_counter()
+            k.rollout(s0, u, f)
+            best[tag] = min(best[tag], time.perf_counter() - t0)
+    us = {tag: b / T * 1e6 for tag, b in best.items()}
+    out = {"model": args.model, "us_per_step_a": us["A"], "us_per_step_b": us["B"]}
+    print(json.dumps(out | {"rounds": args.rounds, "steps": T}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
