@@ -176,6 +176,53 @@ def _load_mlp(
     return net
 
 
+#: the largest emulator.json and weights read (real ones are a few kB and a few MB)
+MAX_JSON_BYTES, MAX_WEIGHT_BYTES = 16 << 20, 4 << 30
+
+
+def _check_member(p: Path, name: str) -> None:
+    """An emulator's file must be a regular file inside its directory: not a link (out of the
+    directory, or to a device that never ends) and, for the JSON, of a sane size."""
+    f = p / name
+    if f.is_symlink() or (f.exists() and not f.is_file()):
+        raise EmulatorError(f"{f}: not a regular file (links are not followed)")
+    if name.endswith(".json") and f.exists() and f.stat().st_size > MAX_JSON_BYTES:
+        raise EmulatorError(f"{f}: {f.stat().st_size} bytes, not an emulator description")
+
+
+def _read_weights(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of ``weights.npz``, each header checked before its data is read: plain
+    numeric dtypes only (never objects) and no more elements than the member's bytes hold, so
+    a hostile file declaring a huge shape is refused instead of allocating it."""
+    arrays = {}
+    with zipfile.ZipFile(path) as zf:
+        if sum(i.file_size for i in zf.infolist()) > MAX_WEIGHT_BYTES:
+            raise EmulatorError(f"{path}: more than {MAX_WEIGHT_BYTES >> 30} GiB of weights")
+        for info in zf.infolist():
+            name = info.filename.removesuffix(".npy")
+            with zf.open(info) as fh:
+                fmt = np.lib.format
+                version = fmt.read_magic(fh)
+                read_header = (
+                    fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+                )
+                shape, fortran, dtype = read_header(fh)
+                if dtype.hasobject or dtype.kind not in "biuf":
+                    raise EmulatorError(f"{path}: array {name!r} has dtype {dtype}")
+                n = int(np.prod(shape, dtype=np.int64))
+                if n < 0 or n * dtype.itemsize > info.file_size:
+                    raise EmulatorError(
+                        f"{path}: array {name!r} declares shape {shape}, more than its "
+                        f"{info.file_size} bytes hold"
+                    )
+                data = fh.read(n * dtype.itemsize)
+            if len(data) != n * dtype.itemsize:
+                raise EmulatorError(f"{path}: array {name!r} is truncated")
+            order = "F" if fortran else "C"
+            arrays[name] = np.frombuffer(data, dtype).reshape(shape, order=order).copy()
+    return arrays
+
+
 def _check_finite(p: Path, arrays: dict, in_norm: Normalizer, out_norm: Normalizer) -> None:
     """Refuse weights or normalizers that are not finite (or a scale that is not positive):
     such an emulator would only ever produce NaNs."""
@@ -207,6 +254,8 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         raise EmulatorError(
             f"no emulator directory or shipped emulator named {str(name_or_path)!r}"
         )
+    for name in ("emulator.json", "weights.npz"):
+        _check_member(p, name)
     try:
         meta = json.loads((p / "emulator.json").read_text())
     except FileNotFoundError:
@@ -229,8 +278,7 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         structure = meta["structure"]
         check_structure(structure)
         netm = meta["network"]
-        with np.load(p / "weights.npz", allow_pickle=False) as z:
-            arrays = {k: np.asarray(z[k]) for k in z.files}
+        arrays = _read_weights(p / "weights.npz")
         kind = netm.get("kind", "mlp")
         if kind == "hierarchy":
             groups = netm["groups"]
