@@ -6,9 +6,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
+import h5py
 import numpy as np
 import pytest
 from conftest import dir_bytes
@@ -109,6 +112,65 @@ def test_train_wrote_emulator(emu_dir):
     assert emu.net.hidden == (8,)
     assert "stopped_because" in md and md["epochs"] <= 3
     assert not any(p.name.startswith(".EMU") for p in emu_dir.parent.iterdir())  # no temporaries
+
+
+def _kill_when(args, cwd, ready, timeout=120):
+    """Start the CLI with ``args``, SIGKILL it once ``ready()`` holds (polled), and return
+    whether it was killed before finishing."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    cmd = [sys.executable, "-m", "neuroanimator.cli", *map(str, args)]
+    proc = subprocess.Popen(
+        cmd, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    t0 = time.monotonic()
+    while proc.poll() is None and time.monotonic() - t0 < timeout:
+        if ready():
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            return True
+        time.sleep(0.05)
+    proc.wait()
+    return False
+
+
+def _after(seconds: float, path=None):
+    """A readiness test: ``seconds`` after ``path`` appeared (or after the first poll)."""
+    seen: list[float] = []
+
+    def ready() -> bool:
+        if not seen and (path is None or path.exists()):
+            seen.append(time.monotonic())
+        return bool(seen) and time.monotonic() - seen[0] > seconds
+
+    return ready
+
+
+def test_generate_killed_then_rerun_equals_an_uninterrupted_run(tmp_path):
+    args = ("generate", "pendulum", "--out", "K.h5", "--trajectories", 16384, "--steps", 40)
+    args += ("--chunk", 1024, "--seed", 5)
+    assert _kill_when(args, tmp_path, _after(1.0, tmp_path / "K.h5.partial"))
+    assert not (tmp_path / "K.h5").exists()
+    ok_json(cli(*args, "--json", cwd=tmp_path))
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    ok_json(cli(*args, "--json", cwd=ref))
+    with h5py.File(tmp_path / "K.h5") as a, h5py.File(ref / "K.h5") as b:
+        for k in ("states", "controls", "forces"):
+            np.testing.assert_array_equal(a[k][()], b[k][()])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["K.h5", "ref"]
+
+
+def test_train_killed_then_rerun_restarts_cleanly(data_file, tmp_path):
+    """Killed while training (after its first checkpoint if it wrote one): the same command
+    again finishes, the emulator loads, and nothing is left beside it."""
+    shutil.copy(data_file, tmp_path / "X.h5")
+    args = ("train", "pendulum", "--data", "X.h5", "--out", "EMU", "--hidden", 8)
+    args += ("--max-epochs", 100000, "--max-seconds", 60, "--steps-per-epoch", 2, "--seed", 1)
+    args += ("--patience", 100000, "--decay-patience", 100000)
+    assert _kill_when(args, tmp_path, _after(8.0))
+    ok_json(cli(*args, "--max-epochs", 3, "--json", cwd=tmp_path))
+    assert na.load(tmp_path / "EMU").metadata["epochs"] <= 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["EMU", "X.h5"]
 
 
 def test_evaluate_long(emu_dir, work):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 
 import equinox as eqx
@@ -590,3 +591,18 @@ def test_save_over_an_emulator_swaps_it_in_one_step(make_emulator, tmp_path, mon
         np.asarray(na.load(path).net.weights[0]), np.asarray(a.net.weights[0])
     )
     assert [p.name for p in tmp_path.iterdir()] == ["EMU"]
+
+
+def test_save_removes_what_a_killed_save_left(make_emulator, tmp_path):
+    """A save killed midway leaves ``.EMU.tmp-PID-*`` (or ``.EMU.old-PID``) behind: the next
+    save removes those of processes that no longer run, and no one else's."""
+    path = tmp_path / "EMU"
+    dead = 4_194_399  # above Linux's largest pid: no such process
+    stale = [tmp_path / f".EMU.tmp-{dead}-x1", tmp_path / f".EMU.old-{dead}"]
+    live = tmp_path / f".EMU.tmp-{os.getpid()}-inflight"
+    other = tmp_path / ".EMU.notes"
+    for d in (*stale, live, other):
+        d.mkdir()
+    na.save(make_emulator(), path)
+    assert not any(d.exists() for d in stale)
+    assert live.exists() and other.exists() and na.load(path) is not None

@@ -75,6 +75,22 @@ def _exchange(a: Path, b: Path) -> bool:
     return _RENAMEAT2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
 
 
+def _remove_stale(path: Path) -> None:
+    """Remove what a killed save of ``path`` left beside it (``.name.tmp-PID-*`` and
+    ``.name.old-PID`` of a process that no longer runs)."""
+    for d in path.parent.glob(f".{path.name}.*"):
+        tag = d.name[len(path.name) + 2 :]
+        pid = tag.removeprefix("tmp-").removeprefix("old-").split("-")[0]
+        if not (tag.startswith(("tmp-", "old-")) and pid.isdigit()) or not d.is_dir():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+        except PermissionError:  # alive, another user's
+            pass
+
+
 def save(emulator: Emulator, path: str | os.PathLike) -> Path:
     """Write ``emulator`` to directory ``path`` atomically (replacing what was there).
 
@@ -125,7 +141,8 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         "training": emulator.metadata,
         "versions": library_versions(),
     }
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    _remove_stale(path)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent))
     try:
         os.chmod(tmp, 0o755)
         np.savez(tmp / "weights.npz", **arrays)
