@@ -560,7 +560,11 @@ def test_non_finite_rollout_names_the_step(pendulum):
     )
     s0 = np.zeros((3, emu.spec.nstate))
     u = np.ones((3, 6, emu.spec.ncontrol))
-    for fn in (bad.rollout, bad.compile(backend="kernel").rollout, bad.compile("xla").rollout):
+    from neuroanimator.emulator import kernel
+
+    paths = [bad.rollout, bad.compile("xla").rollout]
+    paths += [bad.compile("kernel").rollout] if kernel.enabled() else []
+    for fn in paths:
         with pytest.raises(na.ModelError, match=r"non-finite at super step \d+ \(.* s\) of sample"):
             fn(s0, u)
         assert not np.isfinite(fn(s0, u, check_finite=False)).all()
