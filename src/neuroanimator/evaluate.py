@@ -73,10 +73,8 @@ def evaluate(
     steps = [max(1, round(h / dts)) for h in horizons_s]
     s0, u, f = held_out(teacher, n_trajectories, max(steps), seed)
     say(f"{n_trajectories} held-out rollouts of {max(steps) * dts:g} s")
-    ref = teacher.simulate(s0, u, f)
-    out = emulator.rollout(s0, u, f, check_finite=False)
+    err, _, ref = _rollout_errors(emulator, teacher, s0, u, f)  # (B, H+1)
     pert = teacher.simulate(teacher.perturb(s0, perturbation), u, f)
-    err = _finite_or_inf(point_error(teacher, out, ref))  # (B, H+1)
     sens = point_error(teacher, pert, ref)
     q = lambda e, p, ks: [_quantile(e[:, k], p) for k in ks]  # noqa: E731
     res = {
@@ -97,11 +95,7 @@ def evaluate(
         check_held_out_seed(emulator, seed + 1)
         s0, u, f = held_out(teacher, n_long, max(ls), seed + 1)
         say(f"{n_long} long rollouts of {max(ls) * dts:g} s")
-        err = _finite_or_inf(
-            point_error(
-                teacher, emulator.rollout(s0, u, f, check_finite=False), teacher.simulate(s0, u, f)
-            )
-        )
+        err, _, _ = _rollout_errors(emulator, teacher, s0, u, f)
         res["long"] = {
             "horizons_s": [float(k * dts) for k in ls],
             "median": q(err, 0.5, ls),
@@ -111,16 +105,12 @@ def evaluate(
             "seed": int(seed + 1),
         }
         say(f"{n_long} passive rollouts (no controls or forces)")
-        u, f = np.zeros_like(u), np.zeros_like(f)
-        ref = teacher.simulate(s0, u, f)
-        out = emulator.rollout(s0, u, f, check_finite=False)
+        err, out, ref = _rollout_errors(emulator, teacher, s0, np.zeros_like(u), np.zeros_like(f))
         res["passive"] = {
             "seconds": float(max(ls) * dts),
             "final_speed_emulator_median": float(np.median(_final_speed(teacher, out))),
             "final_speed_teacher_median": float(np.median(_final_speed(teacher, ref))),
-            "final_error_median": float(
-                np.median(_finite_or_inf(point_error(teacher, out, ref))[:, -1])
-            ),
+            "final_error_median": float(np.median(err[:, -1])),
         }
     return res
 
@@ -129,8 +119,12 @@ def evaluate(
 BLOWUP_LENGTHS = 10.0
 
 
-def _finite_or_inf(err: np.ndarray) -> np.ndarray:
-    return np.where(np.isfinite(err), err, np.inf)
+def _rollout_errors(emulator: Emulator, teacher: AbstractTeacher, s0, u, f):
+    """(point error (B, H+1) with non-finite as inf, emulator rollout, teacher rollout)."""
+    ref = teacher.simulate(s0, u, f)
+    out = emulator.rollout(s0, u, f, check_finite=False)
+    err = point_error(teacher, out, ref)
+    return np.where(np.isfinite(err), err, np.inf), out, ref
 
 
 def _quantile(e: np.ndarray, p: float) -> float:

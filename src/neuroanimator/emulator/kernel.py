@@ -901,15 +901,15 @@ class StepKernel:
             jnp.zeros(S, jnp.float32), jnp.zeros(U, jnp.float32), jnp.zeros(F, jnp.float32)
         )
         self._bounds = (-np.inf, np.inf) if control_bounds is None else control_bounds
-        self.source, self.c, self.ci, self.n_statements = self._translate(0)
+        self.source, self.c, self.ci = self._translate(0)
         self._mod = _load(self.source)
         self._lanes: tuple | None = None  # (module, c, ci), translated on the first batch
         self._lanes_failed = False
         self._pool: ThreadPoolExecutor | None = None
         self._pool_size = 0
 
-    def _translate(self, lanes: int) -> tuple[str, np.ndarray, np.ndarray, int]:
-        """(source, constants, index constants, statements) of the step for one sample
+    def _translate(self, lanes: int) -> tuple[str, np.ndarray, np.ndarray]:
+        """(source, constants, index constants) of the step for one sample
         (``lanes`` 0) or for ``lanes`` samples at once."""
         S, U, F = self.shapes
         g = _Gen(lanes)
@@ -946,7 +946,7 @@ class StepKernel:
         )
         c = np.concatenate(g.consts) if g.consts else np.zeros(1, np.float32)
         ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
-        return source, c, ci, len(lines)
+        return source, c, ci
 
     def lanes(self) -> tuple | None:
         """The batched kernel (module, constants, index constants): ``LANES`` samples per
@@ -954,7 +954,7 @@ class StepKernel:
         in lane mode (batches then run sample by sample)."""
         if self._lanes is None and not self._lanes_failed:
             try:
-                source, c, ci, _ = self._translate(LANES)
+                source, c, ci = self._translate(LANES)
                 self._lanes = (_load(source), c, ci)
             except Unsupported:
                 self._lanes_failed = True
