@@ -1,6 +1,10 @@
-"""Teachers: one conformance suite over every registered model, then pendulum oracles."""
+"""Teachers: one conformance suite over every registered model and over generic MJCF teachers
+made from the small files in tests/mjcf (hinge chain, slider, free body with contacts, ball
+joint), then pendulum oracles."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import jax.numpy as jnp
 import mujoco
@@ -13,9 +17,27 @@ from neuroanimator.evaluate import point_error
 B, T = 5, 4
 
 
-@pytest.fixture(scope="module", params=na.models.names())
+MJCF = Path(__file__).parent / "mjcf"
+#: generic teachers of the conformance suite: file in tests/mjcf and MjcfOptions fields
+GENERIC = {
+    "mjcf:hinge_chain": ("hinge_chain.xml", {}),
+    "mjcf:slider": ("slider.xml", {"push_bodies": ("cart",)}),
+    "mjcf:free_box": ("free_box.xml", {"push_bodies": ("box",)}),
+    "mjcf:ball_joint": ("ball_joint.xml", {"push_bodies": ("bob",)}),
+}
+
+
+def make_teacher(name: str):
+    """A registered teacher, or a generic one from GENERIC."""
+    if name in GENERIC:
+        file, options = GENERIC[name]
+        return na.models.make(MJCF / file, **options)
+    return na.models.make(name)
+
+
+@pytest.fixture(scope="module", params=na.models.names() + list(GENERIC))
 def teacher(request):
-    return na.models.make(request.param)
+    return make_teacher(request.param)
 
 
 def _inputs(t, seed=0, batch=B, steps=T):
@@ -29,8 +51,14 @@ def _inputs(t, seed=0, batch=B, steps=T):
 
 # ---- conformance (every registered teacher) -------------------------------------------------
 def test_registry_make_is_shared_and_named(teacher):
-    assert na.models.make(teacher.spec.name) is teacher
-    assert teacher.spec.name in na.models.names()
+    if teacher.record()["kind"] == "registered":
+        assert na.models.make(teacher.spec.name) is teacher
+        assert teacher.spec.name in na.models.names()
+    else:  # a file makes a new teacher each time, named after the file, the same one
+        again = na.models.make(teacher.path, **teacher.options.to_dict())
+        assert again is not teacher and again.spec == teacher.spec
+        assert teacher.spec.name == teacher.path.stem
+        assert again.record() == teacher.record()
 
 
 def test_unknown_model_raises():
@@ -64,7 +92,7 @@ def test_samples_shapes_finite_bounded(teacher):
         assert isinstance(a, np.ndarray) and np.all(np.isfinite(a))
     assert np.all(u >= np.asarray(sp.control_low)) and np.all(u <= np.asarray(sp.control_high))
     # not degenerate: a typical-use distribution varies
-    assert np.std(s0) > 0 and np.std(u) > 0
+    assert np.std(s0) > 0 and (u.size == 0 or np.std(u) > 0)
 
 
 def test_samples_deterministic(teacher):
@@ -140,6 +168,10 @@ def test_simulate_super_step_composition(teacher):
 def test_simulate_bad_inputs_raise(teacher, case):
     s0, u, f = _inputs(teacher)
     kw = {}
+    if (case == "inf_u" and not teacher.spec.ncontrol) or (
+        case == "nan_f" and not teacher.spec.nforce
+    ):
+        pytest.skip("the model has no such input")
     if case == "s0_1d":
         s0 = s0[0]
     elif case == "s0_wrong_width":
@@ -147,7 +179,7 @@ def test_simulate_bad_inputs_raise(teacher, case):
     elif case == "u_wrong_batch":
         u = u[:-1]
     elif case == "u_wrong_width":
-        u = np.concatenate([u, u[..., :1]], axis=-1)
+        u = np.concatenate([u, np.zeros(u.shape[:2] + (1,))], axis=-1)
     elif case == "u_2d":
         u = u[:, 0]
     elif case == "f_wrong_shape":
@@ -215,9 +247,12 @@ def test_perturb_moves_positions_only(teacher):
     s0, _, _ = _inputs(teacher)
     p = teacher.perturb(s0, 1e-3)
     pos = sorted(set(teacher.spec.angle_state) | {i for i, _ in teacher.velocity_pairs()})
-    assert pos, "a teacher has positions to perturb"
+    quats = [q + k for q in teacher.quaternion_index() for k in range(4)]
+    assert pos or quats, "a teacher has positions to perturb"
     np.testing.assert_allclose(p[:, pos] - s0[:, pos], 1e-3, rtol=1e-6)
-    rest = [i for i in range(teacher.spec.nstate) if i not in pos]
+    for q in teacher.quaternion_index():  # turned, not moved off the unit sphere
+        np.testing.assert_allclose(np.linalg.norm(p[:, q : q + 4], axis=-1), 1.0, atol=1e-12)
+    rest = [i for i in range(teacher.spec.nstate) if i not in pos and i not in quats]
     np.testing.assert_array_equal(p[:, rest], s0[:, rest])
     assert not np.shares_memory(p, s0)
 

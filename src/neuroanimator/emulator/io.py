@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ConfigError, EmulatorError
-from ..models import make
+from ..models import from_record
 from ..models.base import AbstractTeacher, ModelError, ModelSpec
 from .emulator import Emulator
 from .networks import MLP, Hierarchy, check_groups
@@ -145,6 +145,9 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent))
     try:
         os.chmod(tmp, 0o755)
+        record = emulator.teacher.write_files(tmp)
+        if record.get("kind") != "registered":
+            meta["teacher"] = record
         np.savez(tmp / "weights.npz", **arrays)
         (tmp / "emulator.json").write_text(json.dumps(meta, indent=1) + "\n")
         if not path.exists():
@@ -282,8 +285,15 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise EmulatorError(f"{p}/emulator.json is not a {FORMAT} file")
     try:
+        record = meta.get("teacher") or {"kind": "registered", "name": meta["model"]}
         if teacher is None:
-            teacher = make(meta["model"])
+            if record.get("kind") == "mjcf":
+                _check_member(p, str(record.get("file", "")))
+            teacher = from_record(record, p)
+        elif record.get("kind") != "registered" and teacher.record() != record:
+            raise EmulatorError(
+                f"{p} emulates another {record.get('name')!r} teacher (another file or options)"
+            )
         spec = ModelSpec.from_dict(meta["spec"])
         if spec.name != teacher.spec.name or spec.nstate != teacher.spec.nstate:
             raise EmulatorError(f"{p} emulates {spec.name!r}, not {teacher.spec.name!r}")

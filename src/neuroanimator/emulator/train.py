@@ -117,10 +117,11 @@ def _pairs(teacher: AbstractTeacher, data: Dataset, structure: str):
     """For every (trajectory, step) pair: the network input x, the local state x_s and its
     observed local change Δ (before T_y^Δ's inverse), as jnp arrays."""
     dummy = Emulator(None, None, None, teacher, structure)  # type: ignore[arg-type]
-    s = jnp.asarray(data.states[:, :-1].reshape(-1, data.states.shape[-1]))
-    s1 = jnp.asarray(data.states[:, 1:].reshape(-1, data.states.shape[-1]))
-    u = jnp.asarray(data.controls.reshape(-1, data.controls.shape[-1]))
-    f = jnp.asarray(data.forces.reshape(-1, data.forces.shape[-1]))
+    N, T = data.controls.shape[:2]  # explicit sizes: a group may be empty (no pushes)
+    s = jnp.asarray(data.states[:, :-1].reshape(N * T, data.states.shape[-1]))
+    s1 = jnp.asarray(data.states[:, 1:].reshape(N * T, data.states.shape[-1]))
+    u = jnp.asarray(data.controls.reshape(N * T, data.controls.shape[-1]))
+    f = jnp.asarray(data.forces.reshape(N * T, data.forces.shape[-1]))
     x, xs = jax.vmap(dummy.inputs)(s, u, f)
     return x, xs, jax.vmap(teacher.to_local_next)(s, s1) - xs
 

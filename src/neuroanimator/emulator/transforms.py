@@ -39,7 +39,7 @@ class Normalizer(eqx.Module):
     def fit(cls, x: np.ndarray, floor: float = 1e-6) -> Normalizer:
         """Fit on samples ``x`` (N, D). Components that never vary get std 1 (left as is)."""
         x = np.asarray(x, dtype=np.float64)
-        x = x.reshape(-1, x.shape[-1])
+        x = x.reshape(int(np.prod(x.shape[:-1])), x.shape[-1])
         mean = x.mean(axis=0)
         std = x.std(axis=0)
         std = np.where(std < floor, 1.0, std)

@@ -225,6 +225,18 @@ class AbstractTeacher(abc.ABC):
         out[..., list(self.spec.angle_state)] += eps
         return out
 
+    # ---- identity -----------------------------------------------------------------------------
+    def record(self) -> dict:
+        """How to make this teacher again, stored with every dataset and emulator. A registered
+        model is its name; a teacher made from a file (``GenericMjcf``) adds the file's hash
+        and the options it was made with."""
+        return {"kind": "registered", "name": self.spec.name}
+
+    def write_files(self, directory) -> dict:
+        """Write into ``directory`` what ``record`` needs to make this teacher on another
+        machine (nothing for a registered model); return the record."""
+        return self.record()
+
     def describe(self) -> str:
         """One paragraph on the model and its typical-use distribution."""
         return (self.__doc__ or self.spec.name).strip().split("\n\n")[0]

@@ -1,0 +1,656 @@
+"""A teacher made from any MJCF file: state, controls, pushes, frame, features, key points and
+typical use derived from the model itself.
+
+>>> import neuroanimator as na
+>>> t = na.models.make("path/to/reacher.xml")          # or GenericMjcf(path, MjcfOptions(...))
+
+What is derived, and how (documented for users in ``GenericMjcf``'s docstring):
+
+- state: every ``qpos`` entry then every ``qvel`` entry (free and ball joints keep their
+  quaternions); controls: the actuators, bounded by their ``ctrlrange`` (an unbounded actuator
+  gets ``±ctrl_bound``); forces: optional pushes (x, y, z) on named bodies.
+- frame: where the world is flat ground under vertical gravity (only horizontal planes are
+  fixed in it, no equality constraints and no tendons through it), the dynamics do not depend
+  on where the model stands: a free root gets the free-body operators (horizontal position and
+  heading removed), unlimited horizontal slides of the root are expressed relative to the
+  current state (``to_local`` zeroes them, the network predicts their change).
+- features: sin/cos of unlimited hinges, the rotation matrix of ball joints, the free-body
+  encoding of a free root, everything else as it is; invariant coordinates left out.
+- key points: the origins of every body that moves, and every site on one; the length is the
+  diameter of the moving geometry at the reference pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .base import ModelError, ModelSpec, _xp
+from .freebody import FreeBodyFrame, FreeBodyLayout, quat_mul, quat_to_mat, random_quat_tilt
+from .mjcf import MjcfTeacher, load_mjcf
+from .sampling import held_pushes, held_values
+
+J = mujoco.mjtJoint
+MODEL_FILE = "model.mjb"  # the self-contained compiled model an artifact carries
+SOURCE_FILE = "model.xml"  # a copy of the MJCF it was compiled from, for people to read
+
+
+@dataclasses.dataclass(frozen=True)
+class MjcfOptions:
+    """How a generic teacher is made from its file (recorded with every artifact).
+
+    Attributes:
+        push_bodies: bodies that take an external push (x, y, z world force at the centre of
+            mass), one force group each.
+        fps: target frame rate: the super step is the whole number of the file's timesteps
+            closest to 1/fps (ignored when ``n`` is given).
+        n: simulator steps per super step (overrides ``fps``).
+        timestep, integrator: the simulator's timestep (s) and integrator ("EULER", "RK4",
+            "IMPLICIT", "IMPLICITFAST"), default the file's own.
+        ctrl_bound: bounds ±ctrl_bound of actuators without a ctrlrange.
+        push_scale: standard deviation (N) of sampled pushes; default half the pushed
+            subtree's weight.
+        invariant: use the frame operators where the world allows them (see the module).
+        warmup_s: typical starts are taken along rollouts of up to this many seconds from spread
+            poses at rest, so velocities come from the dynamics themselves.
+    """
+
+    push_bodies: tuple[str, ...] = ()
+    fps: float = 30.0
+    n: int | None = None
+    timestep: float | None = None
+    integrator: str | None = None
+    ctrl_bound: float = 1.0
+    push_scale: float | None = None
+    invariant: bool = True
+    warmup_s: float = 0.5
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MjcfOptions:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ModelError(f"unknown MJCF options: {', '.join(sorted(unknown))}")
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+        return cls(**kw)
+
+
+def model_bytes(model: mujoco.MjModel) -> bytes:
+    """The model as MJB bytes (self-contained: meshes and textures included)."""
+    buf = np.empty(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buf)
+    return buf.tobytes()
+
+
+def _axis_angle(axis: np.ndarray, angle, xp):
+    """Rotation matrices (..., 3, 3) about the constant unit ``axis`` (3,) by ``angle`` (...)."""
+    c, s = xp.cos(angle)[..., None, None], xp.sin(angle)[..., None, None]
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return c * np.eye(3) + s * K + (1 - c) * np.outer(axis, axis)
+
+
+class _Kinematics:
+    """Forward kinematics of a MuJoCo body tree as a pure array function (numpy or jax.numpy),
+    following ``mj_kinematics``: body frames from their parents, joints applied in order
+    (slides and hinges relative to ``qpos0``, ball and free joints from their quaternions)."""
+
+    def __init__(self, model: mujoco.MjModel):
+        m = model
+        self.parent = m.body_parentid.copy()
+        self.pos = m.body_pos.copy()
+        self.rot = np.array([_quat_mat(q) for q in m.body_quat])
+        self.joints = [
+            [
+                (int(m.jnt_type[j]), int(m.jnt_qposadr[j]), m.jnt_axis[j].copy(), m.jnt_pos[j])
+                for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])
+            ]
+            for b in range(m.nbody)
+        ]
+        self.qpos0 = m.qpos0.copy()
+        self.mocap = m.body_mocapid.copy()
+
+    def frames(self, qpos):
+        """(..., nq) -> lists of body positions (..., 3) and rotations (..., 3, 3)."""
+        xp = _xp(qpos)
+        batch = qpos.shape[:-1]
+        xpos = [xp.zeros(batch + (3,))]
+        xmat = [xp.broadcast_to(xp.eye(3), batch + (3, 3))]
+        for b in range(1, len(self.parent)):
+            p = int(self.parent[b])
+            R = xmat[p] @ self.rot[b]
+            pos = xpos[p] + xmat[p] @ self.pos[b]
+            for typ, adr, axis, anchor in self.joints[b]:
+                if typ == J.mjJNT_FREE:
+                    pos = qpos[..., adr : adr + 3]
+                    q = qpos[..., adr + 3 : adr + 7]
+                    R = quat_to_mat(q / xp.linalg.norm(q, axis=-1, keepdims=True))
+                    continue
+                if typ == J.mjJNT_SLIDE:
+                    pos = pos + (R @ axis) * (qpos[..., adr : adr + 1] - self.qpos0[adr])
+                    continue
+                xanchor = R @ anchor + pos
+                if typ == J.mjJNT_HINGE:
+                    Rl = _axis_angle(axis, qpos[..., adr] - self.qpos0[adr], xp)
+                else:  # ball
+                    q = qpos[..., adr : adr + 4]
+                    Rl = quat_to_mat(q / xp.linalg.norm(q, axis=-1, keepdims=True))
+                R = R @ Rl
+                pos = xanchor - R @ anchor
+            xpos.append(pos)
+            xmat.append(R)
+        return xpos, xmat
+
+
+def _quat_mat(q) -> np.ndarray:
+    return quat_to_mat(np.asarray(q, dtype=np.float64) / np.linalg.norm(q))
+
+
+class GenericMjcf(FreeBodyFrame, MjcfTeacher):
+    """A teacher made from an MJCF file. State: ``qpos`` then ``qvel``; controls: the
+    actuators within their ctrlrange; forces: pushes (x, y, z) on ``push_bodies``; key points:
+    the origins of the moving bodies and the sites on them; length: the diameter of the moving
+    geometry at the reference pose.
+
+    Typical use, as sampled (seeded by the caller's generator):
+    - poses: the reference pose ``qpos0`` or one of the file's keyframes, then each joint
+      spread: a limited hinge or slide uniform over its range (70 %) or near the reference
+      (normal, a tenth of the range), an unlimited hinge uniform over the full circle (50 %) or
+      normal (0.3 rad) around the reference, an unlimited slide normal with a quarter of the
+      length, a ball joint turned by a random axis-angle (0.3 rad), a free body at its
+      reference height with a uniform heading and a small tilt (0.1 rad); a model that
+      penetrates the ground is lifted out where its root can move up;
+    - velocities: zero, then the state after a uniform 0..``warmup_s`` seconds of the sampled
+      controls and pushes, so that speeds are those the model's own dynamics reach;
+    - controls: held for 1-8 super steps per actuator, uniform within the bounds (50 %), at
+      either bound (20 %) or at the middle of the range (30 %), and for a third of the
+      trajectories smoothed over three super steps (ramps rather than jumps);
+    - pushes: on each push body 30 % of the time, normal with ``push_scale``, held 1-6 super
+      steps.
+    Replace any of it by subclassing and overriding the three ``sample_*`` methods.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        options: MjcfOptions | None = None,
+        *,
+        nthread: int | None = None,
+        name: str | None = None,
+    ):
+        self.path = Path(path)
+        self.options = opt = options or MjcfOptions()
+        if self.path.suffix == ".mjb":
+            try:
+                model = mujoco.MjModel.from_binary_path(str(self.path))
+            except ValueError as e:
+                raise ModelError(f"cannot load {self.path}: {e}") from None
+            self.source_bytes = self.path.read_bytes()
+        else:
+            model = load_mjcf(self.path)
+            self.source_bytes = model_bytes(model)
+        self.sha256 = hashlib.sha256(self.source_bytes).hexdigest()
+        if opt.timestep is not None:
+            if not opt.timestep > 0:
+                raise ModelError(f"timestep must be positive, got {opt.timestep}")
+            model.opt.timestep = opt.timestep
+        if opt.integrator is not None:
+            try:
+                model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{opt.integrator}")
+            except AttributeError:
+                raise ModelError(
+                    f"unknown integrator {opt.integrator!r}; choose EULER, RK4, IMPLICIT or "
+                    "IMPLICITFAST"
+                ) from None
+        if model.nu == 0 and not opt.push_bodies:
+            raise ModelError(
+                f"{self.path.name} has no actuators and no pushes were asked for: nothing "
+                "drives it (give push bodies)"
+            )
+        if model.nmocap:
+            raise ModelError(f"{self.path.name}: mocap bodies are not supported")
+        if model.na:
+            raise ModelError(
+                f"{self.path.name}: actuators with internal state (activations) are not supported"
+            )
+        super().__init__(
+            model,
+            force_bodies=tuple((b, c) for b in opt.push_bodies for c in range(3)),
+            nthread=nthread,
+        )
+        self._kin = _Kinematics(model)
+        self._describe_joints()
+        self._choose_frame()
+        self._choose_points()
+        dt = float(model.opt.timestep)
+        n = opt.n if opt.n is not None else max(1, round(1.0 / (opt.fps * dt)))
+        if n < 1:
+            raise ModelError(f"n must be a positive integer, got {n}")
+        lo, hi = self._control_bounds()
+        integ = mujoco.mjtIntegrator(int(model.opt.integrator)).name.removeprefix("mjINT_")
+        self.spec = ModelSpec(
+            name=name or self._model_name(),
+            state_names=self._state_names(),
+            control_names=tuple(
+                mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) or f"u{i}"
+                for i in range(model.nu)
+            ),
+            force_names=tuple(f"{b}_f{ax}" for b in opt.push_bodies for ax in "xyz"),
+            control_low=tuple(lo),
+            control_high=tuple(hi),
+            force_scale=tuple(s for s in self._push_std() for _ in range(3)),
+            angle_state=tuple(self._angles),
+            dt=dt,
+            n=int(n),
+            length=self._length,
+            integrator=integ,
+        )
+
+    # ---- what the file holds --------------------------------------------------------------
+    def _model_name(self) -> str:
+        stem = self.path.stem
+        return stem if stem and stem != "model" else (self.model.names.split(b"\0")[0].decode())
+
+    def _describe_joints(self) -> None:
+        m = self.model
+        self._angles: list[int] = []  # unlimited hinges: wrap-around angles
+        self._balls: list[int] = []  # qpos index of every ball joint's quaternion
+        self._free: list[tuple[int, int]] = []  # (qposadr, dofadr) of free joints
+        for j in range(m.njnt):
+            typ, adr = int(m.jnt_type[j]), int(m.jnt_qposadr[j])
+            if typ == J.mjJNT_HINGE and not m.jnt_limited[j]:
+                self._angles.append(adr)
+            elif typ == J.mjJNT_BALL:
+                self._balls.append(adr)
+            elif typ == J.mjJNT_FREE:
+                self._free.append((adr, int(m.jnt_dofadr[j])))
+
+    def _state_names(self) -> tuple[str, ...]:
+        m = self.model
+        pos, vel = [None] * m.nq, [None] * m.nv
+        for j in range(m.njnt):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
+            typ, qa, va = int(m.jnt_type[j]), int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
+            if typ == J.mjJNT_FREE:
+                qn = ("x", "y", "z", "qw", "qx", "qy", "qz")
+                vn = ("vx", "vy", "vz", "wx", "wy", "wz")
+            elif typ == J.mjJNT_BALL:
+                qn, vn = ("qw", "qx", "qy", "qz"), ("wx", "wy", "wz")
+            else:
+                qn, vn = ("",), ("",)
+            for k, s in enumerate(qn):
+                pos[qa + k] = f"{name}_{s}" if s else name
+            for k, s in enumerate(vn):
+                vel[va + k] = f"{name}_{s}" if s else f"{name}_vel"
+        return tuple(pos) + tuple(vel)
+
+    def _flat_world(self) -> bool:
+        """True where only horizontal planes are fixed in the world and gravity is vertical:
+        the dynamics are then the same wherever the model stands on the ground."""
+        m = self.model
+        g = m.opt.gravity
+        if abs(g[0]) > 1e-12 or abs(g[1]) > 1e-12 or m.neq or m.ntendon:
+            return False
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        for gi in np.flatnonzero(m.body_weldid[m.geom_bodyid] == 0):
+            if m.geom_type[gi] != mujoco.mjtGeom.mjGEOM_PLANE:
+                return False
+            if abs(abs(d.geom_xmat[gi].reshape(3, 3)[2, 2]) - 1.0) > 1e-9:
+                return False
+        return True
+
+    def _choose_frame(self) -> None:
+        """Pick the frame operators the world allows (see the module docstring)."""
+        m = self.model
+        self._slides: list[int] = []  # qpos indices of invariant horizontal root slides
+        self.frame_layout = None
+        if not self.options.invariant or not self._flat_world():
+            return
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        for j in range(m.njnt):
+            b = int(m.jnt_bodyid[j])
+            if m.body_parentid[b] != 0:
+                continue
+            typ, adr = int(m.jnt_type[j]), int(m.jnt_qposadr[j])
+            if typ == J.mjJNT_SLIDE and not m.jnt_limited[j] and abs(d.xaxis[j][2]) < 1e-9:
+                self._slides.append(adr)
+            elif typ == J.mjJNT_FREE and self._free and adr == self._free[0][0]:
+                qa, va = adr, m.nq + int(m.jnt_dofadr[j])
+                vectors = tuple((3 * k, 3) for k in range(len(self.options.push_bodies)))
+                self.frame_layout = FreeBodyLayout(qa, qa + 3, va, va + 3, vectors)
+        if self.frame_layout is not None:
+            self._slides = []  # a free root's operators already remove the horizontal pose
+
+    def _choose_points(self) -> None:
+        m = self.model
+        moving = np.flatnonzero(m.body_weldid != 0)
+        if moving.size == 0:
+            raise ModelError(f"{self.path.name}: no body can move (no joints)")
+        self._point_bodies = moving
+        self._point_sites = np.flatnonzero(m.body_weldid[m.site_bodyid] != 0)
+        self.point_names = tuple(
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or f"body {b}" for b in moving
+        ) + tuple(
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SITE, int(s)) or f"site {s}"
+            for s in self._point_sites
+        )
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        geoms = np.flatnonzero(m.body_weldid[m.geom_bodyid] != 0)
+        if geoms.size:
+            r = m.geom_rbound[geoms][:, None]
+            lo = (d.geom_xpos[geoms] - r).min(axis=0)
+            hi = (d.geom_xpos[geoms] + r).max(axis=0)
+            length = float(np.linalg.norm(hi - lo))
+        else:
+            pts = d.xpos[moving]
+            length = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+        self._length = length if length > 0 else float(m.stat.extent)
+
+    def _control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        m = self.model
+        b = float(self.options.ctrl_bound)
+        lo = np.where(m.actuator_ctrllimited, m.actuator_ctrlrange[:, 0], -b)
+        hi = np.where(m.actuator_ctrllimited, m.actuator_ctrlrange[:, 1], b)
+        return lo.astype(float), hi.astype(float)
+
+    def _push_std(self) -> list[float]:
+        if self.options.push_scale is not None:
+            return [float(self.options.push_scale)] * len(self.options.push_bodies)
+        g = float(np.linalg.norm(self.model.opt.gravity)) or 1.0
+        return [
+            0.5 * g * float(self.model.body_subtreemass[self._body_id(b)])
+            for b in self.options.push_bodies
+        ]
+
+    # ---- identity and files ---------------------------------------------------------------
+    def record(self) -> dict:
+        """The file's hash and the options, in their JSON form (what artifacts store)."""
+        record = {
+            "kind": "mjcf",
+            "name": self.spec.name,
+            "file": MODEL_FILE,
+            "sha256": self.sha256,
+            "options": self.options.to_dict(),
+        }
+        return json.loads(json.dumps(record))
+
+    def write_files(self, directory: Path) -> dict:
+        directory = Path(directory)
+        (directory / MODEL_FILE).write_bytes(self.source_bytes)
+        if self.path.suffix != ".mjb":
+            shutil.copyfile(self.path, directory / SOURCE_FILE)
+        elif (self.path.parent / SOURCE_FILE).is_file():
+            shutil.copyfile(self.path.parent / SOURCE_FILE, directory / SOURCE_FILE)
+        return self.record()
+
+    def with_options(self, **changes) -> GenericMjcf:
+        """The same file made with some options changed (a new teacher)."""
+        t = type(self).__new__(type(self))
+        GenericMjcf.__init__(
+            t,
+            self.path,
+            dataclasses.replace(self.options, **changes),
+            nthread=self.nthread,
+            name=self.spec.name,
+        )
+        return t
+
+    # ---- typical use ----------------------------------------------------------------------
+    def _spread_qpos(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        m = self.model
+        refs = np.vstack([m.qpos0[None]] + ([m.key_qpos] if m.nkey else []))
+        qpos = refs[rng.integers(0, len(refs), size=batch)].copy()
+        for j in range(m.njnt):
+            typ, a = int(m.jnt_type[j]), int(m.jnt_qposadr[j])
+            if typ in (J.mjJNT_HINGE, J.mjJNT_SLIDE):
+                if m.jnt_limited[j]:
+                    lo, hi = m.jnt_range[j]
+                    wide = rng.random(batch) < 0.7
+                    near = qpos[:, a] + rng.normal(scale=0.1 * (hi - lo), size=batch)
+                    qpos[:, a] = np.clip(np.where(wide, rng.uniform(lo, hi, batch), near), lo, hi)
+                elif typ == J.mjJNT_HINGE:
+                    wide = rng.random(batch) < 0.5
+                    qpos[:, a] += np.where(
+                        wide, rng.uniform(-np.pi, np.pi, batch), rng.normal(scale=0.3, size=batch)
+                    )
+                else:
+                    qpos[:, a] += rng.normal(scale=0.25 * self._length, size=batch)
+            elif typ == J.mjJNT_BALL:
+                axis = rng.normal(size=(batch, 3))
+                axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+                ang = rng.normal(scale=0.3, size=batch)
+                dq = np.concatenate([np.cos(ang / 2)[:, None], np.sin(ang / 2)[:, None] * axis], 1)
+                qpos[:, a : a + 4] = quat_mul(qpos[:, a : a + 4], dq)
+            elif typ == J.mjJNT_FREE:
+                q = random_quat_tilt(rng, rng.uniform(-np.pi, np.pi, batch), 0.1)
+                qpos[:, a + 3 : a + 7] = quat_mul(q, qpos[:, a + 3 : a + 7])
+        self._lift_out(qpos)
+        return qpos
+
+    def _lift_out(self, qpos: np.ndarray) -> None:
+        """Raise poses that penetrate the ground by the depth, where the root can move up."""
+        m = self.model
+        up = None
+        for j in range(m.njnt):
+            if m.body_parentid[m.jnt_bodyid[j]] != 0:
+                continue
+            typ, a = int(m.jnt_type[j]), int(m.jnt_qposadr[j])
+            if typ == J.mjJNT_FREE:
+                up = a + 2
+            elif typ == J.mjJNT_SLIDE and np.allclose(np.abs(m.jnt_axis[j]), (0, 0, 1)):
+                up = a
+        if up is None or m.ngeom == 0:
+            return
+        d = mujoco.MjData(m)
+        for k in range(qpos.shape[0]):
+            d.qpos[:] = qpos[k]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_collision(m, d)
+            depth = -min((c.dist for c in d.contact[: d.ncon]), default=0.0)
+            if depth > 0:
+                qpos[k, up] += depth + 1e-3
+
+    def sample_states(self, rng, batch):
+        m = self.model
+        s = np.zeros((batch, m.nq + m.nv))
+        s[:, : m.nq] = self._spread_qpos(rng, batch)
+        steps = int(round(self.options.warmup_s / self.spec.dt_super))
+        if steps < 1:
+            return s
+        traj = self.simulate(
+            s,
+            self.sample_controls(rng, batch, steps),
+            self.sample_forces(rng, batch, steps),
+        )
+        pick = rng.integers(0, steps + 1, size=batch)
+        out = traj[np.arange(batch), pick]
+        if not np.all(np.isfinite(out)):
+            raise ModelError(f"{self.spec.name}: the simulation diverged from typical starts")
+        return out
+
+    def sample_controls(self, rng, batch, steps):
+        lo, hi = np.asarray(self.spec.control_low), np.asarray(self.spec.control_high)
+        v = held_values(rng, batch, steps, len(lo), 8)
+        smooth = rng.random(batch) < 1 / 3
+        if steps > 2 and smooth.any():
+            k = np.ones(3) / 3
+            pad = np.concatenate([v[smooth, :1], v[smooth, :1], v[smooth]], axis=1)
+            v[smooth] = (pad[:, :-2] + pad[:, 1:-1] + pad[:, 2:]) * k[0]
+        return 0.5 * (lo + hi) + 0.5 * (hi - lo) * v
+
+    def sample_forces(self, rng, batch, steps):
+        nb = len(self.options.push_bodies)
+        if nb == 0:
+            return np.zeros((batch, steps, 0))
+        out = held_pushes(rng, batch, steps, nb, 3, 1.0, 0.3, 6)
+        return out * np.repeat(np.asarray(self._push_std()), 3)
+
+    # ---- frame, encodings and points ------------------------------------------------------
+    @property
+    def fixed_frame(self) -> bool:  # type: ignore[override]
+        return self.frame_layout is None and not self._slides
+
+    def to_local(self, s, u, f):
+        if self.frame_layout is not None:
+            return super().to_local(s, u, f)
+        if not self._slides:
+            return s, u, f
+        return _zero(s, self._slides), u, f
+
+    def to_local_next(self, s, s_next):
+        if self.frame_layout is not None:
+            return super().to_local_next(s, s_next)
+        if not self._slides:
+            return s_next
+        return _shift(s_next, s, self._slides, -1.0)
+
+    def to_global(self, s, y):
+        if self.frame_layout is not None:
+            return super().to_global(s, y)
+        if not self._slides:
+            return y
+        return _shift(y, s, self._slides, 1.0)
+
+    def quaternion_pairs(self) -> tuple[tuple[int, int], ...]:
+        m = self.model
+        pairs = []
+        for j in range(m.njnt):
+            typ, qa, va = int(m.jnt_type[j]), int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
+            if typ == J.mjJNT_FREE:
+                pairs.append((qa + 3, m.nq + va + 3))
+            elif typ == J.mjJNT_BALL:
+                pairs.append((qa, m.nq + va))
+        return tuple(pairs)
+
+    def perturb(self, s: np.ndarray, eps: float) -> np.ndarray:
+        """The hinges, slides and free-body translations moved by ``eps`` (see MjcfTeacher),
+        and every quaternion turned by ``eps`` radians about the (1, 1, 1) axis of its frame,
+        so that orientations, which change the motion, are perturbed too."""
+        out = super().perturb(s, eps)
+        turn = np.concatenate([[np.cos(eps / 2)], np.full(3, np.sin(eps / 2) / np.sqrt(3))])
+        for q in self.quaternion_index():
+            out[..., q : q + 4] = quat_mul(out[..., q : q + 4], turn)
+        return out
+
+    def features(self, x):
+        """sin/cos of unlimited hinges, rotation matrices of ball joints, the free-body encoding
+        of a free root, the other positions and every velocity as they are; coordinates the
+        frame removes are left out."""
+        xp = _xp(x)
+        m = self.model
+        parts = []
+        drop = set(self._slides)
+        if self.frame_layout is not None:
+            parts.append(super().free_features(x))
+            L = self.frame_layout
+            drop |= set(range(L.pos, L.pos + 7))
+            drop |= {L.linvel + k for k in range(6)}
+        if self._angles:
+            a = x[..., self._angles]
+            parts += [xp.sin(a), xp.cos(a)]
+        for qa in self._balls:
+            R = quat_to_mat(x[..., qa : qa + 4])
+            parts.append(R.reshape(R.shape[:-2] + (9,)))
+            drop |= set(range(qa, qa + 4))
+        for qa, _ in self._free[(1 if self.frame_layout is not None else 0) :]:
+            R = quat_to_mat(x[..., qa + 3 : qa + 7])
+            parts.append(R.reshape(R.shape[:-2] + (9,)))
+            drop |= set(range(qa + 3, qa + 7))
+        drop |= set(self._angles)
+        rest = [i for i in range(m.nq + m.nv) if i not in drop]
+        if rest:
+            parts.append(x[..., rest])
+        return xp.concatenate(parts, axis=-1)
+
+    def points(self, s):
+        """Origins of the moving bodies, then the sites on them: (..., nstate) -> (..., P, 3)."""
+        xp = _xp(s)
+        xpos, xmat = self._kin.frames(s[..., : self.model.nq])
+        pts = [xpos[int(b)] for b in self._point_bodies]
+        m = self.model
+        for k in self._point_sites:
+            b = int(m.site_bodyid[k])
+            pts.append(xpos[b] + xmat[b] @ m.site_pos[k])
+        return xp.stack(pts, axis=-2)
+
+    def transform_states(self, s, angle, shift):
+        """The symmetry the frame removes, applied on the host (tests of invariance)."""
+        if self.frame_layout is not None:
+            return super().transform_states(s, angle, shift)
+        out = np.array(s, dtype=np.float64, copy=True)
+        for k, a in enumerate(self._slides):
+            out[..., a] += np.asarray(shift, dtype=np.float64).ravel()[k % 2]
+        return out
+
+    def describe(self) -> str:
+        m = self.model
+        kinds = {J.mjJNT_FREE: "free", J.mjJNT_BALL: "ball", J.mjJNT_SLIDE: "slide"}
+        counts: dict[str, int] = {}
+        for t in m.jnt_type:
+            k = kinds.get(int(t), "hinge")
+            counts[k] = counts.get(k, 0) + 1
+        joints = ", ".join(f"{v} {k}" for k, v in counts.items())
+        frame = (
+            "free-body frame"
+            if self.frame_layout is not None
+            else ("translation-invariant root slides" if self._slides else "fixed frame")
+        )
+        return (
+            f"Generic MJCF teacher from {self.path.name}: {m.nbody - 1} bodies, joints "
+            f"{joints or 'none'}, {m.nu} actuators, {len(self.options.push_bodies)} push "
+            f"bodies; {frame}; {self.spec.integrator} at {self.spec.dt * 1e3:g} ms, super step "
+            f"{self.spec.n} steps = {self.spec.dt_super * 1e3:g} ms; length "
+            f"{self.spec.length:.3g} m."
+        )
+
+
+def _zero(s, idx):
+    xp = _xp(s)
+    if xp is np:
+        out = np.array(s, copy=True)
+        out[..., idx] = 0.0
+        return out
+    return s.at[..., idx].set(0.0)
+
+
+def _shift(y, s, idx, sign: float):
+    xp = _xp(y) if _xp(y) is not np else _xp(s)
+    if xp is np:
+        out = np.array(y, dtype=np.result_type(y, s), copy=True)
+        out[..., idx] += sign * np.asarray(s)[..., idx]
+        return out
+    return xp.asarray(y).at[..., idx].add(sign * s[..., idx])
+
+
+def from_record(record: dict, directory: Path, nthread: int | None = None) -> GenericMjcf:
+    """The generic teacher an artifact in ``directory`` recorded (its MJB file and options);
+    refuses files whose hash is not the recorded one."""
+    file = str(record.get("file", MODEL_FILE))
+    if Path(file).name != file or file in ("", ".", ".."):
+        raise ModelError(f"{directory}: the recorded model file {file!r} is not a plain name")
+    path = Path(directory) / file
+    if not path.is_file():
+        raise ModelError(f"{directory}: the model file {path.name} is missing")
+    t = GenericMjcf(
+        path,
+        MjcfOptions.from_dict(record.get("options", {})),
+        nthread=nthread,
+        name=record.get("name"),
+    )
+    if t.sha256 != record.get("sha256"):
+        raise ModelError(
+            f"{directory}: {path.name} does not match the model this artifact was made with "
+            "(its hash differs)"
+        )
+    return t

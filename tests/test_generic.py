@@ -1,0 +1,190 @@
+"""Generic MJCF teachers against oracles: MuJoCo's own kinematics, the hand-written pendulum,
+the symmetry their frame operators claim; artifacts that carry their model; bad files."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import neuroanimator as na
+from neuroanimator.data import generate, load_dataset
+from neuroanimator.emulator import TrainConfig, save
+from neuroanimator.emulator import train as fit
+from neuroanimator.errors import DatasetError, EmulatorError
+from neuroanimator.models.generic import GenericMjcf, MjcfOptions
+
+MJCF = Path(__file__).parent / "mjcf"
+GYM = Path(__import__("gymnasium").__file__).parent / "envs" / "mujoco" / "assets"
+
+
+def _states(t, batch=6, seed=0):
+    return t.sample_states(np.random.default_rng(seed), batch)
+
+
+@pytest.mark.parametrize(
+    "path",
+    [MJCF / "hinge_chain.xml", MJCF / "free_box.xml", MJCF / "ball_joint.xml"]
+    + [GYM / f"{n}.xml" for n in ("reacher", "half_cheetah", "ant", "humanoid")],
+    ids=lambda p: p.stem,
+)
+def test_points_are_mujocos_body_and_site_positions(path):
+    t = na.models.make(path, push_bodies=(("bob",) if path.stem == "ball_joint" else ()))
+    s = _states(t)
+    p = t.points(s)
+    pj = np.asarray(t.points(jnp.asarray(s)))
+    m, d = t.model, mujoco.MjData(t.model)
+    for k in range(len(s)):
+        d.qpos[:] = t.qpos_of(s[k])
+        mujoco.mj_kinematics(m, d)
+        ref = np.concatenate([d.xpos[t._point_bodies], d.site_xpos[t._point_sites]])
+        np.testing.assert_allclose(p[k], ref, atol=1e-12)
+        np.testing.assert_allclose(pj[k], ref, atol=1e-5)
+    assert len(t.point_names) == p.shape[1]
+
+
+def test_generic_pendulum_matches_the_hand_written_one():
+    """The project's own pendulum file made generic: same simulation, and its tip sites are
+    the hand-written key points."""
+    hand = na.models.make("pendulum")
+    xml = resources.files("neuroanimator.models") / "assets" / "pendulum.xml"
+    gen = GenericMjcf(Path(str(xml)), MjcfOptions(n=hand.spec.n))
+    assert gen.spec.nstate == hand.spec.nstate and gen.spec.dt == hand.spec.dt
+    assert gen.spec.control_low == hand.spec.control_low
+    assert set(gen.spec.angle_state) == set(hand.spec.angle_state)
+    rng = np.random.default_rng(3)
+    s0 = hand.sample_states(rng, 8)
+    u = hand.sample_controls(rng, 8, 10)
+    a = hand.simulate(s0, u)
+    b = gen.simulate(s0, u)
+    np.testing.assert_array_equal(a, b)
+    tips = [gen.point_names.index(n) for n in gen.point_names if n.startswith("tip")]
+    assert len(tips) == 3
+    np.testing.assert_allclose(gen.points(a)[..., tips, :], hand.points(a), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "path,options",
+    [(MJCF / "free_box.xml", {"push_bodies": ("box",)}), (GYM / "half_cheetah.xml", {})],
+    ids=["free_box", "half_cheetah"],
+)
+def test_frame_removes_a_true_symmetry(path, options):
+    """Moving the start moves the teacher's whole trajectory the same way, and moving or (for
+    a free root) turning it leaves the local state as it is: what the frame operators assume.
+    (Turned contacts are not simulated exactly alike: MuJoCo's pyramidal friction cones are
+    aligned with the world axes, so only the shift is checked on the simulation.)"""
+    t = na.models.make(path, **options)
+    assert not t.fixed_frame
+    rng = np.random.default_rng(1)
+    s0 = t.sample_states(rng, 4)
+    u = t.sample_controls(rng, 4, 6)
+    f = t.sample_forces(rng, 4, 6)
+    angle = 0.7 if t.frame_layout is not None else 0.0
+    ref = t.simulate(s0, u, f)
+    moved = t.simulate(t.transform_states(s0, 0.0, (1.5, -2.0)), u, f)
+    np.testing.assert_allclose(moved, t.transform_states(ref, 0.0, (1.5, -2.0)), atol=1e-6)
+    for k in range(4):
+        a, _, _ = t.to_local(jnp.asarray(s0[k]), jnp.asarray(u[k, 0]), jnp.asarray(f[k, 0]))
+        b, _, _ = t.to_local(
+            jnp.asarray(t.transform_states(s0[k], angle, (1.5, -2.0))),
+            jnp.asarray(u[k, 0]),
+            jnp.asarray(t_forces(t, f[k, 0], angle)),
+        )
+        np.testing.assert_allclose(t.features(b), t.features(a), atol=1e-5)
+
+
+def t_forces(t, f, angle):
+    return t.transform_forces(f, angle) if t.frame_layout is not None else f
+
+
+def test_worlds_with_obstacles_keep_the_fixed_frame():
+    assert na.models.make(GYM / "reacher.xml").fixed_frame  # an arena fixed in the world
+    assert na.models.make(MJCF / "hinge_chain.xml").fixed_frame
+
+
+def test_options_set_super_step_simulator_and_bounds():
+    t = na.models.make(MJCF / "hinge_chain.xml", fps=25, integrator="EULER", ctrl_bound=2.0)
+    assert t.spec.n == 4 and t.spec.integrator == "EULER"  # 1/25 s of 10 ms steps
+    assert t.spec.control_low == (-1.0, -2.0) and t.spec.control_high == (1.0, 2.0)
+    assert na.models.make(MJCF / "hinge_chain.xml", n=7, timestep=0.002).spec.dt_super == (
+        pytest.approx(0.014)
+    )
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("<mujoco><worldbody><body>", "cannot load MJCF"),
+        ('<mujoco><worldbody><geom type="sphere" size="1"/></worldbody></mujoco>', "nothing"),
+        (
+            '<mujoco><worldbody><body><joint/><geom size="1"/></body></worldbody>'
+            '<actuator><motor joint="nope"/></actuator></mujoco>',
+            "cannot load MJCF",
+        ),
+        (
+            '<mujoco><asset><mesh file="missing.stl"/></asset><worldbody/></mujoco>',
+            "cannot load MJCF",
+        ),
+    ],
+    ids=["truncated", "no_actuators", "bad_reference", "missing_file"],
+)
+def test_bad_files_get_one_line_errors(tmp_path, text, match):
+    p = tmp_path / "bad.xml"
+    p.write_text(text)
+    with pytest.raises(na.ModelError, match=match) as e:
+        na.models.make(p)
+    assert "\n" not in str(e.value)
+
+
+def test_missing_file_and_unknown_option(tmp_path):
+    with pytest.raises(na.ModelError, match="no such MJCF"):
+        na.models.make(tmp_path / "nope.xml")
+    with pytest.raises(TypeError):
+        na.models.make(MJCF / "slider.xml", colour="red")
+    with pytest.raises(na.ModelError, match="no body named"):
+        na.models.make(MJCF / "slider.xml", push_bodies=("nope",))
+
+
+def test_dataset_and_emulator_carry_their_model(tmp_path):
+    """A generic emulator directory holds its model: it loads with no file beside it, makes
+    its teacher, refuses a changed model file, and data from other options is refused."""
+    work = tmp_path / "src"
+    work.mkdir()
+    (work / "chain.xml").write_text((MJCF / "hinge_chain.xml").read_text())
+    t = na.models.make(work / "chain.xml")
+    data = generate(t, tmp_path / "d.h5", trajectories=32, steps=4, seed=0, chunk=16)
+    ds = load_dataset(data, t)
+    assert ds.settings["teacher"]["sha256"] == t.sha256
+    with pytest.raises(DatasetError, match="another"):
+        load_dataset(data, t.with_options(fps=20))
+    cfg = TrainConfig(hidden=(8,), steps_per_epoch=5, max_epochs=1, batch_size=16)
+    emu = fit(t, ds, cfg).emulator
+    out = tmp_path / "emu"
+    save(emu, out)
+    (work / "chain.xml").unlink()  # nothing outside the directory is needed
+    loaded = na.load(out)
+    assert loaded.teacher.record() == t.record()
+    s0 = _states(t, 3, seed=5)
+    u = t.sample_controls(np.random.default_rng(5), 3, 4)
+    np.testing.assert_allclose(loaded.rollout(s0, u), emu.rollout(s0, u), atol=1e-6)
+    assert na.models.make(out).record() == t.record()
+    assert (out / "model.xml").read_text() == (MJCF / "hinge_chain.xml").read_text()
+    meta = json.loads((out / "emulator.json").read_text())
+    assert meta["teacher"]["kind"] == "mjcf"
+    # a model file that is not the recorded one is refused, by name
+    raw = bytearray((out / "model.mjb").read_bytes())
+    raw[-9] ^= 0xFF
+    (out / "model.mjb").write_bytes(bytes(raw))
+    with pytest.raises(EmulatorError, match="does not match|cannot load"):
+        na.load(out)
+    # a record pointing outside the directory is refused
+    (out / "model.mjb").write_bytes(t.source_bytes)
+    meta["teacher"]["file"] = "../src/chain.xml"
+    (out / "emulator.json").write_text(json.dumps(meta))
+    with pytest.raises(EmulatorError, match="plain name"):
+        na.load(out)
