@@ -33,7 +33,7 @@ def _states(t, batch=6, seed=0):
     + [GYM / f"{n}.xml" for n in ("reacher", "half_cheetah", "ant", "humanoid")],
     ids=lambda p: p.stem,
 )
-def test_points_are_mujocos_body_and_site_positions(path):
+def test_points_are_mujocos_body_site_and_geom_positions(path):
     t = na.models.make(path, push_bodies=(("bob",) if path.stem == "ball_joint" else ()))
     s = _states(t)
     p = t.points(s)
@@ -42,7 +42,8 @@ def test_points_are_mujocos_body_and_site_positions(path):
     for k in range(len(s)):
         d.qpos[:] = t.qpos_of(s[k])
         mujoco.mj_kinematics(m, d)
-        ref = np.concatenate([d.xpos[t._point_bodies], d.site_xpos[t._point_sites]])
+        where = {"body": d.xpos, "site": d.site_xpos, "geom": d.geom_xpos}
+        ref = np.stack([where[kind][i] for kind, i in t.point_kinds])
         np.testing.assert_allclose(p[k], ref, atol=1e-12)
         np.testing.assert_allclose(pj[k], ref, atol=1e-5)
     assert len(t.point_names) == p.shape[1]

@@ -747,6 +747,85 @@ def control(
 
 
 @app.command()
+def fit(
+    model: Annotated[str, typer.Argument(help="MJCF file (.xml) of the model.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Output directory of the fit.")],
+    minutes: Annotated[
+        float, typer.Option(help="Time budget of data generation and training (minutes).")
+    ] = 15.0,
+    fps: Annotated[float, typer.Option(help="Target frame rate; sets the super step.")] = 30.0,
+    push_bodies: Annotated[
+        str, typer.Option(help="Bodies that take external pushes, comma separated.")
+    ] = "",
+    keep_simulator: Annotated[
+        bool,
+        typer.Option(
+            "--keep-simulator", help="Keep the file's timestep and integrator (no check)."
+        ),
+    ] = False,
+    hidden: Annotated[str, typer.Option(help="Hidden widths, comma separated.")] = "128,128",
+    seed: Annotated[int, typer.Option(help="Data and initialization seed.")] = 0,
+    video: Annotated[bool, typer.Option("--video/--no-video", help="Render the clip.")] = True,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a different fit in --out.")
+    ] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """MJCF file -> converged teacher -> data -> emulator -> report, in one command.
+
+    Resumes an interrupted run with the same settings; OUT/report.md and OUT/report.json hold
+    the accuracy, speed, simulator check and the clip; OUT/emulator is the emulator (any
+    command taking a model takes OUT).
+    """
+    from neuroanimator.errors import ConfigError
+    from neuroanimator.fit import FitConfig
+    from neuroanimator.fit import fit as run_fit
+
+    if not model.lower().endswith((".xml", ".mjb")):
+        raise ConfigError(f"fit takes an MJCF file (.xml), got {model!r}")
+    try:
+        widths = tuple(int(h) for h in hidden.split(",") if h.strip())
+    except ValueError:
+        raise ConfigError(f"--hidden must be comma-separated integers, got {hidden!r}") from None
+    config = FitConfig(
+        minutes=minutes,
+        fps=fps,
+        push_bodies=tuple(b.strip() for b in push_bodies.split(",") if b.strip()),
+        keep_simulator=keep_simulator,
+        hidden=widths,
+        seed=seed,
+        video=video,
+    )
+    with _progress(as_json) as prog:
+        tasks: dict[str, int] = {}
+
+        def on_progress(stage: str, done: int, total: int) -> None:
+            # "timing: batch 1" and "timing: batch 1024" share one bar, the detail beside it
+            key, _, info = stage.partition(": ")
+            if key not in tasks:
+                for t in tasks.values():
+                    prog.update(t, completed=prog.tasks[t].total)
+                tasks[key] = prog.add_task(key, total=max(total, 1), info="")
+            prog.update(tasks[key], completed=done, total=max(total, 1), info=info)
+
+        report = run_fit(
+            model, out_dir, config, force=force, progress_fn=on_progress, command=_command_line()
+        )
+    if as_json:
+        _emit(report)
+        return
+    acc, sp = report["accuracy"], report["speed"]
+    errs = ", ".join(
+        f"{100 * m:.2f} % at {h:g} s" for h, m in zip(acc["horizons_s"], acc["median"], strict=True)
+    )
+    out.print(
+        f"fitted {report['model']} in {out_dir}: median key-point error {errs}; "
+        f"{sp['speedup_batch1']:.0f}× / {sp['speedup_batch1024']:.0f}× faster than the teacher "
+        f"at batch 1 / 1024; report in {out_dir / 'report.md'}"
+    )
+
+
+@app.command()
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo-output"),
     as_json: JsonOpt = False,

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import ConfigError, EmulatorError
-from ..models import from_record
+from ..models import emulator_dir, from_record
 from ..models.base import AbstractTeacher, ModelError, ModelSpec
 from .emulator import Emulator
 from .networks import MLP, Hierarchy, check_groups
@@ -262,7 +262,8 @@ def zoo_path(name: str) -> Path:
 
 
 def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None) -> Emulator:
-    """Load a shipped emulator by model name (``"pendulum"``) or an emulator directory.
+    """Load a shipped emulator by model name (``"pendulum"``), an emulator directory or the
+    output directory of ``fit``.
 
     Raises:
         EmulatorError: missing directory, corrupt or inconsistent files.
@@ -270,6 +271,7 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
     p = Path(name_or_path)
     if not p.exists() and os.sep not in str(name_or_path) and zoo_path(str(name_or_path)).is_dir():
         p = zoo_path(str(name_or_path))
+    p = emulator_dir(p) or p  # the output of `fit` holds its emulator in a folder
     if not p.is_dir():
         raise EmulatorError(
             f"no emulator directory or shipped emulator named {str(name_or_path)!r}"

@@ -46,12 +46,23 @@ def make(name: str | os.PathLike, **options) -> AbstractTeacher:
         if not p.is_file():
             raise ModelError(f"no such MJCF file: {p}")
         return GenericMjcf(p, MjcfOptions(**options))
-    if p.is_dir() and (p / "emulator.json").is_file():
-        return from_record(_dir_record(p), p)
+    d = emulator_dir(p)
+    if d is not None:
+        return from_record(_dir_record(d), d)
     raise ModelError(
         f"unknown model {key!r}: not a registered name ({', '.join(names())}), an MJCF file "
         "(.xml) or an emulator directory"
     )
+
+
+def emulator_dir(p: Path) -> Path | None:
+    """The emulator directory ``p`` names: ``p`` itself where it holds an emulator.json, its
+    ``emulator`` folder where ``p`` is the output of ``fit``; else None."""
+    if (p / "emulator.json").is_file():
+        return p
+    if (p / "fit.json").is_file() and (p / "emulator" / "emulator.json").is_file():
+        return p / "emulator"
+    return None
 
 
 def _dir_record(p: Path) -> dict:
@@ -116,6 +127,7 @@ __all__ = [
     "AbstractTeacher",
     "ModelError",
     "ModelSpec",
+    "emulator_dir",
     "from_record",
     "make",
     "names",

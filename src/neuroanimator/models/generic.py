@@ -332,18 +332,24 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             self._slides = []  # a free root's operators already remove the horizontal pose
 
     def _choose_points(self) -> None:
+        """Key points: the origin of every moving body and every site on one; a body whose
+        origin no joint moves (it sits on the hinge it turns about) is represented by its
+        geoms' centres instead. Each point is (body, offset in the body frame)."""
         m = self.model
-        moving = np.flatnonzero(m.body_weldid != 0)
-        if moving.size == 0:
+        if not np.any(m.body_weldid != 0):
             raise ModelError(f"{self.path.name}: no body can move (no joints)")
-        self._point_bodies = moving
-        self._point_sites = np.flatnonzero(m.body_weldid[m.site_bodyid] != 0)
-        self.point_names = tuple(
-            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or f"body {b}" for b in moving
-        ) + tuple(
-            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SITE, int(s)) or f"site {s}"
-            for s in self._point_sites
-        )
+        name = lambda kind, i: mujoco.mj_id2name(m, kind, int(i)) or f"{kind.name[6:].lower()} {i}"  # noqa: E731
+        O = mujoco.mjtObj
+        cands = [("body", b, b, np.zeros(3), name(O.mjOBJ_BODY, b)) for b in range(1, m.nbody)]
+        cands += [
+            ("site", k, m.site_bodyid[k], m.site_pos[k], name(O.mjOBJ_SITE, k))
+            for k in range(m.nsite)
+        ]
+        cands += [
+            ("geom", g, m.geom_bodyid[g], m.geom_pos[g], name(O.mjOBJ_GEOM, g))
+            for g in range(m.ngeom)
+        ]
+        cands = [c for c in cands if m.body_weldid[c[2]] != 0]
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
         geoms = np.flatnonzero(m.body_weldid[m.geom_bodyid] != 0)
@@ -353,9 +359,24 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             hi = (d.geom_xpos[geoms] + r).max(axis=0)
             length = float(np.linalg.norm(hi - lo))
         else:
-            pts = d.xpos[moving]
+            pts = d.xpos[np.flatnonzero(m.body_weldid != 0)]
             length = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
         self._length = length if length > 0 else float(m.stat.extent)
+        self._point_body = np.array([c[2] for c in cands], dtype=np.int64)
+        self._point_offset = np.array([c[3] for c in cands], dtype=np.float64).reshape(-1, 3)
+        pts = np.asarray(self.points(self._spread_qpos(np.random.default_rng(0), 32)))
+        moves = np.ptp(pts, axis=0).max(axis=-1) > 1e-9 * self._length
+        origin_moves = {c[2] for c, k in zip(cands, moves, strict=True) if k and c[0] == "body"}
+        keep = [
+            k and (c[0] != "geom" or c[2] not in origin_moves)
+            for c, k in zip(cands, moves, strict=True)
+        ]
+        if not any(keep):
+            raise ModelError(f"{self.path.name}: no point of the model moves")
+        self.point_kinds = tuple((c[0], int(c[1])) for c, k in zip(cands, keep, strict=True) if k)
+        self.point_names = tuple(c[4] for c, k in zip(cands, keep, strict=True) if k)
+        self._point_body = self._point_body[keep]
+        self._point_offset = self._point_offset[keep]
 
     def _control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         m = self.model
@@ -435,7 +456,6 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             elif typ == J.mjJNT_FREE:
                 q = random_quat_tilt(rng, rng.uniform(-np.pi, np.pi, batch), 0.1)
                 qpos[:, a + 3 : a + 7] = quat_mul(q, qpos[:, a + 3 : a + 7])
-        self._lift_out(qpos)
         return qpos
 
     def _lift_out(self, qpos: np.ndarray) -> None:
@@ -464,7 +484,9 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
     def sample_states(self, rng, batch):
         m = self.model
         s = np.zeros((batch, m.nq + m.nv))
-        s[:, : m.nq] = self._spread_qpos(rng, batch)
+        qpos = self._spread_qpos(rng, batch)
+        self._lift_out(qpos)
+        s[:, : m.nq] = qpos
         steps = int(round(self.options.warmup_s / self.spec.dt_super))
         if steps < 1:
             return s
@@ -574,14 +596,13 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         return xp.concatenate(parts, axis=-1)
 
     def points(self, s):
-        """Origins of the moving bodies, then the sites on them: (..., nstate) -> (..., P, 3)."""
+        """The key points (see ``_choose_points``): (..., nstate) -> (..., P, 3)."""
         xp = _xp(s)
         xpos, xmat = self._kin.frames(s[..., : self.model.nq])
-        pts = [xpos[int(b)] for b in self._point_bodies]
-        m = self.model
-        for k in self._point_sites:
-            b = int(m.site_bodyid[k])
-            pts.append(xpos[b] + xmat[b] @ m.site_pos[k])
+        pts = [
+            xpos[int(b)] + xmat[int(b)] @ off
+            for b, off in zip(self._point_body, self._point_offset, strict=True)
+        ]
         return xp.stack(pts, axis=-2)
 
     def transform_states(self, s, angle, shift):
