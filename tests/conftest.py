@@ -162,3 +162,19 @@ def check_window_loss(emu, data, K: int = 3, n: int = 3):
             # float32 rounding, amplified through the window, in both
             atol = 1e-4 * float(np.max(np.abs(np.asarray(b))))
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-3, atol=atol)
+
+
+MJCF_DIR = Path(__file__).parent / "mjcf"
+
+
+@pytest.fixture(scope="session")
+def generic_emulator_dir(tmp_path_factory) -> Path:
+    """A tiny emulator of the generic teacher made from tests/mjcf/hinge_chain.xml, saved with
+    its model (what `fit` writes in OUT/emulator)."""
+    teacher = na.models.make(MJCF_DIR / "hinge_chain.xml")
+    root = tmp_path_factory.mktemp("generic")
+    data = na.data.generate(teacher, root / "d.h5", **DATA_KW)
+    res = na.train(teacher, na.data.load_dataset(data, teacher), TINY_CONFIG)
+    path = root / "EMU"
+    na.save(with_meta(res.emulator, data_seed=DATA_KW["seed"]), path)
+    return path

@@ -189,3 +189,91 @@ def test_dataset_and_emulator_carry_their_model(tmp_path):
     (out / "emulator.json").write_text(json.dumps(meta))
     with pytest.raises(EmulatorError, match="plain name"):
         na.load(out)
+
+
+# ---- generic control tasks -------------------------------------------------------------------
+def test_pose_goals_parse_and_success_is_judged_on_the_teacher():
+    t = na.models.make(MJCF / "hinge_chain.xml")
+    from neuroanimator.control import pose_task
+
+    task = pose_task(t, "j1=0.5,j2=-0.3", seconds=1.0)
+    assert task.horizon == round(1.0 / t.spec.dt_super)
+    np.testing.assert_allclose(task.target[:2], (0.5, -0.3))
+    assert pose_task(t, "0.5,-0.3").target == task.target  # nq values
+    # the goal pose held still from the goal succeeds; from the start it does not
+    at_goal = na.control.Task(**{**task.__dict__, "start": task.target})
+    still = np.zeros((task.horizon, t.spec.ncontrol))
+    assert not na.control.validate(t, task, still).success
+    # the motors cannot hold j1 against gravity at rest for free: judge the final state only
+    ok, errors = at_goal.success(t, np.array([task.target] * 2), still[:1])
+    assert ok and errors["max_point_error_m"] < 1e-12
+    batch = task.success_all(t, np.array([[task.start, task.target]] * 3), np.zeros((3, 1, 2)))
+    assert batch.tolist() == [True] * 3
+
+
+@pytest.mark.parametrize(
+    "goal,match",
+    [
+        ("nope=1", "no joint named"),
+        ("j2=3", "outside its range"),
+        ("1,2,3", "2 qpos values"),
+        ("j1=abc", "not a number"),
+        ("", "empty"),
+        ("7", "keyframes"),
+    ],
+)
+def test_bad_pose_goals(goal, match):
+    from neuroanimator.control import pose_task
+    from neuroanimator.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        pose_task(na.models.make(MJCF / "hinge_chain.xml"), goal)
+
+
+def test_point_task_goals():
+    from neuroanimator.control import point_task
+    from neuroanimator.errors import ConfigError
+
+    t = na.models.make(MJCF / "hinge_chain.xml")
+    task = point_task(t, "tip=0.3,0,-0.6")
+    ok, _ = task.success(t, np.array([task.start]), np.zeros((0, 2)))
+    assert not ok
+    with pytest.raises(ConfigError, match="not a key point"):
+        point_task(t, "nope=0,0,0")
+    with pytest.raises(ConfigError, match="NAME=x,y,z"):
+        point_task(t, "tip=1,2")
+
+
+# ---- fit -------------------------------------------------------------------------------------
+def test_fit_resumes_after_an_interruption(tmp_path):
+    """A fit stopped after training resumes without redoing data or training, and writes its
+    report; another fit into the same directory is refused."""
+    from neuroanimator.errors import ConfigError
+    from neuroanimator.fit import FitConfig
+    from neuroanimator.fit import fit as run_fit
+
+    cfg = FitConfig(minutes=0.1, hidden=(8,), steps=4, video=False)
+    out = tmp_path / "fit"
+    stages = []
+
+    def stop_at_evaluation(stage, done, total):
+        stages.append(stage)
+        if stage.startswith("evaluating"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_fit(MJCF / "slider.xml", out, cfg, progress_fn=stop_at_evaluation)
+    state = json.loads((out / "fit.json").read_text())
+    assert set(state["stages"]) == {"teacher", "simulator", "data", "train"}
+    weights = (out / "emulator" / "weights.npz").read_bytes()
+    data_mtime = (out / "data.h5").stat().st_mtime_ns
+    stages.clear()
+    report = run_fit(MJCF / "slider.xml", out, cfg, progress_fn=lambda *a: stages.append(a[0]))
+    assert not any(s.startswith(("simulating", "training")) for s in stages)
+    assert (out / "emulator" / "weights.npz").read_bytes() == weights
+    assert (out / "data.h5").stat().st_mtime_ns == data_mtime
+    assert report["accuracy"]["median"] and (out / "report.md").read_text().startswith("# slider")
+    assert json.loads((out / "report.json").read_text())["model"] == "slider"
+    assert na.load(out).teacher.record()["sha256"] == state["stages"]["teacher"]["sha256"]
+    with pytest.raises(ConfigError, match="other settings"):
+        run_fit(MJCF / "slider.xml", out, FitConfig(minutes=0.2, hidden=(8,), steps=4))

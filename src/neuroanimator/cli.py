@@ -576,9 +576,29 @@ def render(
 
 @app.command()
 def control(
-    model: Annotated[str, typer.Argument(help="Model name (its shipped emulator is used).")],
+    model: Annotated[
+        str,
+        typer.Argument(
+            help="Model name (its shipped emulator is used), or the directory of an emulator "
+            "or of a fit (a model made from an MJCF file)."
+        ),
+    ],
     task_name: Annotated[
-        str | None, typer.Option("--task", help="Task name (default: the model's first).")
+        str | None,
+        typer.Option(
+            "--task",
+            help="Task name (default: the model's first; models from an MJCF file: pose or point).",
+        ),
+    ] = None,
+    goal: Annotated[
+        str | None,
+        typer.Option(
+            help="Goal of a pose task (a keyframe, nq qpos values or joint=value pairs) or a "
+            "point task (BODY_OR_SITE=x,y,z)."
+        ),
+    ] = None,
+    seconds: Annotated[
+        float | None, typer.Option(help="Horizon of a pose or point task (default 2 s).")
     ] = None,
     emulator: Annotated[
         str | None, typer.Option(help="Emulator directory (default: the shipped one).")
@@ -631,6 +651,7 @@ def control(
 
     import neuroanimator as na
     from neuroanimator.errors import ConfigError
+    from neuroanimator.models.generic import GenericMjcf
     from neuroanimator.render.frames import write_npz_atomic
 
     if iterations < 1 or restarts < 1 or replan_every < 1 or replan_iterations < 1:
@@ -639,10 +660,15 @@ def control(
         raise ConfigError("--refine must be 0 or more rounds")
     if video and out_dir is None:
         raise ConfigError("--video needs --out")
-    task = na.control.get_task(model, task_name)
-    closed_loop = task.closed_loop if closed_loop is None else closed_loop
     emu = na.load(emulator if emulator else model)
     teacher = emu.teacher
+    if isinstance(teacher, GenericMjcf):
+        task = na.control.generic_task(teacher, task_name or "pose", goal or "", seconds=seconds)
+    else:
+        if goal is not None or seconds is not None:
+            raise ConfigError(f"--goal and --seconds are for pose and point tasks, not {model!r}")
+        task = na.control.get_task(teacher.spec.name, task_name)
+    closed_loop = task.closed_loop if closed_loop is None else closed_loop
     key = jax.random.key(seed)
     chunk = min(replan_iterations if closed_loop else 50, iterations)
     plan = na.control.SynthConfig(

@@ -278,7 +278,7 @@ def fit(
     emu_dir = out / "emulator"
     trained = state.done("train")
     if trained is None:
-        left = max(30.0, budget - float(data.get("seconds", 0.0)))
+        left = max(5.0, budget - float(data.get("seconds", 0.0)))
         cfg1 = TrainConfig(
             hidden=tuple(config.hidden),
             activation=config.activation,

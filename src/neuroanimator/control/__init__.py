@@ -11,6 +11,7 @@
 
 from . import objectives
 from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma_es
+from .generic import generic_task, point_task, pose_task
 from .mpc import MPCConfig, MPCResult, mpc
 from .refine import RefineConfig, RefineResult, refine
 from .synthesize import (
@@ -37,6 +38,9 @@ __all__ = [
     "Task",
     "Verdict",
     "annealing",
+    "generic_task",
+    "point_task",
+    "pose_task",
     "cma_es",
     "get_task",
     "mpc",

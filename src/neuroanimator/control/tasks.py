@@ -23,9 +23,11 @@ Defining a task takes a few lines:
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import json
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -81,6 +83,16 @@ class Task:
     def start_state(self) -> np.ndarray:
         return np.asarray(self.start, dtype=np.float64)
 
+    def success_all(self, teacher, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """The success test of a batch: states (B, T+1, S), controls (B, T, U) -> (B,) bool;
+        in one vectorized call where the test is a ``BatchedSuccess``, else one call each."""
+        if isinstance(self.success, BatchedSuccess):
+            return self.success.batch(teacher, states, controls)
+        return np.array(
+            [self.success(teacher, s, u)[0] for s, u in zip(states, controls, strict=True)],
+            dtype=bool,
+        )
+
     def to_dict(self) -> dict:
         """JSON-able summary (what ``task.json`` holds)."""
         return {
@@ -100,29 +112,52 @@ class Task:
 
 
 # ---- success tests --------------------------------------------------------------------------
-def reach_points(
-    targets,
-    *,
-    tol: float,
-    which: Sequence[int] | None = None,
-    speed_idx: Sequence[int] = (),
-    max_speed: float = np.inf,
-) -> SuccessFn:
+class BatchedSuccess(abc.ABC):
+    """A success test (a ``SuccessFn``) that can also judge a whole batch in one call."""
+
+    @abc.abstractmethod
+    def __call__(self, teacher, states, controls) -> tuple[bool, dict[str, float]]:
+        """One trajectory: states (T+1, S), controls (T, U)."""
+
+    @abc.abstractmethod
+    def batch(self, teacher, states, controls) -> np.ndarray:
+        """A batch: states (B, T+1, S), controls (B, T, U) -> (B,) bool."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity: a Task is a jit static
+class reach_points(BatchedSuccess):  # noqa: N801 (used as a function)
     """Success when, at the final state, every selected key point is within ``tol`` metres of
     its target (``targets (len(which), 3)``) and every ``|s_i|, i in speed_idx`` is below
     ``max_speed``."""
-    tgt = np.asarray(targets, dtype=np.float64)
 
-    def success(teacher, states, controls):
-        p = np.asarray(teacher.points(np.asarray(states[-1], dtype=np.float64)))
-        if which is not None:
-            p = p[list(which)]
-        dist = np.linalg.norm(p - tgt, axis=-1)
-        speed = float(np.max(np.abs(states[-1][list(speed_idx)]))) if speed_idx else 0.0
-        ok = bool(np.all(dist <= tol) and speed <= max_speed)
-        return ok, {"max_point_error_m": float(np.max(dist)), "max_speed": speed}
+    targets: Any
+    tol: float
+    which: Sequence[int] | None = None
+    speed_idx: Sequence[int] = ()
+    max_speed: float = np.inf
 
-    return success
+    def _measure(self, teacher, final):
+        """final (..., S) -> worst point distance (...), top speed (...)."""
+        final = np.asarray(final, dtype=np.float64)
+        p = np.asarray(teacher.points(final))
+        if self.which is not None:
+            p = p[..., list(self.which), :]
+        dist = np.linalg.norm(p - np.asarray(self.targets, dtype=np.float64), axis=-1).max(-1)
+        speed = (
+            np.abs(final[..., list(self.speed_idx)]).max(-1)
+            if self.speed_idx
+            else np.zeros(final.shape[:-1])
+        )
+        return dist, speed
+
+    def __call__(self, teacher, states, controls):
+        dist, speed = self._measure(teacher, np.asarray(states)[-1])
+        ok = bool(dist <= self.tol and speed <= self.max_speed)
+        return ok, {"max_point_error_m": float(dist), "max_speed": float(speed)}
+
+    def batch(self, teacher, states, controls):
+        dist, speed = self._measure(teacher, np.asarray(states)[:, -1])
+        return (dist <= self.tol) & (speed <= self.max_speed)
 
 
 # ---- registry -------------------------------------------------------------------------------
