@@ -777,8 +777,12 @@ def fit(
     model: Annotated[str, typer.Argument(help="MJCF file (.xml) of the model.")],
     out_dir: Annotated[Path, typer.Option("--out", help="Output directory of the fit.")],
     minutes: Annotated[
-        float, typer.Option(help="Time budget of data generation and training (minutes).")
-    ] = 15.0,
+        float,
+        typer.Option(
+            help="Time budget of data generation and training (minutes); the report adds one "
+            "or two."
+        ),
+    ] = 12.0,
     fps: Annotated[float, typer.Option(help="Target frame rate; sets the super step.")] = 30.0,
     push_bodies: Annotated[
         str, typer.Option(help="Bodies that take external pushes, comma separated.")

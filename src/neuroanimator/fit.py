@@ -42,7 +42,8 @@ class FitConfig:
 
     Attributes:
         minutes: the time budget of data and training together (the report adds a minute or
-            two); data gets about a fifth of it, training the rest.
+            two, so the default finishes within 15 minutes on a 2-core machine); data gets
+            about a fifth of it, training the rest.
         fps: target frame rate; the super step is the nearest whole number of simulator steps.
         push_bodies: bodies that take external pushes (a force group each).
         keep_simulator: keep the file's timestep and integrator instead of choosing.
@@ -54,7 +55,7 @@ class FitConfig:
         video: render the side-by-side clip.
     """
 
-    minutes: float = 15.0
+    minutes: float = 12.0
     fps: float = 30.0
     push_bodies: tuple[str, ...] = ()
     keep_simulator: bool = False

@@ -59,6 +59,9 @@ class MjcfOptions:
         invariant: use the frame operators where the world allows them (see the module).
         warmup_s: typical starts are taken along rollouts of up to this many seconds from spread
             poses at rest, so velocities come from the dynamics themselves.
+        point_features: give the network the key points of the local state, now and
+            extrapolated to mid-step at constant joint velocity (where the bodies are, which
+            a small network cannot work out from joint angles by itself).
     """
 
     push_bodies: tuple[str, ...] = ()
@@ -70,6 +73,7 @@ class MjcfOptions:
     push_scale: float | None = None
     invariant: bool = True
     warmup_s: float = 0.5
+    point_features: bool = True
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -253,6 +257,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             length=self._length,
             integrator=integ,
         )
+        self._drop_still_points()
 
     # ---- what the file holds --------------------------------------------------------------
     def _model_name(self) -> str:
@@ -377,6 +382,23 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         self.point_names = tuple(c[4] for c, k in zip(cands, keep, strict=True) if k)
         self._point_body = self._point_body[keep]
         self._point_offset = self._point_offset[keep]
+
+    def _drop_still_points(self) -> None:
+        """Drop key points that stay where they start in typical use (a target marker on
+        free slides that nothing pushes): they are scenery, and would dilute the error."""
+        rng = np.random.default_rng(0)
+        T = max(2, round(1.0 / self.spec.dt_super))
+        s0 = self.sample_states(rng, 16)
+        traj = self.simulate(s0, self.sample_controls(rng, 16, T), self.sample_forces(rng, 16, T))
+        if not np.all(np.isfinite(traj)):
+            raise ModelError(f"{self.path.name} diverges in its own simulation from typical starts")
+        p = np.asarray(self.points(traj))  # (16, T+1, P, 3)
+        moves = np.ptp(p, axis=1).max(axis=(0, -1)) > 1e-9 * self._length
+        if moves.any() and not moves.all():
+            self._point_body = self._point_body[moves]
+            self._point_offset = self._point_offset[moves]
+            self.point_kinds = tuple(k for k, m in zip(self.point_kinds, moves, strict=True) if m)
+            self.point_names = tuple(n for n, m in zip(self.point_names, moves, strict=True) if m)
 
     def _control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         m = self.model
@@ -509,7 +531,11 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             k = np.ones(3) / 3
             pad = np.concatenate([v[smooth, :1], v[smooth, :1], v[smooth]], axis=1)
             v[smooth] = (pad[:, :-2] + pad[:, 1:-1] + pad[:, 2:]) * k[0]
-        return 0.5 * (lo + hi) + 0.5 * (hi - lo) * v
+        # how much of the range a trajectory uses: all of it at times, mostly less
+        scale = np.where(
+            rng.random((batch, 1, len(lo))) < 0.3, 1.0, rng.random((batch, 1, len(lo)))
+        )
+        return 0.5 * (lo + hi) + 0.5 * (hi - lo) * v * scale
 
     def sample_forces(self, rng, batch, steps):
         nb = len(self.options.push_bodies)
@@ -593,6 +619,19 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         rest = [i for i in range(m.nq + m.nv) if i not in drop]
         if rest:
             parts.append(x[..., rest])
+        if self.options.point_features:
+            p = self.points(x)
+            parts.append(p.reshape(p.shape[:-2] + (-1,)))
+            pairs = self.velocity_pairs()
+            if pairs:
+                pos, vel = (list(a) for a in zip(*pairs, strict=True))
+                mid = (
+                    x.at[..., pos].add(0.5 * self.spec.dt_super * x[..., vel])
+                    if xp is not np
+                    else _added(x, pos, 0.5 * self.spec.dt_super * x[..., vel])
+                )
+                pm = self.points(mid)
+                parts.append(pm.reshape(pm.shape[:-2] + (-1,)))
         return xp.concatenate(parts, axis=-1)
 
     def points(self, s):
@@ -634,6 +673,12 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             f"{self.spec.n} steps = {self.spec.dt_super * 1e3:g} ms; length "
             f"{self.spec.length:.3g} m."
         )
+
+
+def _added(x: np.ndarray, idx, v) -> np.ndarray:
+    out = np.array(x, dtype=np.float64, copy=True)
+    out[..., idx] += v
+    return out
 
 
 def _zero(s, idx):
