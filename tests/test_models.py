@@ -369,3 +369,19 @@ def test_pendulum_motor_turns_joint_its_way(pend):
     f[0, 0, 4] = 10.0
     s = pend.simulate(s0, np.zeros((1, 1, 3)), f)
     assert pend.points(s[0, 1])[2, 0] > 1e-3
+
+
+def test_declared_capabilities(teacher):
+    """What render, bench, train and demo ask of a teacher is declared on the interface."""
+    s0, _, _ = _inputs(teacher)
+    assert teacher.simulator_threads() >= 1
+    p = np.asarray(teacher.points(s0))
+    assert not teacher.point_names or len(teacher.point_names) == p.shape[-2]
+    model = teacher.mujoco_model()
+    if model is not None:
+        assert isinstance(model, mujoco.MjModel)
+        assert teacher.qpos_of(s0).shape == (B, model.nq)
+    else:
+        assert teacher.spring_body() is not None  # drawn by the spring renderer
+    groups = teacher.hierarchy_groups()
+    assert groups is None or (isinstance(groups, list) and groups)

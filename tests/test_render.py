@@ -106,7 +106,9 @@ def test_bad_file_name_and_unrenderable_models(tmp_path, monkeypatch):
         render_trajectories(t, [x], ["a"], tmp_path / "clip.webm")
     with pytest.raises(RenderError, match="one label per trajectory"):
         render_trajectories(t, [x, x], ["a"], tmp_path / "clip.mp4")
-    toy = types.SimpleNamespace(spec=types.SimpleNamespace(name="toy", nstate=2))
+    toy = types.SimpleNamespace(
+        spec=types.SimpleNamespace(name="toy", nstate=2), mujoco_model=lambda: None
+    )
     with pytest.raises(RenderError, match="MuJoCo-backed"):
         check_renderable(toy)
     monkeypatch.setenv("MUJOCO_GL", "nonsense")

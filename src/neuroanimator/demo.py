@@ -84,7 +84,7 @@ def run_demo(
             np.asarray(t.points(frames[1])),
             out_dir / f"{name}_paths.png",
             title=f"{name}: {seconds:g} s held-out rollout, 60 fps",
-            labels=getattr(t, "point_names", None),
+            labels=t.point_names or None,
             dt=1 / 60,
         )
         vid: dict | None = None

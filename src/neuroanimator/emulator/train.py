@@ -135,11 +135,11 @@ def init_emulator(
     d = make_delta(config.delta, teacher).residual(xs, d)  # the network's targets
     n_in, n_out = x.shape[-1], d.shape[-1]
     if config.network == "hierarchy":
-        groups = getattr(teacher, "hierarchy_groups", None)
+        groups = teacher.hierarchy_groups(config.structure, config.latent)
         if groups is None:
             raise ConfigError(f"the {teacher.spec.name} model defines no hierarchy_groups")
         net = Hierarchy(
-            groups(config.structure, config.latent),
+            groups,
             n_in,
             n_out,
             config.hidden,

@@ -99,6 +99,8 @@ class AbstractTeacher(abc.ABC):
     #: True where the model is fixed in the world: to_local/to_global are the identity, so
     #: rollouts may precompute the control and force terms outside the time loop.
     fixed_frame: bool = True
+    #: One name per key point of ``points`` (empty: unnamed), for legends and reports.
+    point_names: tuple[str, ...] = ()
 
     # ---- simulation -------------------------------------------------------------------------
     @abc.abstractmethod
@@ -224,6 +226,29 @@ class AbstractTeacher(abc.ABC):
         out = np.array(s, dtype=np.float64, copy=True)
         out[..., list(self.spec.angle_state)] += eps
         return out
+
+    # ---- what callers outside the physics need ---------------------------------------------
+    def simulator_threads(self) -> int:
+        """Threads ``simulate`` runs a batch on (reported beside every speed figure)."""
+        return 1
+
+    def hierarchy_groups(self, structure: str = "suf", latent: int = 16) -> list[dict] | None:
+        """The tree of sub-networks of a hierarchical emulator for this model (see
+        ``networks.Hierarchy``), or None where the model defines none."""
+        return None
+
+    def mujoco_model(self):
+        """The ``mujoco.MjModel`` that draws this teacher (with ``qpos_of``), or None where it
+        is not MuJoCo-backed."""
+        return None
+
+    def qpos_of(self, s: np.ndarray) -> np.ndarray:
+        """MuJoCo positions (..., nq) of states (..., nstate); MuJoCo-backed teachers only."""
+        raise NotImplementedError(f"{self.spec.name} is not MuJoCo-backed")
+
+    def spring_body(self):
+        """The point-mass and spring body the spring renderer draws (the dolphin), or None."""
+        return None
 
     # ---- identity -----------------------------------------------------------------------------
     def record(self) -> dict:

@@ -598,7 +598,11 @@ class Dolphin(AbstractTeacher):
         segs[-1] = np.concatenate([segs[-1], list(b.flukes)])
         return segs
 
-    def hierarchy_groups(self, structure: str = "suf", latent: int = 16) -> list[dict]:
+    def spring_body(self):
+        """The body the spring renderer draws."""
+        return self.body
+
+    def hierarchy_groups(self, structure: str = "suf", latent: int = 16) -> list[dict] | None:
         """The tree of sub-networks for a hierarchical emulator (``emulator.Hierarchy``).
 
         Root: the whole body's rigid motion — it reads the full input and emits the Δ of the

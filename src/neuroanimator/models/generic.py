@@ -521,6 +521,9 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         out = traj[np.arange(batch), pick]
         if not np.all(np.isfinite(out)):
             raise ModelError(f"{self.spec.name}: the simulation diverged from typical starts")
+        if self.frame_layout is not None:  # q and -q are one pose: the sign the frame keeps
+            u0, f0 = np.zeros((batch, self.spec.ncontrol)), np.zeros((batch, self.spec.nforce))
+            out = self.to_global(out, self.to_local(out, u0, f0)[0])
         return out
 
     def sample_controls(self, rng, batch, steps):

@@ -161,6 +161,12 @@ class MjcfTeacher(AbstractTeacher):
         out[:, 1:, npos:] = sub[..., self._qvel0 : self._qvel0 + nv]
         return out
 
+    def simulator_threads(self) -> int:
+        return self.nthread
+
+    def mujoco_model(self) -> mujoco.MjModel:
+        return self.model
+
     def velocity_pairs(self) -> tuple[tuple[int, int], ...]:
         """(state index of a position, of its velocity) for every kept hinge, slide and free-
         joint translation (whose qvel is the world velocity); quaternions have none."""

@@ -32,29 +32,18 @@ Marker = tuple[Sequence[float], float, Sequence[float]]
 
 
 def check_renderable(teacher: AbstractTeacher) -> mujoco.MjModel:
-    """The MuJoCo model of ``teacher``; a RenderError if it is not MuJoCo-backed (a ``.model``
-    MjModel, and ``qpos_of`` where its state is not simply qpos ⊕ qvel)."""
-    model = getattr(teacher, "model", None)
-    name = teacher.spec.name
+    """The MuJoCo model of ``teacher`` (``mujoco_model``); a RenderError if it has none."""
+    model = teacher.mujoco_model()
     if not isinstance(model, mujoco.MjModel):
         raise RenderError(
-            f"{name}: rendering supports MuJoCo-backed teachers only (a .model MjModel) for now"
-        )
-    if not hasattr(teacher, "qpos_of") and model.nq + model.nv != teacher.spec.nstate:
-        raise RenderError(
-            f"{name}: the state has {teacher.spec.nstate} components, not qpos ⊕ qvel "
-            f"({model.nq} + {model.nv}), and the teacher has no qpos_of to map it"
+            f"{teacher.spec.name}: rendering supports MuJoCo-backed teachers only for now"
         )
     return model
 
 
 def qpos_map(teacher: AbstractTeacher):
     """A function from states (..., nstate) to MuJoCo positions (..., nq) for ``teacher``."""
-    fn = getattr(teacher, "qpos_of", None)
-    if fn is not None:
-        return fn
-    nq = teacher.model.nq
-    return lambda s: np.asarray(s)[..., :nq]
+    return teacher.qpos_of
 
 
 def _first_line(e: BaseException) -> str:

@@ -183,7 +183,7 @@ class _Composer:
 def _drawn_as_springs(teacher: AbstractTeacher) -> bool:
     """A body of point masses and springs without an MJCF model (the dolphin) is drawn by the
     spring renderer (render/springs.py) instead of MuJoCo's."""
-    return not hasattr(teacher, "model") and hasattr(teacher, "body")
+    return teacher.mujoco_model() is None and teacher.spring_body() is not None
 
 
 def render_trajectories(
@@ -258,7 +258,7 @@ def render_trajectories(
         for k in np.flatnonzero(bad[i]):
             frames[i, k] = frames[i, k - 1] if k else trajs[0][0]
     to_qpos = None if springs else qpos_map(teacher)
-    fixed = getattr(teacher, "fixed_frame", True)
+    fixed = teacher.fixed_frame
     pts = np.asarray(teacher.points(frames))  # (N, F, P, 3)
     follow = None
     if camera is None and not fixed and not springs:
