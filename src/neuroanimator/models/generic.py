@@ -160,9 +160,10 @@ def _quat_mat(q) -> np.ndarray:
 
 class GenericMjcf(FreeBodyFrame, MjcfTeacher):
     """A teacher made from an MJCF file. State: ``qpos`` then ``qvel``; controls: the
-    actuators within their ctrlrange; forces: pushes (x, y, z) on ``push_bodies``; key points:
-    the origins of the moving bodies and the sites on them; length: the diameter of the moving
-    geometry at the reference pose.
+    actuators within their ctrlrange; forces: pushes (x, y, z) on ``push_bodies``; key points
+    (``point_names``): the origins of the moving bodies and the sites on them (a body whose
+    origin no joint moves is represented by its geoms' centres), less those that stay still in
+    typical use; length: the diameter of the moving geometry at the reference pose.
 
     Typical use, as sampled (seeded by the caller's generator):
     - poses: the reference pose ``qpos0`` or one of the file's keyframes, then each joint
@@ -175,11 +176,17 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
     - velocities: zero, then the state after a uniform 0..``warmup_s`` seconds of the sampled
       controls and pushes, so that speeds are those the model's own dynamics reach;
     - controls: held for 1-8 super steps per actuator, uniform within the bounds (50 %), at
-      either bound (20 %) or at the middle of the range (30 %), and for a third of the
-      trajectories smoothed over three super steps (ramps rather than jumps);
+      either bound (20 %) or at the middle of the range (30 %); for a third of the
+      trajectories smoothed over three super steps (ramps rather than jumps); each
+      trajectory's actuator uses its full amplitude (30 %) or a uniform fraction of it;
     - pushes: on each push body 30 % of the time, normal with ``push_scale``, held 1-6 super
       steps.
-    Replace any of it by subclassing and overriding the three ``sample_*`` methods.
+    Replace any of it by subclassing and overriding the three ``sample_*`` methods (or train
+    on recorded trajectories written in the dataset format, see ``data``).
+
+    Refused with a one-line ModelError: a file that does not parse or references missing
+    files, a model nothing drives (no actuators and no pushes), mocap bodies, actuators with
+    activation state, a model whose simulation diverges from typical starts.
     """
 
     def __init__(
