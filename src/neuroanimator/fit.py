@@ -412,7 +412,7 @@ def _report(out: Path, teacher: GenericMjcf, data: dict, command: str | None) ->
         "model": teacher.spec.name,
         "file": data["settings"]["model"],
         "command": command,
-        "teacher": st["teacher"]["describe"],
+        "teacher": teacher.describe(),  # as simulated: after the simulator check
         "simulator": st["simulator"],
         "data": st["data"],
         "training": st["train"],
