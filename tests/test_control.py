@@ -249,7 +249,7 @@ def test_park_success_on_the_teacher(truck):
 
 
 def test_lander_touchdown_detector(lander):
-    from neuroanimator.control.tasks import touchdown
+    from neuroanimator.control.tasks.lander import touchdown
     from neuroanimator.models.lander import GRAVITY, HOVER, REST_HEIGHT
 
     task = na.control.get_task("lander")

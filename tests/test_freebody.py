@@ -287,7 +287,7 @@ def test_lander_typical_use_covers_landing_approaches():
     """A fifth of every sampled batch are slow, upright approaches near the ground flown with
     near-hover throttle (what a landing controller does), and the teacher touches down from
     them at controlled speeds; the rest is the general mix."""
-    from neuroanimator.control.tasks import in_contact
+    from neuroanimator.control.tasks.lander import in_contact
     from neuroanimator.models.lander import HOVER, REST_HEIGHT
 
     t = na.models.make("lander")

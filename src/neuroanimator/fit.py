@@ -315,6 +315,8 @@ def fit(
             )
 
         r1 = train_emulator(teacher, ds, cfg1, progress_fn=bar("training, one-step", cfg1))
+        # a one-step stage that stopped by itself leaves its time to the unrolled one
+        cfg2 = dataclasses.replace(cfg2, max_seconds=max(cfg2.max_seconds, left - r1.seconds))
         e1 = r1.emulator.with_metadata(
             **meta, config=dataclasses.asdict(cfg1), stage="one-step", best_val_loss=r1.best_val
         )

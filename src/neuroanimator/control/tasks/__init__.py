@@ -1,0 +1,26 @@
+"""Control tasks (see ``core``): the Task type, success tests, the registry; the built-in
+tasks one module per model."""
+
+from .core import (
+    MAX_TILT_DEG,
+    BatchedSuccess,
+    SuccessFn,
+    Task,
+    get_task,
+    reach_points,
+    register_task,
+    state_index,
+    tasks_for,
+)
+
+__all__ = [
+    "MAX_TILT_DEG",
+    "BatchedSuccess",
+    "SuccessFn",
+    "Task",
+    "get_task",
+    "reach_points",
+    "register_task",
+    "state_index",
+    "tasks_for",
+]

@@ -1,0 +1,244 @@
+"""Control tasks: what to achieve, from where, by when, and how success is judged (on the
+teacher).
+
+A task is a frozen ``Task``: a model name, a horizon in super steps, a start state, an objective
+(a pure function of the trajectory, minimized on the emulator) and a success test (applied to
+the *teacher's* trajectory under the synthesized controls). Tasks live in a registry keyed by
+model; the first registered for a model is its default. The built-in tasks live one module per
+model (``pendulum``, ``truck``, ``lander``, ``dolphin``), each read through the model's state
+names (``state_index``), and are built the first time their model is asked for.
+
+Defining a task takes a few lines:
+
+>>> import numpy as np, neuroanimator as na
+>>> from neuroanimator.control import Task, register_task, objectives as J, reach_points
+>>> t = na.models.make("pendulum")
+>>> goal = np.array([0.6, 0.0, -0.9])                     # link-3 tip, metres (x, 0, z)
+>>> task = register_task(Task(
+...     name="tip-to-point", model="pendulum", horizon=30, start=(0.0,) * 6,
+...     objective=J.point_error(t.points, goal[None], 10.0, which=(2,), scale=t.spec.length)
+...     + J.velocity_error((3, 4, 5), 0.05) + J.control_effort(1e-3),
+...     success=reach_points(goal[None], tol=0.075, which=(2,), speed_idx=(3, 4, 5),
+...                          max_speed=1.0),
+... ))
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import importlib
+import json
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ...errors import ConfigError
+from ...models import make
+from ..objectives import Objective
+
+#: success(teacher, states (T+1, S), controls (T, U)) -> (success, {error name: value})
+SuccessFn = Callable[[object, np.ndarray, np.ndarray], tuple[bool, dict[str, float]]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """One control problem.
+
+    Attributes:
+        name: registry name within the model (e.g. "swing-up").
+        model: teacher name (``na.models.make(model)``).
+        horizon: number of super steps T; controls have shape (T, ncontrol).
+        start: initial state (nstate,).
+        objective: ``objective(states (T+1, S), controls (T, U)) -> scalar`` (jnp, pure).
+        success: test of a teacher trajectory, see ``SuccessFn``.
+        description: one sentence, with the tolerances.
+        target: desired final state (nstate,) where the task has one (documentation, videos).
+        nominal: control vector (ncontrol,) the optimizer's initial plan starts from at every
+            super step (restarts are jittered around it in the unconstrained parameters);
+            None: mid-range controls.
+        closed_loop: the method that solves the task by default: True for receding-horizon
+            control (MPC, re-planning from the teacher's state), False for one open-loop plan
+            (where feedback is not needed, open loop is the faster of the two).
+    """
+
+    name: str
+    model: str
+    horizon: int
+    start: tuple[float, ...]
+    objective: Objective
+    success: SuccessFn
+    description: str = ""
+    target: tuple[float, ...] | None = None
+    nominal: tuple[float, ...] | None = None
+    closed_loop: bool = False
+
+    def start_state(self) -> np.ndarray:
+        return np.asarray(self.start, dtype=np.float64)
+
+    def success_all(self, teacher, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """The success test of a batch: states (B, T+1, S), controls (B, T, U) -> (B,) bool;
+        in one vectorized call where the test is a ``BatchedSuccess``, else one call each."""
+        if isinstance(self.success, BatchedSuccess):
+            return self.success.batch(teacher, states, controls)
+        return np.array(
+            [self.success(teacher, s, u)[0] for s, u in zip(states, controls, strict=True)],
+            dtype=bool,
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-able summary (what ``task.json`` holds)."""
+        return {
+            "name": self.name,
+            "model": self.model,
+            "horizon": self.horizon,
+            "start": list(self.start),
+            "target": None if self.target is None else list(self.target),
+            "nominal": None if self.nominal is None else list(self.nominal),
+            "closed_loop": self.closed_loop,
+            "description": self.description,
+            "objective_terms": [[n, w] for n, w, _ in self.objective.terms],
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+
+# ---- success tests --------------------------------------------------------------------------
+class BatchedSuccess(abc.ABC):
+    """A success test (a ``SuccessFn``) that can also judge a whole batch in one call."""
+
+    @abc.abstractmethod
+    def __call__(self, teacher, states, controls) -> tuple[bool, dict[str, float]]:
+        """One trajectory: states (T+1, S), controls (T, U)."""
+
+    @abc.abstractmethod
+    def batch(self, teacher, states, controls) -> np.ndarray:
+        """A batch: states (B, T+1, S), controls (B, T, U) -> (B,) bool."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity: a Task is a jit static
+class reach_points(BatchedSuccess):  # noqa: N801 (used as a function)
+    """Success when, at the final state, every selected key point is within ``tol`` metres of
+    its target (``targets (len(which), 3)``) and every ``|s_i|, i in speed_idx`` is below
+    ``max_speed``."""
+
+    targets: Any
+    tol: float
+    which: Sequence[int] | None = None
+    speed_idx: Sequence[int] = ()
+    max_speed: float = np.inf
+
+    def _measure(self, teacher, final):
+        """final (..., S) -> worst point distance (...), top speed (...)."""
+        final = np.asarray(final, dtype=np.float64)
+        p = np.asarray(teacher.points(final))
+        if self.which is not None:
+            p = p[..., list(self.which), :]
+        dist = np.linalg.norm(p - np.asarray(self.targets, dtype=np.float64), axis=-1).max(-1)
+        speed = (
+            np.abs(final[..., list(self.speed_idx)]).max(-1)
+            if self.speed_idx
+            else np.zeros(final.shape[:-1])
+        )
+        return dist, speed
+
+    def __call__(self, teacher, states, controls):
+        dist, speed = self._measure(teacher, np.asarray(states)[-1])
+        ok = bool(dist <= self.tol and speed <= self.max_speed)
+        return ok, {"max_point_error_m": float(dist), "max_speed": float(speed)}
+
+    def batch(self, teacher, states, controls):
+        dist, speed = self._measure(teacher, np.asarray(states)[:, -1])
+        return (dist <= self.tol) & (speed <= self.max_speed)
+
+
+#: The largest tilt a free body on the ground may end with in the truck and lander tasks.
+MAX_TILT_DEG = 15.0
+
+
+def _tilt_deg(q: np.ndarray) -> float:
+    """Angle (degrees) between the body z axis of the quaternion q (4,) and the vertical."""
+    q = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return float(np.degrees(np.arccos(np.clip(1 - 2 * (q[1] ** 2 + q[2] ** 2), -1, 1))))
+
+
+def state_index(model: str, *names: str) -> tuple[int, ...]:
+    """Indices of the named components of ``model``'s state (``spec.state_names``), so that
+    tasks read states through names rather than positions."""
+    sn = make(model).spec.state_names
+    missing = [n for n in names if n not in sn]
+    if missing:
+        raise ConfigError(f"{model} has no state components {', '.join(missing)}")
+    return tuple(sn.index(n) for n in names)
+
+
+def named_state(model: str, **values: float) -> tuple[float, ...]:
+    """A state of ``model`` given by component names (the rest zero)."""
+    names = make(model).spec.state_names
+    s = np.zeros(len(names))
+    for k, v in values.items():
+        s[state_index(model, k)[0]] = v
+    return tuple(float(x) for x in s)
+
+
+# ---- registry -------------------------------------------------------------------------------
+_TASKS: dict[str, dict[str, Task]] = {}
+#: model -> module of this package whose ``tasks()`` builds its tasks (imported when first asked)
+_BUILTIN: dict[str, str] = {
+    "pendulum": "pendulum",
+    "truck": "truck",
+    "lander": "lander",
+    "dolphin": "dolphin",
+}
+
+
+def register_task(task: Task, *, replace: bool = False) -> Task:
+    """Add ``task`` to the registry (its model's default if it is the first); returns it."""
+    _load_builtin(task.model)
+    tasks = _TASKS.setdefault(task.model, {})
+    if task.name in tasks and not replace:
+        raise ConfigError(f"task {task.name!r} is already registered for {task.model!r}")
+    if task.horizon < 1:
+        raise ConfigError(f"task {task.name!r}: horizon must be at least 1 super step")
+    if task.nominal is not None:
+        spec = make(task.model).spec
+        lo, hi = np.asarray(spec.control_low), np.asarray(spec.control_high)
+        u = np.asarray(task.nominal, dtype=np.float64)
+        if u.shape != lo.shape or np.any(u < lo) or np.any(u > hi):
+            raise ConfigError(
+                f"task {task.name!r}: nominal controls must be {len(lo)} values within the bounds"
+            )
+    tasks[task.name] = task
+    return task
+
+
+def _load_builtin(model: str) -> None:
+    module = _BUILTIN.pop(model, None)
+    if module is not None:
+        for t in importlib.import_module(f"{__package__}.{module}").tasks():
+            _TASKS.setdefault(model, {}).setdefault(t.name, t)
+
+
+def tasks_for(model: str) -> list[Task]:
+    """The tasks registered for ``model``, the default first."""
+    _load_builtin(model)
+    return list(_TASKS.get(model, {}).values())
+
+
+def get_task(model: str, name: str | None = None) -> Task:
+    """Task ``name`` of ``model`` (its default when ``name`` is None).
+
+    Raises:
+        ConfigError: no such task (the message lists the known ones).
+    """
+    tasks = {t.name: t for t in tasks_for(model)}
+    if not tasks:
+        make(model)  # an unknown model raises ModelError naming the known ones
+        raise ConfigError(f"no control tasks are registered for model {model!r}")
+    if name is None:
+        return next(iter(tasks.values()))
+    if name not in tasks:
+        raise ConfigError(f"unknown task {name!r} for {model!r}; known tasks: {', '.join(tasks)}")
+    return tasks[name]

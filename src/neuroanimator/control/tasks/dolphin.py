@@ -1,0 +1,103 @@
+"""The dolphin's task: swim to a point."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ...models import make
+from ..objectives import Objective
+from ..objectives import control_effort as _effort
+from ..objectives import term as _term
+from .core import SuccessFn, Task
+
+#: Tolerance of the dolphin's ``swim``: the centre of mass within 0.4 m (a fifth of the 2 m
+#: body) of the target point at the final time.
+DOLPHIN_TARGET_RADIUS = 0.4
+#: weights of the dolphin objective's guards that keep plans among the emulator's training
+#: rhythms (module level so that experiments can change them before the task is built)
+DOLPHIN_COCONTRACTION, DOLPHIN_SMOOTHNESS = 0.05, 1e-3
+
+
+def _com_error(mass_weights, target, mu: float = 1.0) -> Objective:
+    """μ |com(s_T) − target|² (1/m²): the centre of mass of a point-mass body whose state
+    starts with its node positions (N × xyz), ``mass_weights (N,)`` summing to 1."""
+    import jax.numpy as jnp
+
+    w = jnp.asarray(mass_weights, jnp.float32)
+    tgt = jnp.asarray(target, jnp.float32)
+    n = len(mass_weights)
+
+    def fn(s, u):
+        x = s[-1, : 3 * n].reshape(n, 3)
+        return jnp.sum((w @ x - tgt) ** 2)
+
+    return _term("com", fn, mu)
+
+
+def _cocontraction(pairs: Sequence[tuple[int, int]], mu: float = 1.0) -> Objective:
+    """μ Σ_t Σ_pairs u_a·u_b: antagonist muscles contracting together (the dolphin's training
+    rhythms never do; the emulator is unreliable there)."""
+    a = [p[0] for p in pairs]
+    b = [p[1] for p in pairs]
+
+    def fn(s, u):
+        return (u[:, a] * u[:, b]).sum()
+
+    return _term("cocontraction", fn, mu)
+
+
+def _smoothness(mu: float = 1.0) -> Objective:
+    """μ Σ_t |u_{t+1} − u_t|²: control changes between super steps."""
+
+    def fn(s, u):
+        return ((u[1:] - u[:-1]) ** 2).sum()
+
+    return _term("smoothness", fn, mu)
+
+
+def reach_com(target: Sequence[float], *, radius: float) -> SuccessFn:
+    """Success when at the final state the centre of mass (``teacher.frame``) is within
+    ``radius`` metres of ``target (3,)``."""
+    tgt = np.asarray(target, dtype=np.float64)
+
+    def success(teacher, states, controls):
+        com, _ = teacher.frame(np.asarray(states[-1], dtype=np.float64))
+        dist = float(np.linalg.norm(np.asarray(com) - tgt))
+        return dist <= radius, {"com_error_m": dist}
+
+    return success
+
+
+def tasks() -> list[Task]:
+    teacher = make("dolphin")
+    T = 64  # 8 s
+    goal = (1.5, 0.5, 0.0)  # 1.5 m ahead, 0.5 m to the left
+    start = teacher.rest_state()
+    weights = teacher.body.mass / teacher.body.mass.sum()
+    target = start.copy()
+    target[: 3 * teacher.body.nnode] += np.tile(goal, teacher.body.nnode)
+    objective = (
+        _com_error(weights, goal, 1.0)
+        + _cocontraction(((0, 1), (2, 3), (4, 5)), DOLPHIN_COCONTRACTION)
+        + _smoothness(DOLPHIN_SMOOTHNESS)
+        + _effort(1e-3 / T)
+    )
+    return [
+        Task(
+            name="swim",
+            model="dolphin",
+            horizon=T,
+            start=tuple(float(x) for x in start),
+            objective=objective,
+            success=reach_com(goal, radius=DOLPHIN_TARGET_RADIUS),
+            description=(
+                "from rest (the rest shape at the origin, nose along +x), swim to a point "
+                f"{goal[0]:g} m ahead and {goal[1]:g} m to the left in 8 s (64 super steps): "
+                f"centre of mass within {DOLPHIN_TARGET_RADIUS:g} m of it at the final time"
+            ),
+            target=tuple(float(x) for x in target),
+            nominal=(0.1,) * 6,  # nearly relaxed, where the squashing still has a gradient
+        )
+    ]

@@ -1,0 +1,72 @@
+"""The pendulum's tasks: swing-up and reach."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ...models import make
+from ..objectives import control_effort as _effort
+from ..objectives import point_error as _points
+from ..objectives import velocity_error as _vel
+from .core import Task, reach_points, state_index
+
+#: Tolerances of the pendulum tasks: every judged link tip within 7.5 cm of its target (5 % of
+#: the 1.5 m characteristic length, 15 % of one link) and every joint slower than 1 rad/s at
+#: the final time.
+PENDULUM_TIP_TOL = 0.075
+PENDULUM_MAX_SPEED = 1.0
+
+
+def _pendulum_pose_task(
+    name: str,
+    target: Sequence[float],
+    horizon: int,
+    description: str,
+    effort: float = 1e-3,
+    closed_loop: bool = False,
+) -> Task:
+    teacher = make("pendulum")
+    tgt = np.asarray(target, dtype=np.float64)
+    tips = np.asarray(teacher.points(tgt))  # (3, 3)
+    vel = state_index("pendulum", "qd1", "qd2", "qd3")
+    objective = (
+        _points(teacher.points, tips, 10.0, scale=teacher.spec.length)
+        + _vel(vel, 0.05)
+        + _effort(effort / horizon)
+    )
+    success = reach_points(tips, tol=PENDULUM_TIP_TOL, speed_idx=vel, max_speed=PENDULUM_MAX_SPEED)
+    return Task(
+        name=name,
+        model="pendulum",
+        horizon=horizon,
+        start=(0.0,) * 6,
+        objective=objective,
+        success=success,
+        description=description,
+        target=tuple(float(x) for x in tgt),
+        closed_loop=closed_loop,
+    )
+
+
+def tasks() -> list[Task]:
+    return [
+        _pendulum_pose_task(
+            "swing-up",
+            (np.pi, 0.0, 0.0, 0.0, 0.0, 0.0),
+            60,
+            "from hanging at rest, all three links upright after 3 s (60 super steps): every "
+            f"link tip within {PENDULUM_TIP_TOL * 100:g} cm of upright and every joint slower "
+            f"than {PENDULUM_MAX_SPEED:g} rad/s",
+            closed_loop=True,  # open loop ends 0.47 m off: the swing needs feedback
+        ),
+        _pendulum_pose_task(
+            "reach",
+            (np.pi / 2, -np.pi / 2, 0.0, 0.0, 0.0, 0.0),
+            30,
+            "from hanging at rest, an L pose after 1.5 s (30 super steps): link 1 horizontal, "
+            f"links 2-3 hanging down, every link tip within {PENDULUM_TIP_TOL * 100:g} cm and "
+            f"every joint slower than {PENDULUM_MAX_SPEED:g} rad/s",
+        ),
+    ]

@@ -1,0 +1,92 @@
+"""The truck's task: the backer-upper (park)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..objectives import control_effort as _effort
+from ..objectives import heading_error as _heading
+from ..objectives import state_error as _state
+from ..objectives import velocity_error as _vel
+from .core import MAX_TILT_DEG, SuccessFn, Task, _tilt_deg, named_state, state_index
+
+#: Tolerances of the truck's ``park``: chassis centre within 0.5 m of the target (an eighth of
+#: the 4 m chassis), heading within 10°, horizontal speed below 0.5 m/s, chassis tilt below 15°
+#: (on its wheels), all at the final time.
+TRUCK_POS_TOL = 0.5
+TRUCK_HEADING_TOL_DEG = 10.0
+TRUCK_MAX_SPEED = 0.5
+
+
+def park_pose(
+    target_xy: Sequence[float],
+    target_heading: float,
+    *,
+    pos_tol: float = TRUCK_POS_TOL,
+    heading_tol_deg: float = TRUCK_HEADING_TOL_DEG,
+    max_speed: float = TRUCK_MAX_SPEED,
+    max_tilt_deg: float = MAX_TILT_DEG,
+) -> SuccessFn:
+    """Success of a free body on the ground (the truck's layout: position 0..2, quaternion
+    3..6, world linear velocity 8..10) when at the final state its centre is within ``pos_tol``
+    metres of ``target_xy``, its heading within ``heading_tol_deg`` of ``target_heading``
+    (radians), its horizontal speed below ``max_speed`` and its tilt below ``max_tilt_deg``."""
+    from ...models.freebody import heading
+
+    tgt = np.asarray(target_xy, dtype=np.float64)
+
+    x, qw, vx, vy = state_index("truck", "x", "qw", "vx", "vy")
+
+    def success(teacher, states, controls):
+        s = np.asarray(states[-1], dtype=np.float64)
+        dist = float(np.linalg.norm(s[x : x + 2] - tgt))
+        dpsi = float(heading(s[qw : qw + 4])) - target_heading
+        dpsi = abs(float(np.degrees(np.arctan2(np.sin(dpsi), np.cos(dpsi)))))
+        speed = float(np.hypot(s[vx], s[vy]))
+        tilt = _tilt_deg(s[qw : qw + 4])
+        ok = dist <= pos_tol and dpsi <= heading_tol_deg and speed <= max_speed
+        ok = ok and tilt <= max_tilt_deg
+        errors = {"position_error_m": dist, "heading_error_deg": dpsi, "speed_mps": speed}
+        return bool(ok), errors | {"tilt_deg": tilt}
+
+    return success
+
+
+def tasks() -> list[Task]:
+    from ...models.truck import RIDE_HEIGHT
+
+    T = 32  # 8 s
+    goal, psi = (-6.0, 3.0), -np.pi / 3  # 6 m back, 3 m to the left, turned 60° clockwise
+    start = named_state("truck", z=RIDE_HEIGHT, qw=1.0)
+    target = np.array(start)
+    x, y, qw, qz, vx, vy, wz = state_index("truck", "x", "y", "qw", "qz", "vx", "vy", "wz")
+    target[[x, y]], target[qw], target[qz] = goal, np.cos(psi / 2), np.sin(psi / 2)
+    eye = np.eye(len(start))
+    objective = (
+        _state(target, 1.0, eye[x] + eye[y])  # centre position, 1/m²
+        + _heading(qw, psi, 20.0)
+        + _vel((vx, vy), 1.0)
+        + _vel((wz,), 1.0)  # yaw rate
+        + _effort(1e-2 / T)
+    )
+    return [
+        Task(
+            name="park",
+            model="truck",
+            horizon=T,
+            start=start,
+            objective=objective,
+            success=park_pose(goal, psi),
+            description=(
+                "the truck backer-upper: from rest at the origin heading +x, park 6 m back and "
+                "3 m to the left, heading turned 60° clockwise (reversing into the spot), "
+                f"after 8 s (32 super steps): chassis centre within {TRUCK_POS_TOL:g} m, "
+                f"heading within {TRUCK_HEADING_TOL_DEG:g}°, horizontal speed below "
+                f"{TRUCK_MAX_SPEED:g} m/s, tilt below {MAX_TILT_DEG:g}°"
+            ),
+            target=tuple(float(x) for x in target),
+            closed_loop=True,  # open loop ends 0.76 m off the spot
+        )
+    ]
