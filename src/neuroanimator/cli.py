@@ -716,6 +716,7 @@ def control(
     result = {
         "model": model,
         "task": task.name,
+        **({"goal": goal} if goal is not None else {}),
         "method": method,
         "success": verdict.success,
         "objective": verdict.objective,
