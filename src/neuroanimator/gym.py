@@ -97,6 +97,13 @@ class _Dynamics:
         self.hi = np.asarray(sp.control_high, np.float32)
         self.nforce = sp.nforce
 
+    def one(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One environment: s (S,), u (U,) within bounds -> s' (S,) float64 (may be
+        non-finite); on the emulator the compiled handle's one-call-per-super-step path."""
+        if self.on_teacher:
+            return self(s[None], u[None])[0]
+        return self.compiled.step(s, u)
+
     def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
         """s (B, S) float64, u (B, U) -> s' (B, S) float64 (may be non-finite)."""
         B = s.shape[0]
@@ -146,7 +153,10 @@ class NeuroAnimatorEnv(gymnasium.Env):
     def step(self, action):
         s = self._state
         u = np.clip(np.asarray(action, np.float32), self.action_space.low, self.action_space.high)
-        s1 = self._dyn(s[None], u[None])[0]
+        try:
+            s1 = self._dyn.one(s, u)
+        except ModelError:  # the kernel's own check of its inputs and outputs
+            s1 = np.full_like(s, np.nan)
         if not np.all(np.isfinite(s1)):
             raise ModelError(
                 f"{self.emulator.spec.name}: the emulated state became non-finite at step "
@@ -155,7 +165,7 @@ class NeuroAnimatorEnv(gymnasium.Env):
         self._t += 1
         reward, terminated, info = 0.0, False, {}
         if self.task is not None:
-            reward = float(self._reward(s[None], s1[None], u[None])[0])
+            reward = float(np.asarray(self._reward(s[None], s1[None], u[None]))[0])
             ok, errors = self.task.success(self.emulator.teacher, np.stack([s, s1]), u[None])
             terminated, info = bool(ok), {"errors": errors}
         self._state = s1
