@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -403,3 +404,71 @@ def test_emulate_bad_method(spot):
         cli("emulate", "EMU", "--out", "t.npz", "--seconds", 0.2, "--method", "quintic", cwd=spot)
     )
     assert not (spot / "t.npz").exists()
+
+
+# ---- models made from an MJCF file -----------------------------------------------------------
+MJCF = Path(__file__).parent / "mjcf"
+
+
+def test_fit_refuses_bad_files_and_keeps_what_is_in_out(tmp_path):
+    out = tmp_path / "OUT"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body>")
+    line = one_line_error(cli("fit", bad, "--out", out, cwd=tmp_path))
+    assert "cannot load MJCF" in line
+    assert (out / "keep.txt").read_text() == "mine" and sorted(os.listdir(out)) == ["keep.txt"]
+    still = tmp_path / "still.xml"
+    still.write_text(
+        '<mujoco><worldbody><body><joint/><geom size=".1"/></body></worldbody></mujoco>'
+    )
+    assert "nothing drives it" in one_line_error(cli("fit", still, "--out", out, cwd=tmp_path))
+    assert "not a fit directory" in one_line_error(
+        cli("fit", MJCF / "slider.xml", "--out", out, cwd=tmp_path)
+    )
+    assert "MJCF file" in one_line_error(cli("fit", "model.txt", "--out", out, cwd=tmp_path))
+    assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_generate_and_control_take_a_file_or_a_directory(tmp_path, generic_emulator_dir):
+    res = ok_json(
+        cli(
+            "generate",
+            MJCF / "hinge_chain.xml",
+            "--out",
+            "g.h5",
+            "--trajectories",
+            8,
+            "--steps",
+            3,
+            "--json",
+            cwd=tmp_path,
+        )
+    )
+    assert res["trajectories"] == 8
+    res = ok_json(
+        cli(
+            "control",
+            generic_emulator_dir,
+            "--task",
+            "pose",
+            "--goal",
+            "j1=0.5",
+            "--iterations",
+            5,
+            "--replan-iterations",
+            5,
+            "--restarts",
+            2,
+            "--json",
+            cwd=tmp_path,
+        )
+    )
+    assert res["task"] == "pose" and res["goal"] == "j1=0.5" and isinstance(res["success"], bool)
+    line = one_line_error(
+        cli("control", generic_emulator_dir, "--task", "pose", "--goal", "nope=1", cwd=tmp_path)
+    )
+    assert "no joint named 'nope'" in line
+    line = one_line_error(cli("control", "pendulum", "--goal", "1,2", cwd=tmp_path))
+    assert "--goal" in line

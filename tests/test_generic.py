@@ -131,8 +131,15 @@ def test_options_set_super_step_simulator_and_bounds():
             '<mujoco><asset><mesh file="missing.stl"/></asset><worldbody/></mujoco>',
             "cannot load MJCF",
         ),
+        (
+            '<mujoco><option timestep="0.05"/><worldbody><body>'
+            '<joint name="j" axis="0 1 0" stiffness="1e7"/>'
+            '<geom type="capsule" fromto="0 0 0 0 0 -.1" size=".01" mass=".001"/></body>'
+            '</worldbody><actuator><motor joint="j" gear="1000"/></actuator></mujoco>',
+            "unstable",
+        ),
     ],
-    ids=["truncated", "no_actuators", "bad_reference", "missing_file"],
+    ids=["truncated", "no_actuators", "bad_reference", "missing_file", "diverges"],
 )
 def test_bad_files_get_one_line_errors(tmp_path, text, match):
     p = tmp_path / "bad.xml"

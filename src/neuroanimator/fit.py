@@ -198,14 +198,15 @@ def fit(
     say = progress_fn or (lambda stage, done, total: None)
     settings = {"model": str(path.resolve()), **dataclasses.asdict(config)}
     settings = json.loads(json.dumps(settings))
-    out.mkdir(parents=True, exist_ok=True)
-    state = _State(out, settings, force)
-    budget = 60.0 * config.minutes
-
-    # 1. teacher, simulated briefly from typical starts
+    # 1. teacher (a bad file is refused before anything is written), then a brief simulation
     say("checking the model", 0, 1)
     options = MjcfOptions(push_bodies=tuple(config.push_bodies), fps=config.fps)
     teacher = GenericMjcf(path, options)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a directory")
+    state = _State(out, settings, force)
+    out.mkdir(parents=True, exist_ok=True)
+    budget = 60.0 * config.minutes
     if state.done("teacher") is None:
         rng = np.random.default_rng(config.seed)
         T = max(1, round(1.0 / teacher.spec.dt_super))

@@ -288,6 +288,8 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         raise EmulatorError(f"{p}/emulator.json is not a {FORMAT} file")
     try:
         record = meta.get("teacher") or {"kind": "registered", "name": meta["model"]}
+        if not isinstance(record, dict):
+            raise EmulatorError(f"{p}/emulator.json: the recorded teacher is not an object")
         if teacher is None:
             if record.get("kind") == "mjcf":
                 _check_member(p, str(record.get("file", "")))
@@ -362,7 +364,15 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         raise EmulatorError(f"{p}: missing weights.npz") from None
     except ModelError as e:
         raise EmulatorError(f"{p}: {e}") from None
-    except (KeyError, TypeError, ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+    except (
+        KeyError,
+        TypeError,
+        ValueError,
+        AttributeError,
+        OSError,
+        EOFError,
+        zipfile.BadZipFile,
+    ) as e:
         kind = type(e).__name__
         raise EmulatorError(
             f"{p}: corrupt emulator ({kind}: {str(e).splitlines()[0] if str(e) else ''})"

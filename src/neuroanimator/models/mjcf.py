@@ -23,6 +23,9 @@ from .base import AbstractTeacher, ModelError
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 _CTRL_XFRC = mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_XFRC_APPLIED.value
+_W = mujoco.mjtWarning
+#: the warnings MuJoCo raises where it resets an unstable simulation
+_UNSTABLE = (_W.mjWARN_BADQACC, _W.mjWARN_BADQVEL, _W.mjWARN_BADQPOS)
 
 
 def _offset(model: mujoco.MjModel, spec: int, bit: int) -> int:
@@ -147,12 +150,24 @@ class MjcfTeacher(AbstractTeacher):
         nthread = 1 if B < 2 * self.nthread else self.nthread
         with self._lock:  # a Rollout's thread pool and scratch data serve one call at a time
             pool, datas = self._pool(nthread)
+            used = datas if nthread > 1 else datas[:1]
+            for d in used:
+                for w in _UNSTABLE:
+                    d.warning[w].number = 0
             state, _ = pool.rollout(
                 self.model,
                 datas if nthread > 1 else datas[0],
                 self.full_states(s0),
                 ctrl,
                 control_spec=_CTRL_XFRC,
+            )
+            unstable = sum(d.warning[w].number for d in used for w in _UNSTABLE)
+        if unstable:
+            # MuJoCo resets a simulation whose accelerations, velocities or positions blow up
+            # and carries on from the reference pose: the trajectory would be silently wrong
+            raise ModelError(
+                f"{self.spec.name}: the simulation became unstable ({unstable} times MuJoCo "
+                "reset it for NaN or huge values); a smaller timestep or milder inputs needed"
             )
         out = np.empty((B, T + 1, npos + nv))
         out[:, 0] = s0
