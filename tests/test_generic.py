@@ -284,3 +284,13 @@ def test_fit_resumes_after_an_interruption(tmp_path):
     assert na.load(out).teacher.record()["sha256"] == state["stages"]["teacher"]["sha256"]
     with pytest.raises(ConfigError, match="other settings"):
         run_fit(MJCF / "slider.xml", out, FitConfig(minutes=0.2, hidden=(8,), steps=4))
+
+
+def test_tasks_start_where_asked():
+    t = na.models.make(MJCF / "hinge_chain.xml")
+    task = na.control.generic_task(t, "pose", "j1=0.5", start="j1=-0.4,j2=0.2", seconds=1.0)
+    np.testing.assert_allclose(task.start_state(), [-0.4, 0.2, 0.0, 0.0])
+    from neuroanimator.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="outside its range"):
+        na.control.generic_task(t, "pose", "j1=0.5", start="j2=9")

@@ -600,6 +600,13 @@ def control(
     seconds: Annotated[
         float | None, typer.Option(help="Horizon of a pose or point task (default 2 s).")
     ] = None,
+    start: Annotated[
+        str | None,
+        typer.Option(
+            help="Start pose of a pose or point task, written as a pose goal (default: the "
+            "model's reference pose), at rest."
+        ),
+    ] = None,
     emulator: Annotated[
         str | None, typer.Option(help="Emulator directory (default: the shipped one).")
     ] = None,
@@ -663,10 +670,14 @@ def control(
     emu = na.load(emulator if emulator else model)
     teacher = emu.teacher
     if isinstance(teacher, GenericMjcf):
-        task = na.control.generic_task(teacher, task_name or "pose", goal or "", seconds=seconds)
+        task = na.control.generic_task(
+            teacher, task_name or "pose", goal or "", seconds=seconds, start=start
+        )
     else:
-        if goal is not None or seconds is not None:
-            raise ConfigError(f"--goal and --seconds are for pose and point tasks, not {model!r}")
+        if goal is not None or seconds is not None or start is not None:
+            raise ConfigError(
+                f"--goal, --start and --seconds are for pose and point tasks, not {model!r}"
+            )
         task = na.control.get_task(teacher.spec.name, task_name)
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     key = jax.random.key(seed)
@@ -717,6 +728,7 @@ def control(
         "model": model,
         "task": task.name,
         **({"goal": goal} if goal is not None else {}),
+        **({"start": start} if start is not None else {}),
         "method": method,
         "success": verdict.success,
         "objective": verdict.objective,

@@ -206,11 +206,25 @@ def point_task(
     )
 
 
-def generic_task(teacher, name: str, goal: str, *, seconds: float | None = None) -> Task:
-    """The generic task ``name`` ("pose" or "point") toward ``goal``."""
+def start_pose(teacher, pose: str) -> np.ndarray:
+    """The state at rest in the pose ``pose`` (as a pose goal is written; joints not named
+    keep the reference pose)."""
+    t = _teacher(teacher)
+    q = goal_qpos(t, pose, start_state(t))
+    _check_reachable(t, q)
+    return np.concatenate([q, np.zeros(t.model.nv)])
+
+
+def generic_task(
+    teacher, name: str, goal: str, *, seconds: float | None = None, start: str | None = None
+) -> Task:
+    """The generic task ``name`` ("pose" or "point") toward ``goal``, from the reference pose
+    at rest or from the pose ``start`` (written as a pose goal)."""
     if name not in TASKS:
         raise ConfigError(f"unknown task {name!r} for {teacher.spec.name!r}; known: pose, point")
     if not goal:
         raise ConfigError(f"task {name!r} needs --goal ({TASKS[name]})")
     kw = {} if seconds is None else {"seconds": seconds}
+    if start:
+        kw["start"] = start_pose(teacher, start)
     return (pose_task if name == "pose" else point_task)(teacher, goal, **kw)
