@@ -207,6 +207,11 @@ def fit(
     state = _State(out, settings, force)
     out.mkdir(parents=True, exist_ok=True)
     budget = 60.0 * config.minutes
+    done = state.done("teacher")
+    if done is not None and done.get("sha256") != teacher.sha256:
+        if not force:
+            raise ConfigError(f"{path.name} changed since the fit in {out} began; use --force")
+        state.data["stages"] = {}  # a new model: start over
     if state.done("teacher") is None:
         rng = np.random.default_rng(config.seed)
         T = max(1, round(1.0 / teacher.spec.dt_super))
