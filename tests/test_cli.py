@@ -93,7 +93,7 @@ def test_models_json(work):
 def test_help_lists_commands(work):
     r = cli("--help", cwd=work)
     assert r.returncode == 0
-    for verb in ("models", "generate", "train", "evaluate", "bench", "emulate"):
+    for verb in ("models", "generate", "train", "evaluate", "bench", "emulate", "fit", "control"):
         assert verb in r.stdout
 
 
