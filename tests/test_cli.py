@@ -471,4 +471,6 @@ def test_generate_and_control_take_a_file_or_a_directory(tmp_path, generic_emula
     )
     assert "no joint named 'nope'" in line
     line = one_line_error(cli("control", "pendulum", "--goal", "1,2", cwd=tmp_path))
-    assert "--goal" in line
+    assert "takes 3 finite goal values" in line
+    line = one_line_error(cli("control", "truck", "--goal", "30,0,0", cwd=tmp_path))
+    assert "goal unreachable" in line

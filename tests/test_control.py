@@ -387,3 +387,32 @@ def test_dolphin_swim_synthesized_through_the_shipped_emulator():  # ~1 min, com
     cfg = na.control.MPCConfig(plan=plan, replan_every=4)
     res = na.control.mpc(emu, task, cfg, key=jax.random.key(0))
     assert res.verdict.success and res.verdict.errors["com_error_m"] < 0.2, res.verdict.errors
+
+
+# ---- goals ------------------------------------------------------------------------------------
+def test_goal_tasks_take_their_goals_and_refuse_bad_ones():
+    from neuroanimator.errors import ConfigError
+
+    park = na.control.goal_task("truck", None, "-7,2,-45")
+    assert park.name == "park" and park.target[:2] == (-7.0, 2.0)
+    assert park.horizon >= na.control.get_task("truck").horizon  # farther: more time
+    ok, _ = park.success(na.models.make("truck"), np.array([park.target]), np.zeros((0, 2)))
+    assert ok  # standing on the spot at the goal heading is success
+    land = na.control.goal_task("lander", "land", [1.0, 1.0])
+    assert land.target[:2] == (1.0, 1.0) and land.horizon == 80
+    reach = na.control.goal_task("pendulum", "reach", "90,-90,0", seconds=1.5)
+    default = na.control.get_task("pendulum", "reach")
+    np.testing.assert_allclose(reach.target, default.target, atol=1e-12)
+    assert reach.horizon == default.horizon
+    assert na.control.goal_task("dolphin", None, "1,0,0").horizon == 64
+    for model, goal, match in [
+        ("truck", "30,0,0", "unreachable"),
+        ("lander", "40,0", "unreachable"),
+        ("dolphin", "9,0,0", "unreachable"),
+        ("truck", "1,2", "takes 3"),
+        ("lander", "a,b", "cannot read"),
+        ("pendulum", "nan,0,0", "finite"),
+    ]:
+        with pytest.raises(ConfigError, match=match):
+            na.control.goal_task(model, None, goal)
+    assert set(na.control.goal_help("truck")) == {"park"}

@@ -593,8 +593,10 @@ def control(
     goal: Annotated[
         str | None,
         typer.Option(
-            help="Goal of a pose task (a keyframe, nq qpos values or joint=value pairs) or a "
-            "point task (BODY_OR_SITE=x,y,z)."
+            help="The task's goal: pendulum reach Q1,Q2,Q3 (degrees); truck park "
+            "X,Y,HEADING_DEG; lander land X,Y (the pad); dolphin swim X,Y,Z (metres); models "
+            "from an MJCF file: pose (a keyframe, nq qpos values or joint=value pairs) or point "
+            "(BODY_OR_SITE=x,y,z)."
         ),
     ] = None,
     seconds: Annotated[
@@ -673,11 +675,13 @@ def control(
         task = na.control.generic_task(
             teacher, task_name or "pose", goal or "", seconds=seconds, start=start
         )
+    elif goal is not None:
+        if start is not None:
+            raise ConfigError(f"--start is for the pose and point tasks, not {model!r}")
+        task = na.control.goal_task(teacher.spec.name, task_name, goal, seconds)
     else:
-        if goal is not None or seconds is not None or start is not None:
-            raise ConfigError(
-                f"--goal, --start and --seconds are for pose and point tasks, not {model!r}"
-            )
+        if seconds is not None or start is not None:
+            raise ConfigError(f"--seconds and --start need --goal for {model!r}")
         task = na.control.get_task(teacher.spec.name, task_name)
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     key = jax.random.key(seed)

@@ -23,7 +23,15 @@ from .synthesize import (
     validate,
     validate_batch,
 )
-from .tasks import Task, get_task, reach_points, register_task, tasks_for
+from .tasks import (
+    Task,
+    get_task,
+    goal_help,
+    goal_task,
+    reach_points,
+    register_task,
+    tasks_for,
+)
 
 __all__ = [
     "BASELINES",
@@ -39,6 +47,8 @@ __all__ = [
     "Verdict",
     "annealing",
     "generic_task",
+    "goal_help",
+    "goal_task",
     "point_task",
     "pose_task",
     "cma_es",

@@ -185,13 +185,15 @@ def named_state(model: str, **values: float) -> tuple[float, ...]:
 
 # ---- registry -------------------------------------------------------------------------------
 _TASKS: dict[str, dict[str, Task]] = {}
-#: model -> module of this package whose ``tasks()`` builds its tasks (imported when first asked)
-_BUILTIN: dict[str, str] = {
+#: model -> module of this package whose ``tasks()`` builds its tasks (imported when first
+#: asked) and whose ``GOALS`` are its goal families
+_MODULES: dict[str, str] = {
     "pendulum": "pendulum",
     "truck": "truck",
     "lander": "lander",
     "dolphin": "dolphin",
 }
+_BUILTIN = dict(_MODULES)
 
 
 def register_task(task: Task, *, replace: bool = False) -> Task:
@@ -212,6 +214,43 @@ def register_task(task: Task, *, replace: bool = False) -> Task:
             )
     tasks[task.name] = task
     return task
+
+
+def goal_task(
+    model: str, name: str | None, goal: str | Sequence[float], seconds: float | None = None
+) -> Task:
+    """Task ``name`` of a built-in ``model`` (its default when None) toward ``goal``: the
+    values its family takes, in its units (``goal_help``), as numbers or a comma-separated
+    string; ``seconds`` overrides the horizon that follows from the goal."""
+    task = get_task(model, name)
+    family = _goal_families(model).get(task.name)
+    if family is None:
+        raise ConfigError(f"task {task.name!r} of {model!r} takes no goal")
+    doc, build, count = family
+    if isinstance(goal, str):
+        try:
+            values = [float(v) for v in goal.split(",")]
+        except ValueError:
+            raise ConfigError(f"cannot read the goal {goal!r}: give {doc}") from None
+    else:
+        values = [float(v) for v in goal]
+    if len(values) != count or not all(np.isfinite(values)):
+        raise ConfigError(f"{model} {task.name} takes {count} finite goal values: {doc}")
+    if seconds is not None and not seconds > 0:
+        raise ConfigError(f"--seconds must be positive, got {seconds}")
+    return build(values, seconds)
+
+
+def goal_help(model: str) -> dict[str, str]:
+    """Task name -> what its goal takes, for the built-in ``model``."""
+    return {name: doc for name, (doc, _, _) in _goal_families(model).items()}
+
+
+def _goal_families(model: str) -> dict:
+    module = _MODULES.get(model)
+    if module is None:
+        return {}
+    return importlib.import_module(f"{__package__}.{module}").GOALS
 
 
 def _load_builtin(model: str) -> None:

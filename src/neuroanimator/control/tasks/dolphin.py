@@ -70,10 +70,29 @@ def reach_com(target: Sequence[float], *, radius: float) -> SuccessFn:
     return success
 
 
-def tasks() -> list[Task]:
+#: reachable points of ``swim`` goals: at most this far (m) from the start's centre of mass
+SWIM_MAX_DISTANCE = 3.0
+
+
+def swim_task(
+    goal: Sequence[float] = (1.5, 0.5, 0.0),
+    seconds: float | None = None,
+    description: str | None = None,
+) -> Task:
+    """``swim`` to the point ``goal`` (x, y, z, m) from rest at the origin; 8 s for the default
+    1.58 m, a farther point proportionally more."""
+    from ...errors import ConfigError
+
+    goal = tuple(float(v) for v in goal)
+    dist = float(np.linalg.norm(goal))
+    if dist > SWIM_MAX_DISTANCE:
+        raise ConfigError(
+            f"goal unreachable: the point is {dist:.3g} m away, swim goals reach "
+            f"{SWIM_MAX_DISTANCE:g} m"
+        )
     teacher = make("dolphin")
-    T = 64  # 8 s
-    goal = (1.5, 0.5, 0.0)  # 1.5 m ahead, 0.5 m to the left
+    seconds = max(8.0, 8.0 * dist / np.hypot(1.5, 0.5)) if seconds is None else seconds
+    T = max(1, round(seconds / teacher.spec.dt_super))  # 64 super steps = 8 s
     start = teacher.rest_state()
     weights = teacher.body.mass / teacher.body.mass.sum()
     target = start.copy()
@@ -84,20 +103,41 @@ def tasks() -> list[Task]:
         + _smoothness(DOLPHIN_SMOOTHNESS)
         + _effort(1e-3 / T)
     )
+    return Task(
+        name="swim",
+        model="dolphin",
+        horizon=T,
+        start=tuple(float(x) for x in start),
+        objective=objective,
+        success=reach_com(goal, radius=DOLPHIN_TARGET_RADIUS),
+        description=description
+        or (
+            f"from rest (the rest shape at the origin, nose along +x), swim to ({goal[0]:g}, "
+            f"{goal[1]:g}, {goal[2]:g}) m in {T * teacher.spec.dt_super:g} s ({T} super "
+            f"steps): centre of mass within {DOLPHIN_TARGET_RADIUS:g} m of it at the end"
+        ),
+        target=tuple(float(x) for x in target),
+        nominal=(0.1,) * 6,  # nearly relaxed, where the squashing still has a gradient
+    )
+
+
+#: goal families: task name -> (the goal's values and units, builder(values, seconds), count)
+GOALS = {
+    "swim": (
+        f"X,Y,Z: the point (m), within {SWIM_MAX_DISTANCE:g} m of the start",
+        lambda v, seconds: swim_task(v, seconds),
+        3,
+    )
+}
+
+
+def tasks() -> list[Task]:
     return [
-        Task(
-            name="swim",
-            model="dolphin",
-            horizon=T,
-            start=tuple(float(x) for x in start),
-            objective=objective,
-            success=reach_com(goal, radius=DOLPHIN_TARGET_RADIUS),
+        swim_task(
             description=(
                 "from rest (the rest shape at the origin, nose along +x), swim to a point "
-                f"{goal[0]:g} m ahead and {goal[1]:g} m to the left in 8 s (64 super steps): "
+                "1.5 m ahead and 0.5 m to the left in 8 s (64 super steps): "
                 f"centre of mass within {DOLPHIN_TARGET_RADIUS:g} m of it at the final time"
-            ),
-            target=tuple(float(x) for x in target),
-            nominal=(0.1,) * 6,  # nearly relaxed, where the squashing still has a gradient
+            )
         )
     ]

@@ -161,7 +161,55 @@ def _lander_stoppable(rest_height: float, mu: float, *, accel: float, speed: flo
     return _term("stoppable", fn, mu)
 
 
+#: reachable pads of ``land`` goals: at most this far (m) horizontally from the start
+LAND_MAX_DISTANCE = 10.0
+
+
+def land_task(
+    pad: Sequence[float] = (0.0, 0.0), seconds: float = 10.0, description: str | None = None
+) -> Task:
+    """``land`` on the pad at ``pad`` (x, y, m); see ``tasks``."""
+    from ...errors import ConfigError
+
+    start = named_state("lander", x=2.0, y=-1.5, z=10.0, qw=1.0, vx=-0.3, vy=0.3, vz=-1.0)
+    dist = float(np.hypot(pad[0] - start[X], pad[1] - start[Y]))
+    if dist > LAND_MAX_DISTANCE:
+        raise ConfigError(
+            f"goal unreachable: the pad is {dist:.3g} m from the start, land goals reach "
+            f"{LAND_MAX_DISTANCE:g} m"
+        )
+    return _land(tuple(float(v) for v in pad), seconds, description)
+
+
 def tasks() -> list[Task]:
+    return [
+        land_task(
+            description=(
+                "from 10 m up, 2.5 m off the pad and drifting (0.4 m/s sideways, 1 m/s down), "
+                "land on the pad within 10 s (80 super steps): " + _TOLERANCES
+            )
+        )
+    ]
+
+
+_TOLERANCES = (
+    f"touch down within {LANDER_PAD_RADIUS:g} m of the pad centre, slower than "
+    f"{LANDER_TOUCHDOWN_SPEED:g} m/s vertically, tilted less than {MAX_TILT_DEG:g}°, "
+    f"and stand there at the end, within {LANDER_PAD_RADIUS:g} m, slower than "
+    f"{LANDER_REST_SPEED:g} m/s, tilted less than {MAX_TILT_DEG:g}°"
+)
+
+#: goal families: task name -> (the goal's values and units, builder(values, seconds), count)
+GOALS = {
+    "land": (
+        f"X,Y: the pad's centre (m), within {LAND_MAX_DISTANCE:g} m of the start (2, -1.5)",
+        lambda v, seconds: land_task(v, 10.0 if seconds is None else seconds),
+        2,
+    )
+}
+
+
+def _land(pad: tuple[float, float], seconds: float, description: str | None) -> Task:
     """``land``. Besides the final-state terms, the objective has dense guides along the way
     (drift towards the pad, a descent rate falling with height, v*(h) = −(0.45 + 0.45·h) m/s
     blended to 0 on the ground, staying upright) and, within ~1 m of the ground, soft
@@ -175,9 +223,9 @@ def tasks() -> list[Task]:
     from ...models.lander import HOVER, REST_HEIGHT
 
     dt = make("lander").spec.dt_super
-    T = 80  # 10 s
+    T = max(1, round(seconds / dt))  # 80 super steps = 10 s
     start = named_state("lander", x=2.0, y=-1.5, z=10.0, qw=1.0, vx=-0.3, vy=0.3, vz=-1.0)
-    target = named_state("lander", z=REST_HEIGHT, qw=1.0)
+    target = named_state("lander", x=pad[0], y=pad[1], z=REST_HEIGHT, qw=1.0)
     eye = np.eye(len(start))
     objective = (
         _state(target, 1.0, eye[X] + eye[Y] + 10 * eye[Z])  # 1/m²
@@ -192,24 +240,19 @@ def tasks() -> list[Task]:
         + _lander_stoppable(REST_HEIGHT, 5.0, accel=1.2, speed=0.5)
         + _effort(0.02, (0.01, 1.0, 1.0, 1.0))  # mostly on the attitude jets
     )
-    return [
-        Task(
-            name="land",
-            model="lander",
-            horizon=T,
-            start=start,
-            objective=objective,
-            success=land_on_pad((0.0, 0.0)),
-            nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
-            closed_loop=True,  # 10 s of thrust without feedback drifts: open loop never lands
-            description=(
-                "from 10 m up, 2.5 m off the pad and drifting (0.4 m/s sideways, 1 m/s down), "
-                "land on the pad within 10 s (80 super steps): touch down within "
-                f"{LANDER_PAD_RADIUS:g} m of the pad centre, slower than "
-                f"{LANDER_TOUCHDOWN_SPEED:g} m/s vertically, tilted less than {MAX_TILT_DEG:g}°, "
-                f"and stand there at the end, within {LANDER_PAD_RADIUS:g} m, slower than "
-                f"{LANDER_REST_SPEED:g} m/s, tilted less than {MAX_TILT_DEG:g}°"
-            ),
-            target=target,
-        )
-    ]
+    return Task(
+        name="land",
+        model="lander",
+        horizon=T,
+        start=start,
+        objective=objective,
+        success=land_on_pad(pad),
+        nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
+        closed_loop=True,  # 10 s of thrust without feedback drifts: open loop never lands
+        description=description
+        or (
+            f"from 10 m up at (2, -1.5) m, drifting, land on a pad at ({pad[0]:g}, "
+            f"{pad[1]:g}) m within {T * dt:g} s ({T} super steps): " + _TOLERANCES
+        ),
+        target=target,
+    )

@@ -50,6 +50,33 @@ def _pendulum_pose_task(
     )
 
 
+def pose_goal_task(angles_deg: Sequence[float], seconds: float | None = None) -> Task:
+    """``reach`` toward any pose: the three relative joint angles (degrees, 0 = hanging),
+    reached at rest from hanging at rest in ``seconds`` (default 3 s), by MPC."""
+    q = np.radians(np.asarray(angles_deg, dtype=np.float64))
+    T = max(1, round((3.0 if seconds is None else seconds) / make("pendulum").spec.dt_super))
+    return _pendulum_pose_task(
+        "reach",
+        tuple(q) + (0.0, 0.0, 0.0),
+        T,
+        f"from hanging at rest, the pose ({', '.join(f'{a:g}' for a in angles_deg)})° after "
+        f"{T * make('pendulum').spec.dt_super:g} s ({T} super steps): every link tip within "
+        f"{PENDULUM_TIP_TOL * 100:g} cm and every joint slower than {PENDULUM_MAX_SPEED:g} rad/s",
+        closed_loop=True,
+    )
+
+
+#: goal families: task name -> (the goal's values and units, builder(values, seconds), count)
+GOALS = {
+    "reach": (
+        "Q1,Q2,Q3: the relative joint angles (degrees, 0 = hanging straight down)",
+        pose_goal_task,
+        3,
+    ),
+    "swing-up": ("Q1,Q2,Q3 (as reach)", pose_goal_task, 3),
+}
+
+
 def tasks() -> list[Task]:
     return [
         _pendulum_pose_task(

@@ -6,6 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ...errors import ConfigError
+from ...models import make
 from ..objectives import control_effort as _effort
 from ..objectives import heading_error as _heading
 from ..objectives import state_error as _state
@@ -54,11 +56,28 @@ def park_pose(
     return success
 
 
-def tasks() -> list[Task]:
+#: the reachable parking spots of ``park`` goals: centre at most this far from the start (m)
+PARK_MAX_DISTANCE = 12.0
+
+
+def park_task(
+    goal: Sequence[float] = (-6.0, 3.0),
+    psi: float = -np.pi / 3,
+    seconds: float | None = None,
+    description: str | None = None,
+) -> Task:
+    """``park`` toward the spot ``goal`` (x, y, m) with heading ``psi`` (radians), from rest at
+    the origin heading +x; 8 s for the default 6.7 m, a farther spot proportionally more."""
     from ...models.truck import RIDE_HEIGHT
 
-    T = 32  # 8 s
-    goal, psi = (-6.0, 3.0), -np.pi / 3  # 6 m back, 3 m to the left, turned 60° clockwise
+    dist = float(np.hypot(*goal))
+    if dist > PARK_MAX_DISTANCE:
+        raise ConfigError(
+            f"goal unreachable: the spot is {dist:.3g} m away, park goals reach "
+            f"{PARK_MAX_DISTANCE:g} m"
+        )
+    seconds = max(8.0, 8.0 * dist / np.hypot(6.0, 3.0)) if seconds is None else seconds
+    T = max(1, round(seconds / make("truck").spec.dt_super))  # 32 super steps = 8 s
     start = named_state("truck", z=RIDE_HEIGHT, qw=1.0)
     target = np.array(start)
     x, y, qw, qz, vx, vy, wz = state_index("truck", "x", "y", "qw", "qz", "vx", "vy", "wz")
@@ -71,22 +90,47 @@ def tasks() -> list[Task]:
         + _vel((wz,), 1.0)  # yaw rate
         + _effort(1e-2 / T)
     )
+    return Task(
+        name="park",
+        model="truck",
+        horizon=T,
+        start=start,
+        objective=objective,
+        success=park_pose(goal, psi),
+        description=description
+        or (
+            f"from rest at the origin heading +x, park at ({goal[0]:g}, {goal[1]:g}) m "
+            f"heading {np.degrees(psi):g}° after {T * make('truck').spec.dt_super:g} s "
+            f"({T} super steps): {_TOLERANCES}"
+        ),
+        target=tuple(float(x) for x in target),
+        closed_loop=True,  # open loop ends 0.76 m off the spot
+    )
+
+
+_TOLERANCES = (
+    f"chassis centre within {TRUCK_POS_TOL:g} m, heading within {TRUCK_HEADING_TOL_DEG:g}°, "
+    f"horizontal speed below {TRUCK_MAX_SPEED:g} m/s, tilt below {MAX_TILT_DEG:g}°"
+)
+
+#: goal families: task name -> (the goal's values and units, builder(values, seconds))
+GOALS = {
+    "park": (
+        "X,Y,HEADING_DEG: the spot's centre (m) and heading (degrees), within "
+        f"{PARK_MAX_DISTANCE:g} m of the start",
+        lambda v, seconds: park_task(v[:2], np.radians(v[2]), seconds),
+        3,
+    )
+}
+
+
+def tasks() -> list[Task]:
     return [
-        Task(
-            name="park",
-            model="truck",
-            horizon=T,
-            start=start,
-            objective=objective,
-            success=park_pose(goal, psi),
+        park_task(
             description=(
                 "the truck backer-upper: from rest at the origin heading +x, park 6 m back and "
                 "3 m to the left, heading turned 60° clockwise (reversing into the spot), "
-                f"after 8 s (32 super steps): chassis centre within {TRUCK_POS_TOL:g} m, "
-                f"heading within {TRUCK_HEADING_TOL_DEG:g}°, horizontal speed below "
-                f"{TRUCK_MAX_SPEED:g} m/s, tilt below {MAX_TILT_DEG:g}°"
-            ),
-            target=tuple(float(x) for x in target),
-            closed_loop=True,  # open loop ends 0.76 m off the spot
+                f"after 8 s (32 super steps): {_TOLERANCES}"
+            )
         )
     ]
