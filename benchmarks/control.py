@@ -22,6 +22,13 @@ baselines get the same budget on every task.
     .venv/bin/python benchmarks/control.py --tasks reach --budget-s 20
     .venv/bin/python benchmarks/control.py --models truck lander --budget-s 60
     .venv/bin/python benchmarks/control.py --models lander --emulator lander=runs/lander-a
+    .venv/bin/python benchmarks/control.py --random-goals 10      # goal families, seeded
+
+With ``--random-goals N`` each model's goal family (``control.tasks.GoalFamily``: truck
+``park``, lander ``land``, dolphin ``swim``, pendulum ``reach``) is run on N goals drawn from
+its documented random range (``--goal-seed``), each by the task's own method (MPC where the task
+is closed loop), judged on the teacher; the report gives the success rate and the median time
+to success.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ import time
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 import neuroanimator as na  # noqa: E402
 from neuroanimator.control import (  # noqa: E402
@@ -141,6 +149,37 @@ def _summary(runs: list[dict]) -> dict:
     }
 
 
+#: the goal family each model is benchmarked on
+GOAL_TASKS = {"pendulum": "reach", "truck": "park", "lander": "land", "dolphin": "swim"}
+
+
+def random_goal_report(args) -> dict:
+    from neuroanimator.control.tasks import goal_task, random_goals
+
+    paths = dict(e.split("=", 1) for e in args.emulator)
+    report: dict = {"goals_per_family": args.random_goals, "goal_seed": args.goal_seed}
+    for model in args.models or list(GOAL_TASKS):
+        emu = na.load(paths.get(model, model))
+        name = GOAL_TASKS[model]
+        runs = []
+        for k, goal in enumerate(random_goals(model, name, args.random_goals, args.goal_seed)):
+            task = goal_task(model, name, goal)
+            fn = gradient_mpc if task.closed_loop else gradient_open
+            out = {"goal": [_r(g) for g in goal], **fn(emu, task, k, args.iterations)}
+            print(f"{model}/{name} goal {k}: {out}", file=sys.stderr)
+            runs.append(out)
+        ok = [r for r in runs if r["success"]]
+        times = [r["time_to_success_s"] for r in ok]
+        report[f"{model}/{name}"] = {
+            "method": "gradient-mpc" if task.closed_loop else "gradient-open-loop",
+            "success_rate": len(ok) / len(runs),
+            "median_time_to_success_s": _r(float(np.median(times))) if times else None,
+            "runs": runs,
+        }
+    print(json.dumps(report, indent=1))
+    return report
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--models", nargs="*", default=None, help="default: every shipped emulator")
@@ -157,7 +196,11 @@ def main(argv: list[str] | None = None) -> dict:
         metavar="MODEL=DIR",
         help="use the emulator in DIR for MODEL instead of the shipped one",
     )
+    ap.add_argument("--random-goals", type=int, default=0, metavar="N")
+    ap.add_argument("--goal-seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.random_goals:
+        return random_goal_report(args)
     if args.seeds < 1 or args.baseline_seeds < 1:
         ap.error("--seeds and --baseline-seeds must be at least 1")
     paths = dict(e.split("=", 1) for e in args.emulator)

@@ -216,6 +216,24 @@ def register_task(task: Task, *, replace: bool = False) -> Task:
     return task
 
 
+@dataclasses.dataclass(frozen=True)
+class GoalFamily:
+    """A task with a goal as parameters (a model module's ``GOALS[task name]``).
+
+    Attributes:
+        doc: the goal's values, units and reachable range (what ``--goal`` takes).
+        build: ``build(values, seconds or None) -> Task``.
+        count: how many values the goal has.
+        sample: ``sample(rng) -> values``, a random goal from the documented range for
+            benchmarks, or None.
+    """
+
+    doc: str
+    build: Callable[[list[float], float | None], Task]
+    count: int
+    sample: Callable[[np.random.Generator], list[float]] | None = None
+
+
 def goal_task(
     model: str, name: str | None, goal: str | Sequence[float], seconds: float | None = None
 ) -> Task:
@@ -226,7 +244,7 @@ def goal_task(
     family = _goal_families(model).get(task.name)
     if family is None:
         raise ConfigError(f"task {task.name!r} of {model!r} takes no goal")
-    doc, build, count = family
+    doc, build, count = family.doc, family.build, family.count
     if isinstance(goal, str):
         try:
             values = [float(v) for v in goal.split(",")]
@@ -243,10 +261,20 @@ def goal_task(
 
 def goal_help(model: str) -> dict[str, str]:
     """Task name -> what its goal takes, for the built-in ``model``."""
-    return {name: doc for name, (doc, _, _) in _goal_families(model).items()}
+    return {name: family.doc for name, family in _goal_families(model).items()}
 
 
-def _goal_families(model: str) -> dict:
+def random_goals(model: str, name: str | None, n: int, seed: int) -> list[list[float]]:
+    """``n`` goals of task ``name``'s family drawn from its documented random range."""
+    task = get_task(model, name)
+    family = _goal_families(model).get(task.name)
+    if family is None or family.sample is None:
+        raise ConfigError(f"task {task.name!r} of {model!r} has no random goals")
+    rng = np.random.default_rng(seed)
+    return [family.sample(rng) for _ in range(n)]
+
+
+def _goal_families(model: str) -> dict[str, GoalFamily]:
     module = _MODULES.get(model)
     if module is None:
         return {}

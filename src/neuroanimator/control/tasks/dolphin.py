@@ -10,7 +10,7 @@ from ...models import make
 from ..objectives import Objective
 from ..objectives import control_effort as _effort
 from ..objectives import term as _term
-from .core import SuccessFn, Task
+from .core import GoalFamily, SuccessFn, Task
 
 #: Tolerance of the dolphin's ``swim``: the centre of mass within 0.4 m (a fifth of the 2 m
 #: body) of the target point at the final time.
@@ -121,12 +121,19 @@ def swim_task(
     )
 
 
-#: goal families: task name -> (the goal's values and units, builder(values, seconds), count)
+def _random_goal(rng) -> list[float]:
+    """A point 1-2 m away, within 90° of straight ahead, at the start's depth."""
+    r, a = rng.uniform(1.0, 2.0), rng.uniform(-np.pi / 2, np.pi / 2)
+    return [float(r * np.cos(a)), float(r * np.sin(a)), 0.0]
+
+
+#: goal families: task name -> GoalFamily
 GOALS = {
-    "swim": (
+    "swim": GoalFamily(
         f"X,Y,Z: the point (m), within {SWIM_MAX_DISTANCE:g} m of the start",
         lambda v, seconds: swim_task(v, seconds),
         3,
+        _random_goal,
     )
 }
 

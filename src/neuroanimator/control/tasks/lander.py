@@ -15,7 +15,7 @@ from ..objectives import state_error as _state
 from ..objectives import term as _term
 from ..objectives import tilt_error as _tilt
 from ..objectives import velocity_error as _vel
-from .core import MAX_TILT_DEG, SuccessFn, Task, _tilt_deg, named_state, state_index
+from .core import MAX_TILT_DEG, GoalFamily, SuccessFn, Task, _tilt_deg, named_state, state_index
 
 #: Tolerances of the lander's ``land``: at first contact the hull centre within 1.5 m of the
 #: pad centre (horizontally), a vertical speed below 1 m/s and a tilt below 15°; at the final
@@ -199,12 +199,20 @@ _TOLERANCES = (
     f"{LANDER_REST_SPEED:g} m/s, tilted less than {MAX_TILT_DEG:g}°"
 )
 
-#: goal families: task name -> (the goal's values and units, builder(values, seconds), count)
+
+def _random_goal(rng) -> list[float]:
+    """A pad anywhere within 5 m of the origin (uniform over the disc)."""
+    r, a = 5.0 * np.sqrt(rng.uniform()), rng.uniform(0.0, 2 * np.pi)
+    return [float(r * np.cos(a)), float(r * np.sin(a))]
+
+
+#: goal families: task name -> GoalFamily
 GOALS = {
-    "land": (
+    "land": GoalFamily(
         f"X,Y: the pad's centre (m), within {LAND_MAX_DISTANCE:g} m of the start (2, -1.5)",
         lambda v, seconds: land_task(v, 10.0 if seconds is None else seconds),
         2,
+        _random_goal,
     )
 }
 

@@ -10,7 +10,7 @@ from ...models import make
 from ..objectives import control_effort as _effort
 from ..objectives import point_error as _points
 from ..objectives import velocity_error as _vel
-from .core import Task, reach_points, state_index
+from .core import GoalFamily, Task, reach_points, state_index
 
 #: Tolerances of the pendulum tasks: every judged link tip within 7.5 cm of its target (5 % of
 #: the 1.5 m characteristic length, 15 % of one link) and every joint slower than 1 rad/s at
@@ -66,14 +66,16 @@ def pose_goal_task(angles_deg: Sequence[float], seconds: float | None = None) ->
     )
 
 
-#: goal families: task name -> (the goal's values and units, builder(values, seconds), count)
+#: goal families: task name -> GoalFamily
 GOALS = {
-    "reach": (
+    "reach": GoalFamily(
         "Q1,Q2,Q3: the relative joint angles (degrees, 0 = hanging straight down)",
         pose_goal_task,
         3,
+        # random goals: each joint uniform in [-90°, 90°]
+        lambda rng: [float(x) for x in rng.uniform(-90.0, 90.0, 3)],
     ),
-    "swing-up": ("Q1,Q2,Q3 (as reach)", pose_goal_task, 3),
+    "swing-up": GoalFamily("Q1,Q2,Q3 (as reach)", pose_goal_task, 3, None),
 }
 
 

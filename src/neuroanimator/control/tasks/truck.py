@@ -12,7 +12,7 @@ from ..objectives import control_effort as _effort
 from ..objectives import heading_error as _heading
 from ..objectives import state_error as _state
 from ..objectives import velocity_error as _vel
-from .core import MAX_TILT_DEG, SuccessFn, Task, _tilt_deg, named_state, state_index
+from .core import MAX_TILT_DEG, GoalFamily, SuccessFn, Task, _tilt_deg, named_state, state_index
 
 #: Tolerances of the truck's ``park``: chassis centre within 0.5 m of the target (an eighth of
 #: the 4 m chassis), heading within 10°, horizontal speed below 0.5 m/s, chassis tilt below 15°
@@ -113,15 +113,22 @@ _TOLERANCES = (
     f"horizontal speed below {TRUCK_MAX_SPEED:g} m/s, tilt below {MAX_TILT_DEG:g}°"
 )
 
-#: goal families: task name -> (the goal's values and units, builder(values, seconds))
+#: goal families: task name -> GoalFamily
 GOALS = {
-    "park": (
+    "park": GoalFamily(
         "X,Y,HEADING_DEG: the spot's centre (m) and heading (degrees), within "
         f"{PARK_MAX_DISTANCE:g} m of the start",
         lambda v, seconds: park_task(v[:2], np.radians(v[2]), seconds),
         3,
+        # random goals: a spot 4-9 m away in any direction, any heading
+        lambda rng: _polar(rng, 4.0, 9.0, np.pi) + [float(rng.uniform(-180.0, 180.0))],
     )
 }
+
+
+def _polar(rng, r0: float, r1: float, half_angle: float) -> list[float]:
+    r, a = rng.uniform(r0, r1), rng.uniform(-half_angle, half_angle)
+    return [float(r * np.cos(a)), float(r * np.sin(a))]
 
 
 def tasks() -> list[Task]:
