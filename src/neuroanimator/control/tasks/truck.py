@@ -67,7 +67,8 @@ def park_task(
     description: str | None = None,
 ) -> Task:
     """``park`` toward the spot ``goal`` (x, y, m) with heading ``psi`` (radians), from rest at
-    the origin heading +x; 8 s for the default 6.7 m, a farther spot proportionally more."""
+    the origin heading +x; 8 s for the default 6.7 m, a farther spot proportionally more, a
+    turned-round one (|heading| > 90°) up to 4 s more."""
     from ...models.truck import RIDE_HEIGHT
 
     dist = float(np.hypot(*goal))
@@ -76,7 +77,11 @@ def park_task(
             f"goal unreachable: the spot is {dist:.3g} m away, park goals reach "
             f"{PARK_MAX_DISTANCE:g} m"
         )
-    seconds = max(8.0, 8.0 * dist / np.hypot(6.0, 3.0)) if seconds is None else seconds
+    if seconds is None:
+        # 8 s for the default 6.7 m; a farther spot proportionally more, and a spot that needs
+        # the truck turned round (heading beyond ±90°) up to 4 s more for the manoeuvre
+        turn = max(0.0, abs(float(np.arctan2(np.sin(psi), np.cos(psi)))) - np.pi / 2)
+        seconds = max(8.0, 8.0 * dist / np.hypot(6.0, 3.0)) + 4.0 * turn / (np.pi / 2)
     T = max(1, round(seconds / make("truck").spec.dt_super))  # 32 super steps = 8 s
     start = named_state("truck", z=RIDE_HEIGHT, qw=1.0)
     target = np.array(start)
