@@ -335,7 +335,7 @@ def fit(
             previous_training=e1.metadata,
         )
         say("choosing the better stage", 0, 1)
-        v1, v2 = (_validation_error(e, teacher) for e in (e1, e2))
+        v1, v2 = _validation_errors((e1, e2), teacher)
         best = e2 if v2 <= v1 else e1
         save(best, emu_dir)
         trained = {
@@ -401,16 +401,19 @@ def fit(
     return report
 
 
-def _validation_error(emu, teacher) -> float:
-    """Median key-point error at 1 s on validation rollouts (VALIDATION_SEED)."""
+def _validation_errors(emulators, teacher) -> list[float]:
+    """Median key-point error at 1 s of each emulator on the same validation rollouts
+    (VALIDATION_SEED; the teacher simulated once)."""
     from .evaluate import held_out
 
     T = max(1, round(1.0 / teacher.spec.dt_super))
     s0, u, f = held_out(teacher, 128, T, VALIDATION_SEED)
-    out = emu.rollout(s0, u, f, check_finite=False)
-    err = point_error(teacher, out[:, -1], teacher.simulate(s0, u, f)[:, -1])
-    err = np.where(np.isfinite(err), err, np.inf)
-    return float(np.median(err))
+    ref = teacher.simulate(s0, u, f)[:, -1]
+    out = []
+    for emu in emulators:
+        err = point_error(teacher, emu.rollout(s0, u, f, check_finite=False)[:, -1], ref)
+        out.append(float(np.median(np.where(np.isfinite(err), err, np.inf))))
+    return out
 
 
 def _report(out: Path, teacher: GenericMjcf, data: dict, command: str | None) -> dict:

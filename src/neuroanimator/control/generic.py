@@ -141,19 +141,39 @@ def pose_task(
     _check_reachable(t, q)
     target = np.concatenate([q, np.zeros(t.model.nv)])
     pts = np.asarray(t.points(target))
+    return _reach_task(
+        t,
+        "pose",
+        s0,
+        pts,
+        None,
+        seconds,
+        tol,
+        max_speed,
+        target,
+        "reach the goal pose within {T:g} s: every key point within {tol:.3g} m of the goal's "
+        "and every joint slower than {max_speed:g}",
+    )
+
+
+def _reach_task(
+    t: GenericMjcf, name: str, s0, targets, which, seconds, tol, max_speed, target, text: str
+) -> Task:
+    """The pose or point task: ``targets`` (P, 3) for the key points ``which`` (None: all)
+    within ``tol`` (default 5 % of the length) at rest after ``seconds``, by MPC; ``text``
+    is formatted with T (the horizon in seconds), tol and max_speed."""
     horizon = max(1, round(seconds / t.spec.dt_super))
     tol = 0.05 * t.spec.length if tol is None else float(tol)
     vel = tuple(range(t.model.nq, t.spec.nstate))
     return Task(
-        name="pose",
+        name=name,
         model=t.spec.name,
         horizon=horizon,
         start=tuple(float(x) for x in s0),
-        objective=_objective(t, pts, None, horizon),
-        success=reach_points(pts, tol=tol, speed_idx=vel, max_speed=max_speed),
-        description=f"reach the goal pose within {horizon * t.spec.dt_super:g} s: every key "
-        f"point within {tol:.3g} m of the goal's and every joint slower than {max_speed:g}",
-        target=tuple(float(x) for x in target),
+        objective=_objective(t, targets, which, horizon),
+        success=reach_points(targets, tol=tol, which=which, speed_idx=vel, max_speed=max_speed),
+        description=text.format(T=horizon * t.spec.dt_super, tol=tol, max_speed=max_speed),
+        target=None if target is None else tuple(float(x) for x in target),
         closed_loop=True,
     )
 
@@ -190,19 +210,18 @@ def point_task(
     if np.linalg.norm(p) > 10 * t.spec.length + 10:
         raise ConfigError(f"goal unreachable: {p.tolist()} is far outside the model's reach")
     s0 = start_state(t) if start is None else np.asarray(start, dtype=np.float64)
-    horizon = max(1, round(seconds / t.spec.dt_super))
-    tol = 0.05 * t.spec.length if tol is None else float(tol)
-    vel = tuple(range(t.model.nq, t.spec.nstate))
-    return Task(
-        name="point",
-        model=t.spec.name,
-        horizon=horizon,
-        start=tuple(float(x) for x in s0),
-        objective=_objective(t, p[None], which[:1], horizon),
-        success=reach_points(p[None], tol=tol, which=which[:1], speed_idx=vel, max_speed=max_speed),
-        description=f"bring {name.strip()} to {p.tolist()} m within {horizon * t.spec.dt_super:g} "
-        f"s: within {tol:.3g} m, every joint slower than {max_speed:g}",
-        closed_loop=True,
+    return _reach_task(
+        t,
+        "point",
+        s0,
+        p[None],
+        which[:1],
+        seconds,
+        tol,
+        max_speed,
+        None,
+        f"bring {name.strip()} to {p.tolist()} m within {{T:g}} s: within {{tol:.3g}} m, every "
+        "joint slower than {max_speed:g}",
     )
 
 

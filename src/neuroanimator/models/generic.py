@@ -385,10 +385,16 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         ]
         if not any(keep):
             raise ModelError(f"{self.path.name}: no point of the model moves")
-        self.point_kinds = tuple((c[0], int(c[1])) for c, k in zip(cands, keep, strict=True) if k)
-        self.point_names = tuple(c[4] for c, k in zip(cands, keep, strict=True) if k)
+        self.point_kinds = tuple((c[0], int(c[1])) for c in cands)
+        self.point_names = tuple(c[4] for c in cands)
+        self._keep_points(np.asarray(keep))
+
+    def _keep_points(self, keep: np.ndarray) -> None:
+        """Keep the key points where ``keep`` (P,) is True (their bodies, offsets, names)."""
         self._point_body = self._point_body[keep]
         self._point_offset = self._point_offset[keep]
+        self.point_kinds = tuple(k for k, m in zip(self.point_kinds, keep, strict=True) if m)
+        self.point_names = tuple(n for n, m in zip(self.point_names, keep, strict=True) if m)
 
     def _drop_still_points(self) -> None:
         """Drop key points that stay where they start in typical use (a target marker on
@@ -402,10 +408,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         p = np.asarray(self.points(traj))  # (16, T+1, P, 3)
         moves = np.ptp(p, axis=1).max(axis=(0, -1)) > 1e-9 * self._length
         if moves.any() and not moves.all():
-            self._point_body = self._point_body[moves]
-            self._point_offset = self._point_offset[moves]
-            self.point_kinds = tuple(k for k, m in zip(self.point_kinds, moves, strict=True) if m)
-            self.point_names = tuple(n for n, m in zip(self.point_names, moves, strict=True) if m)
+            self._keep_points(moves)
 
     def _control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         m = self.model
