@@ -6,12 +6,15 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-fallback lint bench zoo zoo-pendulum zoo-truck zoo-lander zoo-dolphin system clean
+.PHONY: demo test test-slow test-fallback lint bench web zoo zoo-pendulum zoo-truck zoo-lander zoo-dolphin system clean
 
-# System libraries for MuJoCo's offscreen renderer (EGL/Mesa) and video; installed when missing.
-SYSTEM_PKGS := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 libosmesa6 libglfw3 ffmpeg
+# System libraries for MuJoCo's offscreen renderer (EGL/Mesa) and video, Chromium for the
+# viewer's browser tests (Debian's package: no browser is downloaded), and node/npm to build the
+# viewer where no npm is on the PATH; installed when missing.
+SYSTEM_PKGS := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 libosmesa6 libglfw3 ffmpeg chromium
 system:
 	@missing=""; for p in $(SYSTEM_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	command -v npm >/dev/null 2>&1 || missing="$$missing nodejs npm"; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing system packages:$$missing"; \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi; \
@@ -27,10 +30,17 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	@touch $(STAMP)
 
-demo: system $(STAMP)
+# The live viewer (web/: three.js, onnxruntime-web, vite), built into the package, which serves it.
+VIEWER := src/neuroanimator/viewer_app/index.html
+$(VIEWER): web/package.json web/package-lock.json web/vite.config.js web/index.html $(wildcard web/src/*)
+	cd web && npm ci --no-audit --no-fund --loglevel=error && npm run build --silent
+	@touch $@
+web: $(VIEWER)
+
+demo: system $(STAMP) $(VIEWER)
 	MUJOCO_GL=egl $(BIN)/neuroanimator demo
 
-test: system $(STAMP)
+test: system $(STAMP) $(VIEWER)
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q
 
 # The same rollout and control tests with the host kernel switched off (the XLA fallback that
@@ -100,4 +110,4 @@ zoo-dolphin: $(STAMP)
 	  --max-seconds 420 --patience 8 --decay-patience 3 --seed 0
 
 clean:
-	rm -rf $(VENV) demo-output .pytest_cache
+	rm -rf $(VENV) demo-output .pytest_cache web/node_modules src/neuroanimator/viewer_app

@@ -507,6 +507,36 @@ def emulate(
 
 
 @app.command()
+def export(
+    emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
+    out_path: Annotated[Path, typer.Option("--out", help="ONNX file to write.")],
+    seconds: Annotated[float, typer.Option(help="Length of the check rollouts (s).")] = 2.0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Export the emulator's super step (operator chain included) to ONNX and check it with
+    onnxruntime against the JAX rollout on held-out starts and inputs."""
+    import neuroanimator as na
+    from neuroanimator.errors import ConfigError
+    from neuroanimator.export import check_export, export_onnx
+
+    if out_path.suffix != ".onnx":
+        raise ConfigError(f"--out {out_path}: give a file name ending in .onnx")
+    if seconds <= 0:
+        raise ConfigError("--seconds must be positive")
+    emu = na.load(emulator)
+    path = export_onnx(emu, out_path, source=emulator)
+    res = {"out": str(path), "bytes": path.stat().st_size, **check_export(emu, path, seconds)}
+    if as_json:
+        _emit(res)
+    else:
+        out.print(
+            f"wrote {path} ({res['bytes'] / 1e3:.0f} kB); onnxruntime vs JAX over "
+            f"{seconds:g} s: key points within {res['max_point_error']:.1e} of the model's "
+            f"length (JAX's own float32 paths differ by {res['float32_floor']:.1e})"
+        )
+
+
+@app.command()
 def render(
     emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
     out_path: Annotated[
@@ -870,6 +900,47 @@ def fit(
         f"{sp['speedup_batch1']:.0f}× / {sp['speedup_batch1024']:.0f}× faster than the teacher "
         f"at batch 1 / 1024; report in {out_dir / 'report.md'}"
     )
+
+
+@app.command()
+def view(
+    models: Annotated[
+        list[str] | None,
+        typer.Argument(help="Shipped model names or emulator directories (default: the zoo)."),
+    ] = None,
+    port: Annotated[int, typer.Option(help="Port on 127.0.0.1 (0: any free port).")] = 8765,
+    no_open: Annotated[bool, typer.Option("--no-open", help="Do not open a browser.")] = False,
+) -> None:
+    """Serve the live viewer on 127.0.0.1: the emulators run in the page (ONNX, onnxruntime-web)
+    and are drawn with three.js; drive them with the keys, compare them with their teachers."""
+    import tempfile
+    import time
+    import webbrowser
+
+    from neuroanimator.viewer import ZOO, build_site, running
+
+    names = list(models) if models else list(ZOO)
+    with tempfile.TemporaryDirectory(prefix="neuroanimator-view-") as root:
+        with _progress() as prog:
+            task = prog.add_task("exporting", total=len(names), info="")
+            seen: list[str] = []
+
+            def progress(name: str) -> None:
+                prog.update(task, completed=len(seen), info=name)
+                seen.append(name)
+
+            build_site(root, names, progress=progress)
+            prog.update(task, completed=len(names), info="")
+        with running(root, port) as server:
+            out.print(f"viewer at {server.url} (Ctrl-C to stop)")
+            if not no_open:
+                with contextlib.suppress(webbrowser.Error):
+                    webbrowser.open(server.url)
+            try:
+                while True:
+                    time.sleep(3600)
+            except KeyboardInterrupt:
+                out.print("stopped")
 
 
 @app.command()

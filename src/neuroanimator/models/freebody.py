@@ -225,4 +225,6 @@ def _set(xp, a, start: int, block):
         out = np.array(a, copy=True)
         out[..., start : start + k] = block
         return out
-    return a.at[..., start : start + k].set(block)
+    # a concatenation rather than ``.at[].set`` (a scatter): cheaper for XLA and exported to
+    # ONNX as a plain Concat
+    return xp.concatenate([a[..., :start], block, a[..., start + k :]], axis=-1)

@@ -1,0 +1,212 @@
+"""ONNX export of an emulator's super step, operator chain included.
+
+``export_onnx(emulator, path)`` converts the folded step (``rollout.fold``: the chain with the
+normalizers folded into the network) with jax2onnx, from the same ``Emulator.step`` every
+rollout runs, so nothing is written twice: the frame operators of free bodies and of the
+dolphin, the features, the network, the Δ operator and the way back to the world frame all come
+from tracing it. The graph takes a batch (dynamic size B):
+
+    state (B, S), control (B, U), force (B, F)  ->  next_state (B, S), points (B, P, 3)
+
+Controls are clipped to the teacher's bounds as the host API clips them; ``points`` are the
+teacher's key points of ``next_state`` (what a viewer draws). The model's metadata
+(``metadata_props``) holds the spec, the super step, the key points' names, the model's length
+and the emulator's provenance (the command and data seed that trained it) as JSON strings under
+keys prefixed ``neuroanimator.``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import __version__
+from .emulator.emulator import Emulator
+from .emulator.rollout import fold
+from .errors import ConfigError
+from .render.frames import atomic_output
+
+INPUTS = ("state", "control", "force")
+CHECK_SEED = 2718281  # the check rollouts' seed, never a training or validation seed
+OUTPUTS = ("next_state", "points")
+
+
+def step_function(emulator: Emulator):
+    """The exported function: a batched, clipped super step that also returns key points."""
+    folded = fold(emulator)
+    sp = emulator.spec
+    low = jnp.asarray(sp.control_low, jnp.float32)
+    high = jnp.asarray(sp.control_high, jnp.float32)
+    teacher = emulator.teacher
+
+    def step(s, u, f):
+        s1 = jax.vmap(folded.step)(s, jnp.clip(u, low, high), f)
+        return s1, jax.vmap(teacher.points)(s1)
+
+    return step
+
+
+def metadata(emulator: Emulator, source: str = "") -> dict[str, str]:
+    """The ONNX model's ``metadata_props``: JSON strings a reader needs to run the step."""
+    t = emulator.teacher
+    return {
+        "neuroanimator.version": __version__,
+        "neuroanimator.spec": emulator.spec.to_json(),
+        "neuroanimator.dt_super": repr(float(emulator.spec.dt_super)),
+        "neuroanimator.point_names": json.dumps(list(t.point_names)),
+        "neuroanimator.structure": emulator.structure,
+        "neuroanimator.training": emulator.metadata_json,
+        "neuroanimator.source": source,
+    }
+
+
+def to_onnx_model(emulator: Emulator, source: str = ""):
+    """The emulator's super step as an ``onnx.ModelProto`` (see the module docstring)."""
+    try:
+        import jax2onnx
+    except ImportError:  # pragma: no cover - a dependency of the package
+        raise ConfigError("ONNX export needs jax2onnx (pip install jax2onnx)") from None
+    sp = emulator.spec
+    # jax2onnx logs a warning per untyped shape constant it drops; they are harmless
+    logging.getLogger("onnx_ir").setLevel(logging.ERROR)
+    with warnings.catch_warnings():  # its own deprecated int() calls, not ours
+        warnings.simplefilter("ignore", DeprecationWarning)
+        model = jax2onnx.to_onnx(
+            step_function(emulator),
+            [("B", sp.nstate), ("B", sp.ncontrol), ("B", sp.nforce)],
+            model_name=f"neuroanimator_{sp.name}",
+            input_names=list(INPUTS),
+            output_names=list(OUTPUTS),
+        )
+    model.producer_name = "neuroanimator"
+    model.producer_version = __version__
+    model.doc_string = (
+        f"NeuroAnimator emulator of {sp.name!r}: one super step of {sp.dt_super:g} s "
+        f"({sp.n} simulator steps); inputs state, control, force; outputs next_state, points"
+    )
+    del model.metadata_props[:]
+    for k, v in metadata(emulator, source).items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = k, v
+    return model
+
+
+def export_onnx(emulator: Emulator, path: str | os.PathLike, source: str = "") -> Path:
+    """Write the emulator's super step to ``path`` (.onnx) atomically and check it loads.
+
+    Raises:
+        ConfigError: the path is a directory or its folder cannot be written.
+    """
+    import onnx
+
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path} is a directory; give a file name such as model.onnx")
+    model = to_onnx_model(emulator, source)
+    onnx.checker.check_model(model)
+    try:
+        with atomic_output(path, ".onnx") as tmp:
+            tmp.write_bytes(model.SerializeToString())
+    except OSError as e:
+        raise ConfigError(f"cannot write {path}: {e.strerror or e}") from None
+    return path
+
+
+def read_metadata(path: str | os.PathLike) -> dict:
+    """The ``neuroanimator.`` metadata of an exported model, JSON values decoded."""
+    import onnx
+
+    model = onnx.load(str(path), load_external_data=False)
+    out = {}
+    for p in model.metadata_props:
+        if p.key.startswith("neuroanimator."):
+            key = p.key.removeprefix("neuroanimator.")
+            try:
+                out[key] = json.loads(p.value)
+            except json.JSONDecodeError:
+                out[key] = p.value
+    return out
+
+
+class OnnxStep:
+    """An exported model run by onnxruntime: ``step(s, u, f)`` on float32 batches and a host
+    ``rollout`` with the shapes of ``Emulator.rollout`` (used to check an export against the
+    JAX rollout)."""
+
+    def __init__(self, path: str | os.PathLike):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.log_severity_level = 3
+        self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+    def step(self, s, u, f):
+        feed = {
+            "state": np.asarray(s, np.float32),
+            "control": np.asarray(u, np.float32),
+            "force": np.asarray(f, np.float32),
+        }
+        s1, points = self.session.run(list(OUTPUTS), feed)
+        return s1, points
+
+    def rollout(self, s0, u, f) -> np.ndarray:
+        """s0 (B, S), u (B, T, U), f (B, T, F) -> (B, T+1, S)."""
+        s = np.asarray(s0, np.float32)
+        out = [s]
+        for t in range(u.shape[1]):
+            s, _ = self.step(s, u[:, t], f[:, t])
+            out.append(s)
+        return np.stack(out, axis=1)
+
+
+def _point_error(teacher, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per rollout, the largest key-point distance over time, as a fraction of the length."""
+    pa, pb = np.asarray(teacher.points(a)), np.asarray(teacher.points(b))
+    return np.linalg.norm(pa - pb, axis=-1).max(axis=(1, 2)) / teacher.spec.length
+
+
+def check_export(
+    emulator: Emulator, path: str | os.PathLike, seconds: float = 2.0, batch: int = 8
+) -> dict:
+    """Roll ``batch`` held-out typical-use starts and inputs (seed ``CHECK_SEED``) out for
+    ``seconds`` with onnxruntime and with JAX, and compare the key points.
+
+    Returns ``one_step_point_error`` (the largest key-point distance after the first super
+    step, as a fraction of the model's length: the export's own rounding, before any
+    dynamics amplify it), ``max_point_error`` / ``median_point_error`` (over rollouts, of the
+    largest key-point distance over time) and ``float32_floor``:
+    the same figure between JAX's own two float32 evaluations of the chain (folded, as every
+    rollout runs, and unfolded), the rounding noise that any float32 runtime sits within.
+    """
+    from .emulator.rollout import batch_rollout, host_inputs
+
+    t = emulator.teacher
+    T = max(1, round(seconds / t.spec.dt_super))
+    rng = np.random.default_rng(CHECK_SEED)
+    sampled = (
+        t.sample_states(rng, batch),
+        t.sample_controls(rng, batch, T),
+        t.sample_forces(rng, batch, T),
+    )
+    s0, u, f = host_inputs(t, *sampled)
+    ref = emulator.rollout(s0, u, f)
+    got = OnnxStep(path).rollout(s0, u, f).astype(np.float64)
+    unfolded = np.asarray(jax.jit(batch_rollout)(emulator, s0, u, f), np.float64)
+    err = _point_error(t, ref, got)
+    first = _point_error(t, ref[:, :2], got[:, :2])
+    return {
+        "seconds": T * t.spec.dt_super,
+        "rollouts": batch,
+        "seed": CHECK_SEED,
+        "one_step_point_error": float(np.max(first)),
+        "max_point_error": float(np.max(err)),
+        "median_point_error": float(np.median(err)),
+        "float32_floor": float(np.max(_point_error(t, ref, unfolded))),
+    }

@@ -1,0 +1,103 @@
+"""ONNX export: the exported super step, run by onnxruntime, against the JAX rollout of every
+zoo model (and a generic MJCF emulator), its metadata, batching, clipping and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_cli import cli, ok_json
+
+import neuroanimator as na
+from neuroanimator.errors import ConfigError
+from neuroanimator.export import OnnxStep, check_export, export_onnx, read_metadata
+from neuroanimator.models.base import ModelSpec
+
+ZOO = ("pendulum", "truck", "lander", "dolphin")
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    root = tmp_path_factory.mktemp("onnx")
+    out = {}
+    for m in ZOO:
+        emu = na.load(m)
+        out[m] = (emu, export_onnx(emu, root / f"{m}.onnx", source=m))
+    return out
+
+
+@pytest.mark.parametrize("model", ZOO)
+def test_onnx_rollout_matches_jax(exported, model):
+    emu, path = exported[model]
+    res = check_export(emu, path, seconds=2.0)
+    assert res["seconds"] == pytest.approx(2.0, abs=emu.spec.dt_super)
+    # one super step: the export's own rounding, before the dynamics amplify it
+    assert res["one_step_point_error"] < 2e-4
+    # over 2 s: within what float32 rounding alone makes of the same chain in JAX (folded vs
+    # unfolded), or 1e-4 of the length where that floor is lower still
+    assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
+    assert res["median_point_error"] <= max(1e-4, res["float32_floor"])
+
+
+@pytest.mark.parametrize("model", ZOO)
+def test_onnx_metadata_and_batches(exported, model):
+    emu, path = exported[model]
+    md = read_metadata(path)
+    assert ModelSpec.from_dict(md["spec"]) == emu.spec
+    assert md["dt_super"] == pytest.approx(emu.spec.dt_super)
+    assert md["point_names"] == list(emu.teacher.point_names)
+    assert md["training"] == emu.metadata and "command" in md["training"]
+    assert md["source"] == model
+    t = emu.teacher
+    rng = np.random.default_rng(5)
+    s = t.sample_states(rng, 5).astype(np.float32)
+    u = t.sample_controls(rng, 5, 1)[:, 0].astype(np.float32)
+    f = t.sample_forces(rng, 5, 1)[:, 0].astype(np.float32)
+    run = OnnxStep(path)
+    s5, p5 = run.step(s, u, f)
+    s1, p1 = run.step(s[2:3], u[2:3], f[2:3])  # the batch size is free (the same up to the
+    # rounding of another matrix-product order)
+    assert np.abs(p1[0] - p5[2]).max() < 1e-4 * emu.spec.length
+    np.testing.assert_allclose(s1[0], s5[2], rtol=1e-3, atol=1e-3)
+    assert p5.shape == (5, len(t.point_names), 3)
+    np.testing.assert_allclose(p5, np.asarray(t.points(s5)), rtol=1e-5, atol=1e-5)
+
+
+def test_onnx_clips_controls_as_the_host_api(exported):
+    emu, path = exported["pendulum"]
+    t = emu.teacher
+    rng = np.random.default_rng(6)
+    s0 = t.sample_states(rng, 3)
+    u = 5.0 * np.ones((3, 1, t.spec.ncontrol))  # far outside [-1, 1]
+    f = np.zeros((3, 1, t.spec.nforce))
+    ref = emu.rollout(s0, u, f)[:, 1]
+    got, _ = OnnxStep(path).step(s0, u[:, 0], f[:, 0])
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+
+
+def test_generic_mjcf_emulator_exports(generic_emulator_dir, tmp_path):
+    emu = na.load(generic_emulator_dir)
+    path = export_onnx(emu, tmp_path / "g.onnx")
+    res = check_export(emu, path, seconds=1.0, batch=4)
+    assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
+
+
+def test_export_refuses_a_directory(exported, tmp_path):
+    with pytest.raises(ConfigError, match="directory"):
+        export_onnx(exported["pendulum"][0], tmp_path)
+
+
+def test_cli_export(tmp_path):
+    res = ok_json(
+        cli("export", "pendulum", "--out", "p.onnx", "--seconds", 1, "--json", cwd=tmp_path)
+    )
+    assert res["out"] == "p.onnx" and (tmp_path / "p.onnx").stat().st_size == res["bytes"]
+    assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
+    before = (tmp_path / "p.onnx").read_bytes()
+    for bad in (("pendulum", "--out", "p.txt"), ("no-such-model", "--out", "p.onnx")):
+        r = cli("export", *bad, cwd=tmp_path)
+        assert r.returncode == 1 and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert (tmp_path / "p.onnx").read_bytes() == before  # a refused export touched nothing
+    assert json.loads(json.dumps(read_metadata(tmp_path / "p.onnx")["spec"]))["name"] == "pendulum"
