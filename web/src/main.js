@@ -310,7 +310,7 @@ function buildWorld() {
     world.add(surface);
   } else {
     scene.background = new THREE.Color(0x1b2129);
-    scene.fog = null;
+    scene.fog = sk.ground ? new THREE.Fog(0x1b2129, 6 * L + 4, 25 * L + 10) : null;
   }
   if (sk.ground) {
     const grid = new THREE.GridHelper(400, 400, 0x55606c, 0x343c46);
@@ -334,7 +334,7 @@ function buildWorld() {
   scene.add(emuDraw.group, teacherDraw.group);
   // the camera: looking at the start from the side (the pendulum's plane faces the viewer)
   orbit.target.copy(c);
-  const dist = (sk.water ? 2.2 : 2.0) * L + 1.0;
+  const dist = (sk.water ? 2.2 : 2.5) * L + 1.5;
   camera.position.set(c.x + 0.35 * dist, c.y - dist, c.z + 0.45 * dist);
   orbit.update();
 }
@@ -372,6 +372,13 @@ async function advance(first = false) {
   if (api.mode === 'compare' && sim.k >= M.compare.controls.length) { restart(); return; }
   sim.busy = false;
 }
+
+const panelRight = () => $('panel').getBoundingClientRect().right + 8;
+function placeLabels() {
+  const x0 = api.mode === 'compare' ? Math.min(panelRight(), window.innerWidth / 2) : 0;
+  $('labels').style.left = `${x0}px`;
+}
+window.addEventListener('resize', placeLabels);
 
 let last = performance.now();
 let fpsFrames = 0;
@@ -429,13 +436,20 @@ function frame(now) {
     return;
   }
   if (api.mode === 'compare') {
-    camera.aspect = w / 2 / h;
+    // two views right of the panel: the emulator, then its teacher
+    const x0 = Math.min(panelRight(), w / 2);
+    const half = (w - x0) / 2;
+    camera.aspect = half / h;
     camera.updateProjectionMatrix();
-    for (const [x, showEmu] of [[0, true], [w / 2, false]]) {
+    renderer.setViewport(0, 0, w, h);
+    renderer.setScissor(0, 0, w, h);
+    renderer.setClearColor(scene.background);
+    renderer.clear();
+    for (const [x, showEmu] of [[x0, true], [x0 + half, false]]) {
       emuDraw.group.visible = showEmu;
       teacherDraw.group.visible = !showEmu;
-      renderer.setViewport(x, 0, w / 2, h);
-      renderer.setScissor(x, 0, w / 2, h);
+      renderer.setViewport(x, 0, half, h);
+      renderer.setScissor(x, 0, half, h);
       renderer.render(scene, camera);
     }
   } else {
@@ -502,6 +516,7 @@ async function loadModel(name, mode) {
     : `Super steps of ${(m.dt_super * 1000).toFixed(0)} ms, interpolated linearly between them.`;
   buildControls();
   buildWorld();
+  placeLabels();
   await restart();
   api.ready = true;
   document.body.dataset.ready = '1';
