@@ -25,7 +25,11 @@ from neuroanimator.viewer import ZOO, ViewerServer, app_dir, build_site, manifes
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 BUILT = (app_dir() / "index.html").is_file()
 needs_app = pytest.mark.skipif(not BUILT, reason="the viewer is not built (make web)")
-SHOTS = Path(os.environ.get("NEUROANIMATOR_SHOTS", "")) if os.environ.get("NEUROANIMATOR_SHOTS") else None
+SHOTS = (
+    Path(os.environ.get("NEUROANIMATOR_SHOTS", ""))
+    if os.environ.get("NEUROANIMATOR_SHOTS")
+    else None
+)
 
 
 @pytest.mark.parametrize("model", ZOO)
@@ -36,7 +40,8 @@ def test_manifest_is_consistent(model):
     P = len(m["point_names"])
     assert len(m["start"]) == sp.nstate and np.isfinite(m["start"]).all()
     assert np.asarray(m["start_points"]).shape == (P, 3)
-    assert all(lo <= x <= hi for lo, x, hi in zip(sp.control_low, m["rest_controls"], sp.control_high))
+    bounds = zip(sp.control_low, m["rest_controls"], sp.control_high, strict=True)
+    assert all(lo <= x <= hi for lo, x, hi in bounds)
     for b in m["sketch"]["keys"]:
         assert 0 <= b["control"] < sp.ncontrol
         assert sp.control_low[b["control"]] <= b["value"] <= sp.control_high[b["control"]]
@@ -158,7 +163,9 @@ def _open(browser, model: str, mode: str = "live"):
     b, url = browser
     page = b.new_page(viewport={"width": 1280, "height": 720})
     problems: list[str] = []
-    page.on("console", lambda m: problems.append(m.text) if m.type in ("error", "warning") else None)
+    page.on(
+        "console", lambda m: problems.append(m.text) if m.type in ("error", "warning") else None
+    )
     page.on("pageerror", lambda e: problems.append(str(e)))
     t0 = time.perf_counter()
     page.goto(f"{url}?model={model}&mode={mode}")
@@ -172,7 +179,10 @@ def _open(browser, model: str, mode: str = "live"):
 def test_page_runs_every_model(browser, model, mode):
     page, problems, _ = _open(browser, model, mode)
     page.wait_for_timeout(1200)
-    api = page.evaluate("({fps: window.neuroanimator.fps, ms: window.neuroanimator.stepMs, errors: window.neuroanimator.errors, t: document.getElementById('simtime').textContent})")
+    api = page.evaluate(
+        "({fps: window.neuroanimator.fps, ms: window.neuroanimator.stepMs, "
+        "errors: window.neuroanimator.errors, t: document.getElementById('simtime').textContent})"
+    )
     assert problems == [] and api["errors"] == []
     assert api["fps"] > 5 and 0 < api["ms"] < 100
     assert float(api["t"].split()[0]) > 0.5  # it animates

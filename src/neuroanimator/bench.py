@@ -49,10 +49,9 @@ def _time(fn, min_seconds: float = 0.05, warmup: int = 3) -> float:
 
 def teacher_config(teacher: AbstractTeacher) -> str:
     sp = teacher.spec
-    threads = teacher.simulator_threads()
     return (
         f"{sp.integrator} dt={sp.dt * 1e3:g} ms, {sp.n} steps per {sp.dt_super * 1e3:g} ms "
-        f"super step, mujoco.rollout on {threads} threads"
+        f"super step, {teacher.simulator()}"
     )
 
 

@@ -200,7 +200,7 @@ def _section(name: str, r: dict, base: Path) -> str:
             f"Teacher (left) and emulator (right) from the same held-out initial state, controls "
             f"and forces, {vid['seconds']:g} s at {vid['fps']:g} frames/s from cubic-interpolated "
             f"super steps; the teacher's pose in grey on the emulator's panel, key points in "
-            f"orange. Rendered at {vid['frames_per_second']:.0f} frames/s (MuJoCo, offscreen)."
+            f"orange. Rendered at {vid['frames_per_second']:.0f} frames/s by {vid['renderer']}."
         )
         parts.append(
             f'<video controls loop muted autoplay playsinline width="{vid["width"]}" '

@@ -232,6 +232,10 @@ class AbstractTeacher(abc.ABC):
         """Threads ``simulate`` runs a batch on (reported beside every speed figure)."""
         return 1
 
+    def simulator(self) -> str:
+        """What runs ``simulate``, in words (reported beside every speed figure)."""
+        return f"{type(self).__name__}.simulate (Python) on {self.simulator_threads()} thread(s)"
+
     def hierarchy_groups(self, structure: str = "suf", latent: int = 16) -> list[dict] | None:
         """The tree of sub-networks of a hierarchical emulator for this model (see
         ``networks.Hierarchy``), or None where the model defines none."""

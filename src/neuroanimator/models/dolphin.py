@@ -459,6 +459,9 @@ class Dolphin(AbstractTeacher):
 
         return jax.jit(jax.vmap(one))
 
+    def simulator(self) -> str:
+        return "JAX (XLA:CPU): a jitted lax.scan of the implicit mass-spring step, float64"
+
     def _simulate(self, s0, u, f, n):
         with jax.enable_x64(self.dtype == jnp.float64):
             key = (n, s0.shape[0] >= self.PRODUCTS_FROM_BATCH)

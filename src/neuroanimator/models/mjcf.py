@@ -179,6 +179,9 @@ class MjcfTeacher(AbstractTeacher):
     def simulator_threads(self) -> int:
         return self.nthread
 
+    def simulator(self) -> str:
+        return f"MuJoCo {mujoco.__version__}, mujoco.rollout on {self.nthread} threads"
+
     def mujoco_model(self) -> mujoco.MjModel:
         return self.model
 

@@ -1,9 +1,11 @@
 """Drawing mass-spring bodies (the dolphin) without MuJoCo: matplotlib 3-D, on the host.
 
 ``spring_frames`` turns state trajectories (already resampled to the video's frame rate) into
-RGB frames with one panel per trajectory: every spring a line, every node a dot (the nose and
-fluke tips marked), seen from a fixed direction by a camera that follows the reference
-panel's centre of mass, so that drift between panels shows as an offset.
+RGB frames with one panel per trajectory: the body as a closed surface over its nodes (the
+model's own surface triangles, each shaded by the angle of its normal to the light, drawn in
+depth order) in water (a blue background over a seabed grid fixed in the world, so that
+swimming shows as motion over it), seen from a fixed direction by a camera that follows the
+reference panel's centre of mass, so that drift between panels shows as an offset.
 """
 
 from __future__ import annotations
@@ -11,6 +13,11 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 
 import numpy as np
+
+WATER = "#0d3a5c"
+GRID = "#3f6f8f"
+BODY = (0.62, 0.72, 0.82)
+LIGHT = np.array([0.4, -0.7, 0.6]) / np.linalg.norm([0.4, -0.7, 0.6])
 
 
 def spring_frames(
@@ -29,7 +36,7 @@ def spring_frames(
     """Yield RGB frames (height, width·P, 3) uint8, one per row of the trajectories.
 
     Args:
-        teacher: a model with ``body`` (``springs`` (S, 2), ``nose``, ``flukes``) and
+        teacher: a model with ``body`` (surface ``faces`` (F, 3)) and
             ``points(s) -> (..., N, 3)``, like ``models.dolphin.Dolphin``.
         trajectories: P arrays (F, nstate) of states at the frames, all of the same length.
         labels: P panel captions.
@@ -42,6 +49,7 @@ def spring_frames(
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     body = teacher.body
     pts = [np.asarray(teacher.points(np.asarray(tr, dtype=np.float64))) for tr in trajectories]
@@ -50,36 +58,49 @@ def spring_frames(
     half = 0.75 * teacher.spec.length if extent is None else float(extent)
     centre = pts[reference].mean(axis=1)  # (F, 3): follows the reference panel
     dpi = 100
-    fig = plt.figure(figsize=(width * len(pts) / dpi, height / dpi), dpi=dpi)
+    fig = plt.figure(figsize=(width * len(pts) / dpi, height / dpi), dpi=dpi, facecolor=WATER)
     axes = [fig.add_subplot(1, len(pts), k + 1, projection="3d") for k in range(len(pts))]
-    i, j = body.springs[:, 0], body.springs[:, 1]
-    marks = [body.nose, *body.flukes]
+    fig.subplots_adjust(0, 0, 1, 0.94, 0.0, 0.0)
+    faces = np.asarray(body.faces)
     g = None if goal is None else np.asarray(teacher.points(np.asarray(goal, np.float64)))
+    step = 0.25 * teacher.spec.length  # seabed grid spacing
 
-    def springs(ax, x, **style) -> None:
-        for a, b in np.stack([x[i], x[j]], axis=1):  # (S, 2, 3)
-            ax.plot(*np.stack([a, b]).T, **style)
+    def surface(ax, x, rgb, alpha: float = 1.0) -> None:
+        tri = x[faces]  # (F, 3, 3)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        shade = 0.3 + 0.7 * np.abs(n @ LIGHT)  # two-sided: the flukes are sheets
+        colors = np.clip(np.asarray(rgb)[None] * shade[:, None], 0, 1)
+        colors = np.concatenate([colors, np.full((len(tri), 1), alpha)], axis=1)
+        ax.add_collection3d(
+            Poly3DCollection(tri, facecolors=colors, edgecolors=colors, linewidths=0.3)
+        )
+
+    def seabed(ax, c) -> None:
+        z = c[2] - 0.6 * half
+        lo = np.floor((c[:2] - half) / step) * step
+        for k in np.arange(lo[0], c[0] + half + 1e-9, step):
+            ax.plot([k, k], [c[1] - half, c[1] + half], [z, z], color=GRID, lw=0.6)
+        for k in np.arange(lo[1], c[1] + half + 1e-9, step):
+            ax.plot([c[0] - half, c[0] + half], [k, k], [z, z], color=GRID, lw=0.6)
 
     try:
         for f in range(pts[0].shape[0]):
             for ax, p, lab in zip(axes, pts, labels, strict=True):
                 ax.cla()
-                x = p[f]
-                springs(ax, x, color="tab:blue", lw=0.8)
-                ax.scatter(*x.T, s=6, color="k")
-                ax.scatter(*x[marks].T, s=18, color="tab:red")
-                if g is not None:
-                    springs(ax, g, color="tab:green", lw=0.8, alpha=0.35)
+                ax.set_axis_off()
+                ax.set_facecolor(WATER)
                 c = centre[f]
+                seabed(ax, c)
+                if g is not None:
+                    surface(ax, g, (0.3, 0.8, 0.4), alpha=0.35)
+                surface(ax, p[f], BODY)
                 ax.set_xlim(c[0] - half, c[0] + half)
                 ax.set_ylim(c[1] - half, c[1] + half)
                 ax.set_zlim(c[2] - half, c[2] + half)
-                ax.set_box_aspect((1, 1, 1))
+                ax.set_box_aspect((1, 1, 1), zoom=1.6)
                 ax.view_init(elev=elev, azim=azim)
-                ax.set_title(lab, fontsize=9)
-                ax.set_xticklabels([])
-                ax.set_yticklabels([])
-                ax.set_zticklabels([])
+                ax.set_title(lab, fontsize=9, color="white")
             fig.canvas.draw()
             rgba = np.asarray(fig.canvas.buffer_rgba())
             yield np.ascontiguousarray(rgba[..., :3])

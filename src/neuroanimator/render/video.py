@@ -230,7 +230,8 @@ def render_trajectories(
         progress_fn: called as progress_fn(frames done, frames in all).
     Returns:
         dict: path, frames, fps, seconds (simulated), width, height (of the video frame),
-        render_seconds, frames_per_second (composed frames per second of wall time) and, with a
+        render_seconds, frames_per_second (composed frames per second of wall time), renderer
+        (what drew the frames, in words) and, with a
         reference, max_error and final_error (fractions of the length) per compared panel.
     """
     check_video_path(path)
@@ -362,6 +363,11 @@ def render_trajectories(
         "panels": list(labels),
         "render_seconds": seconds,
         "frames_per_second": n_frames / seconds,
+        "renderer": (
+            "matplotlib 3-D (the body's surface triangles, shaded)"
+            if springs
+            else f"MuJoCo offscreen (OpenGL via {os.environ.get('MUJOCO_GL', 'default')})"
+        ),
     }
     if compared:
         res["max_error"] = {labels[i]: float(np.max(err[i])) for i in compared}
