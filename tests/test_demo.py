@@ -9,6 +9,9 @@ import pytest
 from test_render import read_mp4
 
 from neuroanimator.demo import run_demo, shipped
+from neuroanimator.viewer import app_dir, chromium_path
+
+BUILT = (app_dir() / "index.html").is_file()
 
 pytestmark = [
     pytest.mark.skipif("pendulum" not in shipped(), reason="no shipped pendulum emulator"),
@@ -54,9 +57,15 @@ def test_demo_page_links_files_that_exist(demo):
         assert ("video", f"{name}.mp4") in parser.links, name
         assert ("img", f"{name}_error.png") in parser.links
         assert ("img", f"{name}_paths.png") in parser.links
-    for v in files:
+    viewer = [v for v in files if v.startswith("http://")]
+    assert viewer == ["http://127.0.0.1:8765/"]  # the one link out: `neuroanimator view`
+    for v in set(files) - set(viewer):
         assert "://" not in v and not v.startswith("/"), v  # relative links only
         assert (tmp_path / v).is_file(), v
+    if chromium_path() is not None and BUILT:  # the viewer's screenshots are on the page
+        for name in res:
+            assert ("img", f"viewer-{name}.png") in parser.links, name
+            assert (tmp_path / f"viewer-{name}.png").read_bytes()[:8] == PNG
     _, frames = read_mp4(tmp_path / "pendulum.mp4")
     assert len(frames) == res["pendulum"]["video"]["frames"] == 6
     assert "<table>" in page.read_text(encoding="utf-8")

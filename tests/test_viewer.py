@@ -7,7 +7,6 @@ from __future__ import annotations
 import http.client
 import json
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -20,9 +19,18 @@ import pytest
 import neuroanimator as na
 from neuroanimator.errors import ConfigError
 from neuroanimator.export import OnnxStep
-from neuroanimator.viewer import ZOO, ViewerServer, app_dir, build_site, manifest, running
+from neuroanimator.viewer import (
+    CHROMIUM_ARGS,
+    ZOO,
+    ViewerServer,
+    app_dir,
+    build_site,
+    chromium_path,
+    manifest,
+    running,
+)
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM = chromium_path()
 BUILT = (app_dir() / "index.html").is_file()
 needs_app = pytest.mark.skipif(not BUILT, reason="the viewer is not built (make web)")
 SHOTS = (
@@ -151,10 +159,7 @@ def browser(site):
         pytest.skip("no chromium (Debian's package) installed")
     sync_api = pytest.importorskip("playwright.sync_api")
     with running(site, 0) as srv, sync_api.sync_playwright() as p:
-        b = p.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
-        )
+        b = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         yield b, srv.url
         b.close()
 

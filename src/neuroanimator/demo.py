@@ -49,12 +49,15 @@ def run_demo(
     video: bool = True,
     fps: float = 30.0,
     video_size: tuple[int, int] = (400, 400),
+    viewer: bool = True,
 ) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
     (width, height) pixels); the accuracy protocol on ``n_trajectories`` held-out rollouts,
     plotted against the horizon; the speed protocol; training curves where the emulator's
-    metadata has them; and ``out_dir/index.html`` showing it all.
+    metadata has them; with ``viewer``, screenshots of the live viewer (``neuroanimator
+    view``) in headless Chromium where it is installed; and ``out_dir/index.html`` showing it
+    all.
 
     Returns:
         {model name: {"plot", "error_plot", "training_plot", "video", "accuracy", "speed",
@@ -141,12 +144,53 @@ def run_demo(
             if vid and "path" in vid:
                 files.append(vid["path"])
             console.print("files: " + ", ".join(str(p) for p in files), highlight=False)
-    page = write_index(out_dir, results)
+    shots = _viewer_shots(out_dir, list(results), console) if viewer and results else {}
+    page = write_index(out_dir, results, shots)
     for r in results.values():
         r["page"] = str(page)
     if console is not None:
         console.print(f"demo page: {page.resolve()}", highlight=False)
     return results
+
+
+def _viewer_shots(out_dir: Path, names: list[str], console) -> dict:
+    """Screenshots of the live viewer, or {"error": why} where they cannot be taken."""
+    from .errors import ConfigError
+    from .viewer import screenshots
+
+    try:
+        return {"shots": screenshots(out_dir, names)}
+    except ConfigError as e:
+        if console is not None:
+            console.print(f"[yellow]no viewer screenshots:[/] {e}", highlight=False)
+        return {"error": str(e)}
+
+
+def _viewer_section(shots: dict, base: Path) -> str:
+    e = html.escape
+    parts = [
+        '<h2 id="viewer">Live in the browser</h2>',
+        "<p>The same emulators run live in a web page: <code>neuroanimator view</code> exports "
+        "each one to ONNX, serves the viewer on "
+        '<a href="http://127.0.0.1:8765/">http://127.0.0.1:8765/</a> (this machine only) and '
+        "opens it. The page runs the emulator with onnxruntime-web at the display's frame rate, "
+        "interpolating between super steps; drive the truck with the arrow keys, fire the "
+        "lander's engines, contract the dolphin's muscles, push the pendulum's links with the "
+        "mouse; the <em>compare</em> mode plays a teacher clip beside the emulator from the same "
+        "start and controls.</p>",
+    ]
+    if shots.get("shots"):
+        parts.append('<div class="figs">')
+        for name, p in shots["shots"].items():
+            parts.append(
+                f'<figure><a href="{_rel(p, base)}"><img src="{_rel(p, base)}" alt="{e(name)} '
+                f'in the viewer"></a><figcaption class="note">{e(name)}, compare mode, '
+                "headless Chromium (software rendering)</figcaption></figure>"
+            )
+        parts.append("</div>")
+    elif shots.get("error"):
+        parts.append(f'<p class="note">No screenshots here: {e(shots["error"])}</p>')
+    return "\n".join(parts)
 
 
 def _emulator_info(emu) -> dict:
@@ -173,6 +217,7 @@ td, th { border: 1px solid #ccc; padding: .25em .7em; text-align: right; }
 th { background: #f1f3f6; } td:first-child, th:first-child { text-align: left; }
 .note { color: #555; font-size: .9em; } code { background: #f1f3f6; padding: 0 .2em; }
 .figs { display: flex; flex-wrap: wrap; gap: 1em; } .figs img { flex: 1 1 440px; }
+.figs figure { flex: 1 1 440px; margin: 0; } .figs figure img { width: 100%; }
 """
 
 
@@ -286,9 +331,9 @@ def _section(name: str, r: dict, base: Path) -> str:
     return "\n".join(parts)
 
 
-def write_index(out_dir: str | os.PathLike, results: dict) -> Path:
-    """Write ``out_dir/index.html`` (self-contained, relative links) for ``run_demo``'s results,
-    atomically."""
+def write_index(out_dir: str | os.PathLike, results: dict, shots: dict | None = None) -> Path:
+    """Write ``out_dir/index.html`` (self-contained, relative links but the one to the local
+    viewer) for ``run_demo``'s results and viewer screenshots, atomically."""
     out_dir = Path(out_dir)
     v = library_versions()
     when = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
@@ -298,6 +343,9 @@ def write_index(out_dir: str | os.PathLike, results: dict) -> Path:
     )
     toc = " · ".join(f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in results)
     body = "\n".join(_section(n, r, out_dir) for n, r in results.items())
+    if shots:
+        body += "\n" + _viewer_section(shots, out_dir)
+        toc += ' · <a href="#viewer">live viewer</a>'
     if not results:
         body = "<p>No shipped emulator in the zoo.</p>"
     page = f"""<!doctype html>

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError
+from .render.frames import atomic_output
 
 COMPARE_SEED = 3141592  # the compare clips' controls, never a training seed
 COMPARE_SECONDS = 8.0
@@ -308,3 +309,58 @@ def running(root: str | os.PathLike, port: int = 0):
     finally:
         server.shutdown()
         server.server_close()
+
+
+# ---- screenshots (the demo page shows them) ----------------------------------------------------
+def chromium_path() -> str | None:
+    """Debian's Chromium, the browser the tests and screenshots use (none is downloaded)."""
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+CHROMIUM_ARGS = ("--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader")
+
+
+def screenshots(
+    out_dir: str | os.PathLike,
+    models=ZOO,
+    *,
+    size: tuple[int, int] = (1280, 720),
+    mode: str = "compare",
+    seconds: float = 2.0,
+) -> dict[str, str]:
+    """PNG screenshots ``out_dir/viewer-NAME.png`` of the page running each model for
+    ``seconds`` in ``mode``, taken in headless Chromium. Returns {name: path}.
+
+    Raises:
+        ConfigError: the viewer is not built, or no Chromium or Playwright is installed.
+    """
+    import tempfile
+
+    exe = chromium_path()
+    if exe is None:
+        raise ConfigError("no Chromium installed (apt-get install chromium)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise ConfigError("screenshots need playwright (pip install playwright)") from None
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shots: dict[str, str] = {}
+    with tempfile.TemporaryDirectory(prefix="neuroanimator-view-") as root:
+        build_site(root, models)
+        names = json.loads((Path(root) / "models" / "index.json").read_text())["models"]
+        with running(root, 0) as server, sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=exe, args=list(CHROMIUM_ARGS))
+            try:
+                page = browser.new_page(viewport={"width": size[0], "height": size[1]})
+                for name in names:
+                    page.goto(f"{server.url}?model={name}&mode={mode}")
+                    page.wait_for_function("document.body.dataset.ready === '1'", timeout=60000)
+                    page.wait_for_timeout(int(1000 * seconds))
+                    path = out_dir / f"viewer-{name}.png"
+                    with atomic_output(path, ".png") as tmp:
+                        page.screenshot(path=str(tmp))
+                    shots[name] = str(path)
+            finally:
+                browser.close()
+    return shots
