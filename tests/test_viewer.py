@@ -286,3 +286,25 @@ def test_cli_view_serves_the_page(tmp_path):
         timeout=120,
     )
     assert r.returncode == 1 and "Traceback" not in r.stderr
+
+
+@needs_app
+def test_dragging_a_link_pushes_it(browser):
+    """Pressing on the pendulum's last tip and dragging sideways applies a force to that link
+    (shown by the page) and moves the drawn tip towards the mouse."""
+    page, problems, _ = _open(browser, "pendulum")
+    page.wait_for_timeout(500)
+    still = np.asarray(page.evaluate("window.neuroanimator.drawnPoints()")).reshape(-1, 3)
+    tip = page.evaluate("window.neuroanimator.screenOf(2)")
+    page.mouse.move(tip["x"], tip["y"])
+    page.mouse.down()
+    page.mouse.move(tip["x"] + 150, tip["y"], steps=5)
+    page.wait_for_timeout(120)  # the next super step's force, before the tip catches up
+    forces = page.evaluate("window.neuroanimator.forces")
+    page.wait_for_timeout(700)
+    pushed = np.asarray(page.evaluate("window.neuroanimator.drawnPoints()")).reshape(-1, 3)
+    page.mouse.up()
+    page.close()
+    assert problems == []
+    assert forces[4] > 1.0 and forces[0] == forces[2] == 0.0  # link 3's x force, only
+    assert pushed[2, 0] - still[2, 0] > 0.05  # the tip went the mouse's way (+x on screen)

@@ -241,6 +241,7 @@ function forces() {
     f[ix] = clamp(gain * (drag.target.x - tip.x), M.force_scale[ix]);
     f[iz] = clamp(gain * (drag.target.z - tip.z), M.force_scale[iz]);
   }
+  api.forces = f;
   return f;
 }
 
@@ -534,6 +535,12 @@ api.rollout = async (s0, u, f) => {
   return states;
 };
 api.drawnPoints = () => Array.from(emuDraw.points);
+// where key point i of the emulator is drawn, in CSS pixels of the page
+api.screenOf = (i) => {
+  const v = emuDraw.pt(i).project(camera);
+  const r = renderer.domElement.getBoundingClientRect();
+  return { x: r.left + ((v.x + 1) / 2) * r.width, y: r.top + ((1 - v.y) / 2) * r.height };
+};
 api.press = (key, down) => (down ? pressed.add(key) : pressed.delete(key));
 
 async function main() {
