@@ -249,9 +249,12 @@ def test_frame_operators_compose(dol):
     assert np.all(np.isfinite(np.asarray(g)))
 
 
-def test_perturb_moves_node_positions_only(dol):
+def test_perturb_changes_the_shape(dol):
+    """Every node coordinate and velocity moves by ±eps: the body's shape changes (a uniform
+    shift, to which the water and springs are blind, would measure nothing)."""
     s = dol.sample_states(np.random.default_rng(6), 2)
     p = dol.perturb(s, 1e-3)
-    np.testing.assert_allclose(p[:, :69] - s[:, :69], 1e-3)
-    np.testing.assert_array_equal(p[:, 69:], s[:, 69:])
+    np.testing.assert_allclose(np.abs(p - s), 1e-3, rtol=1e-6)
+    d = (p - s)[0, :69].reshape(23, 3)
+    assert np.linalg.norm(d - d.mean(axis=0), axis=1).min() > 1e-4  # not a translation
     assert len(dol.velocity_pairs()) == 69

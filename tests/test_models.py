@@ -242,17 +242,25 @@ def test_features_finite_and_backend_independent(teacher):
 
 
 def test_perturb_moves_positions_only(teacher):
-    """Every position coordinate (angles, and the positions paired with a velocity) moves by
-    eps; nothing else changes."""
+    """Positions with a velocity and the velocities move by ±eps (fixed signs, not all alike:
+    not a translation of the whole model), angles without a velocity by eps, quaternions turn
+    by eps; nothing else changes."""
     s0, _, _ = _inputs(teacher)
     p = teacher.perturb(s0, 1e-3)
-    pos = sorted(set(teacher.spec.angle_state) | {i for i, _ in teacher.velocity_pairs()})
+    moved = sorted(teacher.perturbed_coordinates())
+    angles = sorted(set(teacher.spec.angle_state) - set(moved))
     quats = [q + k for q in teacher.quaternion_index() for k in range(4)]
-    assert pos or quats, "a teacher has positions to perturb"
-    np.testing.assert_allclose(p[:, pos] - s0[:, pos], 1e-3, rtol=1e-6)
-    for q in teacher.quaternion_index():  # turned, not moved off the unit sphere
+    assert moved, "a teacher has positions and velocities to perturb"
+    np.testing.assert_allclose(np.abs(p[:, moved] - s0[:, moved]), 1e-3, rtol=1e-6)
+    signs = np.sign(p[0, moved] - s0[0, moved])
+    assert len(moved) < 2 or (signs > 0).any() and (signs < 0).any()
+    np.testing.assert_array_equal(p[1, moved] - s0[1, moved] > 0, signs > 0)  # the same nudge
+    np.testing.assert_allclose(p[:, angles] - s0[:, angles], 1e-3, rtol=1e-6)
+    for q in teacher.quaternion_index():  # turned by eps, not moved off the unit sphere
         np.testing.assert_allclose(np.linalg.norm(p[:, q : q + 4], axis=-1), 1.0, atol=1e-12)
-    rest = [i for i in range(teacher.spec.nstate) if i not in pos and i not in quats]
+        dot = np.abs(np.sum(p[:, q : q + 4] * s0[:, q : q + 4], axis=-1))
+        np.testing.assert_allclose(2 * np.arccos(np.minimum(dot, 1.0)), 1e-3, rtol=1e-3)
+    rest = [i for i in range(teacher.spec.nstate) if i not in moved + angles + quats]
     np.testing.assert_array_equal(p[:, rest], s0[:, rest])
     assert not np.shares_memory(p, s0)
 

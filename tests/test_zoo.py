@@ -25,3 +25,8 @@ def test_accurate_on_unseen_rollouts(name):
     assert res["median"][0] < 0.04
     assert res["median"][1] < 0.08
     assert all(m < float("inf") for m in res["median"])
+    # the teacher's own sensitivity measures something: it grows with the horizon (a nudge to
+    # the shape, velocities and orientation, not a translation the dynamics ignore)
+    sens = res["teacher_sensitivity_median"]
+    assert sens[-1] > 1.5 * sens[0] > 0
+    assert res["teacher_sensitivity_p90"][-1] > sens[-1]

@@ -740,24 +740,19 @@ def control(
                 "history": list(res.history),
                 "teacher_evaluations": res.teacher_evaluations,
             }
-        elif closed_loop:
-            cfg = na.control.MPCConfig(plan=plan, replan_every=replan_every)
-            bar = _lazy_bar(prog, f"{model} {task.name}: MPC (super steps)")
-            res = na.control.mpc(emu, task, cfg, key=key, progress_fn=bar)
-            verdict, controls, method = res.verdict, res.controls, "gradient-mpc"
-            extra = {"replans": res.replans, "emulator_evaluations": res.emulator_evaluations}
         else:
-            bar = _lazy_bar(prog, f"{model} {task.name}: gradient descent (iterations)")
-            res = na.control.synthesize(emu, task, plan, key=key, progress_fn=bar)
-            controls, method = res.controls, "gradient-open-loop"
-            verdict = res.verdict or na.control.validate(teacher, task, controls)
-            extra = {
-                "emulator_objective": res.objective,
-                "emulator_evaluations": res.emulator_evaluations,
-                "teacher_evaluations": max(1, res.teacher_evaluations),
-                "iterations": res.iterations,
-                "compile_s": res.compile_s,
-            }
+            what = "MPC (super steps)" if closed_loop else "gradient descent (iterations)"
+            bar = _lazy_bar(prog, f"{model} {task.name}: {what}")
+            res = na.control.solve(
+                emu,
+                task,
+                plan,
+                key=key,
+                closed_loop=closed_loop,
+                replan_every=replan_every,
+                progress_fn=bar,
+            )
+            verdict, controls, method, extra = res.verdict, res.controls, res.method, res.figures
     result = {
         "model": model,
         "task": task.name,

@@ -4,7 +4,8 @@ Initial states, controls and forces are drawn from the teacher's typical-use dis
 seed never used in training; both roll out H super steps; the error at a horizon is the mean
 distance between corresponding ``points`` divided by the model's characteristic length. Beside
 it stands the teacher's own sensitivity: the same teacher rollout from an initial state moved by
-``perturbation`` in every position coordinate — what no emulator can be expected to beat.
+``perturbation`` (``teacher.perturb``: ±eps in the positions and velocities, orientations
+turned by eps) — what no emulator can be expected to beat.
 """
 
 from __future__ import annotations

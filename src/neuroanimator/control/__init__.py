@@ -14,6 +14,7 @@ from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma
 from .generic import generic_task, point_task, pose_task
 from .mpc import MPCConfig, MPCResult, mpc
 from .refine import RefineConfig, RefineResult, refine
+from .solve import Solution, solve
 from .synthesize import (
     SynthConfig,
     SynthesisResult,
@@ -41,23 +42,25 @@ __all__ = [
     "MPCResult",
     "RefineConfig",
     "RefineResult",
+    "Solution",
     "SynthConfig",
     "SynthesisResult",
     "Task",
     "Verdict",
     "annealing",
+    "cma_es",
     "generic_task",
+    "get_task",
     "goal_help",
     "goal_task",
-    "point_task",
-    "pose_task",
-    "cma_es",
-    "get_task",
     "mpc",
     "objectives",
+    "point_task",
+    "pose_task",
     "reach_points",
     "refine",
     "register_task",
+    "solve",
     "squash",
     "synthesize",
     "tasks_for",

@@ -82,6 +82,9 @@ class ModelSpec:
         return cls(**kw)
 
 
+PERTURB_SEED = 1618033  # the signs of ``perturb``'s nudges
+
+
 def _xp(a: Any):
     """The array namespace of ``a``: jax.numpy for jax arrays and tracers, numpy otherwise."""
     return jnp if isinstance(a, jax.Array) else np
@@ -221,10 +224,34 @@ class AbstractTeacher(abc.ABC):
         """Start indices of the state's unit quaternions (renormalized by interpolation)."""
         return tuple(q for q, _ in self.quaternion_pairs())
 
+    def perturbed_coordinates(self) -> set[int]:
+        """The state coordinates ``perturb`` moves by ±eps: positions paired with a velocity,
+        those velocities, and the angular velocities of the quaternions."""
+        pos_vel = {i for pair in self.velocity_pairs() for i in pair}
+        ang = {w + k for _, w in self.quaternion_pairs() for k in range(3)}
+        return pos_vel | ang
+
     def perturb(self, s: np.ndarray, eps: float) -> np.ndarray:
-        """A copy of states ``s`` moved by ``eps`` in every position coordinate (sensitivity)."""
+        """A copy of states ``s`` nudged by ``eps``: the probe of the teacher's own sensitivity
+        (what no emulator can beat), which must change the motion, not move the model as a
+        whole. Every position that has a velocity (joint angles, slides, body translations,
+        the dolphin's node coordinates, so its shape changes) and every velocity of those and
+        of the orientations is moved by +eps or -eps (signs drawn once from a fixed seed, the
+        same for every state and run), angles without a velocity by +eps, and every unit
+        quaternion is turned by eps radians about a fixed axis of its frame (orientation)."""
         out = np.array(s, dtype=np.float64, copy=True)
-        out[..., list(self.spec.angle_state)] += eps
+        idx = sorted(self.perturbed_coordinates())
+        signs = np.random.default_rng(PERTURB_SEED).choice([-1.0, 1.0], size=len(idx))
+        out[..., idx] += eps * signs
+        rest = sorted(set(self.spec.angle_state) - set(idx))  # angles with no velocity
+        out[..., rest] += eps
+        if self.quaternion_index():
+            from .freebody import quat_mul
+
+            axis = np.array([1.0, -2.0, 3.0]) / np.sqrt(14.0)
+            turn = np.concatenate([[np.cos(eps / 2)], np.sin(eps / 2) * axis])
+            for q in self.quaternion_index():
+                out[..., q : q + 4] = quat_mul(out[..., q : q + 4], turn)
         return out
 
     # ---- what callers outside the physics need ---------------------------------------------

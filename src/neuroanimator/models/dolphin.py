@@ -653,12 +653,6 @@ class Dolphin(AbstractTeacher):
             )
         return groups
 
-    def perturb(self, s, eps):
-        """A copy of ``s`` with every node position coordinate moved by ``eps``."""
-        out = np.array(s, dtype=np.float64, copy=True)
-        out[..., : 3 * self.body.nnode] += eps
-        return out
-
     def frame(self, s):
         """Centre of mass (..., 3) and body rotation (..., 3, 3) (columns: nose, left, dorsal
         directions in the world) of states s (..., S)."""

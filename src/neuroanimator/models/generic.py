@@ -594,16 +594,6 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
                 pairs.append((qa, m.nq + va))
         return tuple(pairs)
 
-    def perturb(self, s: np.ndarray, eps: float) -> np.ndarray:
-        """The hinges, slides and free-body translations moved by ``eps`` (see MjcfTeacher),
-        and every quaternion turned by ``eps`` radians about the (1, 1, 1) axis of its frame,
-        so that orientations, which change the motion, are perturbed too."""
-        out = super().perturb(s, eps)
-        turn = np.concatenate([[np.cos(eps / 2)], np.full(3, np.sin(eps / 2) / np.sqrt(3))])
-        for q in self.quaternion_index():
-            out[..., q : q + 4] = quat_mul(out[..., q : q + 4], turn)
-        return out
-
     def features(self, x):
         """sin/cos of unlimited hinges, rotation matrices of ball joints, the free-body encoding
         of a free root, the other positions and every velocity as they are; coordinates the

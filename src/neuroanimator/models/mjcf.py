@@ -200,13 +200,6 @@ class MjcfTeacher(AbstractTeacher):
                     pairs.append((keep[qa + k], self.npos + va + k))
         return tuple(pairs)
 
-    def perturb(self, s: np.ndarray, eps: float) -> np.ndarray:
-        """A copy of states ``s`` moved by ``eps`` in every position with a velocity (hinge and
-        slide angles, free-body translations): the teacher-sensitivity probe."""
-        out = np.array(s, dtype=np.float64, copy=True)
-        out[..., [i for i, _ in self.velocity_pairs()]] += eps
-        return out
-
     def variant(self, dt: float, integrator: str) -> MjcfTeacher:
         """A copy of this teacher simulated with another timestep and integrator, the super step
         kept the same length (``n`` scaled); for convergence checks against a finer reference."""

@@ -23,6 +23,21 @@ def _save(fig, path: str | os.PathLike) -> Path:
     return Path(path)
 
 
+def representative_points(points: np.ndarray, k: int = 4) -> list[int]:
+    """Up to ``k`` key points that stand for all (T, P, 3): greedily the one farthest from
+    those already chosen (by mean position), starting from the one that travels farthest."""
+    P = points.shape[1]
+    if P <= k:
+        return list(range(P))
+    mean = points.mean(axis=0)
+    travel = np.linalg.norm(np.diff(points, axis=0), axis=-1).sum(axis=0)
+    chosen = [int(np.argmax(travel))]
+    while len(chosen) < k:
+        d = np.min(np.linalg.norm(mean[:, None] - mean[chosen][None], axis=-1), axis=1)
+        chosen.append(int(np.argmax(d)))
+    return sorted(chosen)
+
+
 def plot_point_paths(
     teacher_points: np.ndarray,
     emulator_points: np.ndarray,
@@ -30,49 +45,53 @@ def plot_point_paths(
     *,
     title: str = "",
     labels: tuple[str, ...] | None = None,
-    plane: tuple[int, int] = (0, 2),
+    plane: tuple[int, int] | None = None,
     dt: float | None = None,
+    max_points: int = 4,
 ) -> Path:
-    """Paths of key points, teacher (solid) vs emulator (dashed), in one plane.
+    """Paths of key points, teacher (solid) vs emulator (dashed), in one plane, and their
+    distance along the rollout.
 
     Args:
         teacher_points, emulator_points: (T, P, 3) point positions over time.
-        plane: the two coordinates shown (default x, z).
+        plane: the two coordinates shown; default the two along which the teacher's points
+            spread most (x-z for the pendulum's plane, x-y for what moves on the ground or
+            swims), drawn at equal scale.
+        max_points: at most this many representative points are drawn and named (see
+            ``representative_points``); with more, the distance panel also shows the median
+            and the range over all of them.
     """
+    P = teacher_points.shape[1]
+    if plane is None:
+        spread = np.ptp(teacher_points.reshape(-1, 3), axis=0)
+        plane = tuple(sorted(np.argsort(spread)[-2:].tolist()))
+    a, b = plane
+    shown = representative_points(teacher_points, max_points)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), gridspec_kw={"width_ratios": [1.1, 1]})
     ax = axes[0]
-    P = teacher_points.shape[1]
-    colors = plt.cm.viridis(np.linspace(0.1, 0.85, P))
-    a, b = plane
-    for p in range(P):
-        name = labels[p] if labels else f"point {p + 1}"
-        ax.plot(
-            teacher_points[:, p, a],
-            teacher_points[:, p, b],
-            "-",
-            color=colors[p],
-            lw=1.6,
-            label=f"{name}: teacher",
-        )
-        ax.plot(
-            emulator_points[:, p, a],
-            emulator_points[:, p, b],
-            "--",
-            color=colors[p],
-            lw=1.4,
-            label=f"{name}: emulator",
-        )
-    ax.plot([0], [0], "ko", ms=4)
+    colors = plt.cm.viridis(np.linspace(0.1, 0.85, len(shown)))
+    name = lambda p: labels[p] if labels else f"point {p + 1}"  # noqa: E731
+    for c, p in zip(colors, shown, strict=True):
+        ax.plot(teacher_points[:, p, a], teacher_points[:, p, b], "-", color=c, lw=1.6)
+        ax.plot(emulator_points[:, p, a], emulator_points[:, p, b], "--", color=c, lw=1.4)
+        ax.plot([], [], "s", color=c, label=name(p))
+    ax.plot([], [], "k-", label="teacher")
+    ax.plot([], [], "k--", label="emulator")
     ax.set_aspect("equal", adjustable="datalim")  # widen the limits, not shrink the axes
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("z (m)")
-    ax.legend(fontsize=7, loc="best")
+    ax.set_xlabel(f"{'xyz'[a]} (m)")
+    ax.set_ylabel(f"{'xyz'[b]} (m)")
+    ax.legend(fontsize=7, loc="best", ncol=2 if len(shown) > 2 else 1)
     ax.set_title(title or "key-point paths")
+    if len(shown) < P:
+        ax.text(0.01, 0.01, f"{len(shown)} of {P} key points", transform=ax.transAxes, fontsize=7)
     ax = axes[1]
     err = np.linalg.norm(teacher_points - emulator_points, axis=-1)
     t = np.arange(err.shape[0]) * (dt or 1.0)
-    for p in range(P):
-        ax.plot(t, err[:, p], color=colors[p], label=labels[p] if labels else f"point {p + 1}")
+    if len(shown) < P:
+        ax.fill_between(t, err.min(axis=1), err.max(axis=1), color="0.85", label=f"all {P}")
+        ax.plot(t, np.median(err, axis=1), color="0.35", lw=1.2, label="median")
+    for c, p in zip(colors, shown, strict=True):
+        ax.plot(t, err[:, p], color=c, label=name(p))
     ax.set_xlabel("time (s)" if dt else "super step")
     ax.set_ylabel("distance teacher-emulator (m)")
     ax.set_title("error along the rollout")

@@ -1,0 +1,73 @@
+"""A task solved by its own method: the one place that picks MPC or one open-loop plan.
+
+``solve(emulator, task, key=...)`` runs MPC (re-planning on the emulator from the teacher's
+state) where the task declares ``closed_loop`` and one open-loop plan otherwise, judges the
+controls on the teacher, and returns them with the method's figures. The CLI's ``control`` and
+the demo both call it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .mpc import MPCConfig, mpc
+from .synthesize import SynthConfig, Verdict, synthesize, validate
+from .tasks import Task
+
+
+@dataclasses.dataclass(frozen=True)
+class Solution:
+    """Controls for a task and their verdict on the teacher.
+
+    Attributes:
+        method: "gradient-mpc" or "gradient-open-loop".
+        verdict: the teacher's trajectory under ``controls``, judged.
+        controls: (T, U) controls as played.
+        wall_s: wall-clock seconds, compilation and teacher checks included.
+        figures: the method's own counts (re-plans, evaluations, iterations, ...), for JSON.
+    """
+
+    method: str
+    verdict: Verdict
+    controls: np.ndarray
+    wall_s: float
+    figures: dict
+
+
+def solve(
+    emulator,
+    task: Task,
+    plan: SynthConfig | None = None,
+    *,
+    key,
+    closed_loop: bool | None = None,
+    replan_every: int = 5,
+    progress_fn=None,
+) -> Solution:
+    """Solve ``task`` through ``emulator`` by gradient descent: MPC where ``closed_loop``
+    (default: ``task.closed_loop``), else one open-loop plan; judged on the teacher.
+    ``progress_fn(done, total)`` reports super steps (MPC) or iterations (open loop)."""
+    plan = SynthConfig() if plan is None else plan
+    closed_loop = task.closed_loop if closed_loop is None else closed_loop
+    if closed_loop:
+        res = mpc(
+            emulator,
+            task,
+            MPCConfig(plan=plan, replan_every=replan_every),
+            key=key,
+            progress_fn=progress_fn,
+        )
+        figures = {"replans": res.replans, "emulator_evaluations": res.emulator_evaluations}
+        return Solution("gradient-mpc", res.verdict, res.controls, res.wall_s, figures)
+    res = synthesize(emulator, task, plan, key=key, progress_fn=progress_fn)
+    verdict = res.verdict or validate(emulator.teacher, task, res.controls)
+    figures = {
+        "emulator_objective": res.objective,
+        "emulator_evaluations": res.emulator_evaluations,
+        "teacher_evaluations": max(1, res.teacher_evaluations),
+        "iterations": res.iterations,
+        "compile_s": res.compile_s,
+    }
+    return Solution("gradient-open-loop", verdict, res.controls, res.wall_s, figures)
