@@ -69,3 +69,82 @@ def test_demo_page_links_files_that_exist(demo):
     _, frames = read_mp4(tmp_path / "pendulum.mp4")
     assert len(frames) == res["pendulum"]["video"]["frames"] == 6
     assert "<table>" in page.read_text(encoding="utf-8")
+
+
+class _Summary(html.parser.HTMLParser):
+    """The rows of the page's summary table, as text cells."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows: list[list[str]] = []
+        self._in, self._cell = False, None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table" and ("class", "summary") in attrs:
+            self._in = True
+        elif self._in and tag == "tr":
+            self.rows.append([])
+        elif self._in and tag in ("td", "th"):
+            self._cell = ""
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self._in = False
+        elif self._in and tag in ("td", "th") and self._cell is not None:
+            self.rows[-1].append(self._cell.strip())
+            self._cell = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell += data
+
+
+def test_summary_table_matches_the_results(demo):
+    out, res = demo
+    parser = _Summary()
+    parser.feed((out / "index.html").read_text(encoding="utf-8"))
+    head, *rows = parser.rows
+    assert head[:3] == ["model", "speedup, batch 1", "batch 1024"]
+    assert [r[0] for r in rows] == list(res)
+    for row in rows:
+        r = res[row[0]]
+        assert row[1] == f"{r['speed']['speedup_batch1']:.0f}×"
+        assert row[2] == f"{r['speed']['speedup_batch1024']:.0f}×"
+        hz = [round(h, 6) for h in r["accuracy"]["horizons_s"]]
+        for cell, h in zip(row[3:6], (0.5, 1.0, 2.0), strict=True):
+            assert cell == f"{100 * r['accuracy']['median'][hz.index(h)]:.3g} %"
+        c = r["control"]
+        assert row[6] == c["task"]
+        word = "success" if c["success"] else "failure"
+        assert row[7] == f"{word} in {c['wall_s']:.1f} s"
+
+
+def test_control_section_has_a_clip_per_task(demo):
+    out, res = demo
+    parser = _Links()
+    parser.feed((out / "index.html").read_text(encoding="utf-8"))
+    for name, r in res.items():
+        assert isinstance(r["control"]["success"], bool)
+        assert ("video", f"{name}_control.mp4") in parser.links, name
+        assert ("a", f"#control-{name}") in parser.links
+
+
+def test_page_fits_the_viewport(demo):
+    """In headless Chromium at 1280 px, nothing is wider than the window."""
+    if chromium_path() is None:
+        pytest.skip("no chromium (Debian's package) installed")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    out, _ = demo
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium_path(), args=["--no-sandbox"])
+        page = b.new_page(viewport={"width": 1280, "height": 900})
+        page.goto((out / "index.html").as_uri())
+        wide = page.evaluate(
+            "[...document.querySelectorAll('body *')].filter(e => "
+            "e.getBoundingClientRect().right > window.innerWidth + 1).map(e => e.tagName)"
+        )
+        scroll = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+        page.screenshot(path=str(out / "page.png"), full_page=False)
+        b.close()
+    assert wide == [] and scroll <= 0
+    assert (out / "page.png").read_bytes()[:8] == PNG

@@ -158,3 +158,22 @@ def test_truncated_or_junk_datasets(tmp_path, h5_bytes, frac, junk):
     p.write_bytes(h5_bytes[: int(len(h5_bytes) * frac)] + junk)
     with pytest.raises(na.DatasetError):
         load_dataset(p)
+
+
+def test_weights_with_a_nul_in_an_array_header(tmp_path):
+    """Found by the fuzzer: numpy's header parser fails in the tokenizer on a NUL inside the
+    shape; that is a corrupt file like any other."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(NPZ_BYTES)) as src, zipfile.ZipFile(buf, "w") as dst:
+        for info in src.infolist():
+            raw = src.read(info)
+            if info.filename == src.infolist()[0].filename:
+                i = raw.index(b"'shape': (") + len(b"'shape': (")
+                raw = raw[:i] + raw[i:].replace(b",", b"\x00,", 1)
+                raw = raw[: raw.index(b"\n") - 1] + raw[raw.index(b"\n") :]  # same length
+            dst.writestr(info, raw)
+    with pytest.raises(na.EmulatorError, match="corrupt header"):
+        na.load(_emulator_dir(tmp_path, npz=buf.getvalue()))

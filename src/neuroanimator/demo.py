@@ -50,18 +50,21 @@ def run_demo(
     fps: float = 30.0,
     video_size: tuple[int, int] = (400, 400),
     viewer: bool = True,
+    control: bool = True,
 ) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
     (width, height) pixels); the accuracy protocol on ``n_trajectories`` held-out rollouts,
     plotted against the horizon; the speed protocol; training curves where the emulator's
-    metadata has them; with ``viewer``, screenshots of the live viewer (``neuroanimator
-    view``) in headless Chromium where it is installed; and ``out_dir/index.html`` showing it
-    all.
+    metadata has them; with ``control``, the model's default control task solved through the
+    emulator by its own method (``control.solve``, seed 0), judged on the teacher, and a clip of
+    the teacher under those controls with the goal drawn; with ``viewer``, screenshots of the
+    live viewer (``neuroanimator view``) in headless Chromium where it is installed; and
+    ``out_dir/index.html`` showing it all, a summary table first.
 
     Returns:
         {model name: {"plot", "error_plot", "training_plot", "video", "accuracy", "speed",
-        "page"}}: paths of the files written (None where there is nothing), the video's
+        "control", "page"}}: paths of the files written (None where there is nothing), the video's
         ``render_trajectories`` dict (or {"error": message} where rendering is not possible),
         ``evaluate``'s and ``bench``'s dicts, and the path of the page.
     """
@@ -117,6 +120,7 @@ def run_demo(
             else None
         )
         spd = bench(emu, repeats=repeats)
+        ctl = _control(emu, out_dir, name, fps, video_size, video, console) if control else None
         results[name] = {
             "plot": str(png),
             "error_plot": str(err_png),
@@ -125,6 +129,7 @@ def run_demo(
             "accuracy": acc,
             "speed": spd,
             "emulator": _emulator_info(emu),
+            "control": ctl,
             "description": t.describe(),
         }
         if console is not None:
@@ -153,6 +158,52 @@ def run_demo(
     return results
 
 
+def _control(emu, out_dir: Path, name: str, fps: float, size, video: bool, console) -> dict:
+    """The model's default task solved through the emulator, judged on the teacher; its clip
+    (the teacher under the controls, the goal in green)."""
+    import jax
+
+    from .control import get_task, solve
+
+    task = get_task(emu.spec.name)
+    sol = solve(emu, task, key=jax.random.key(0))
+    res = {
+        "task": task.name,
+        "description": task.description,
+        "method": sol.method,
+        "success": bool(sol.verdict.success),
+        "objective": float(sol.verdict.objective),
+        "errors": {k: float(v) for k, v in sol.verdict.errors.items()},
+        "wall_s": float(sol.wall_s),
+        "seed": 0,
+    }
+    if video:
+        from .render.video import render_trajectories
+
+        goal = None if task.target is None else np.asarray(task.target, dtype=np.float64)
+        try:
+            res["video"] = render_trajectories(
+                emu.teacher,
+                [sol.verdict.states],
+                [f"teacher under the {sol.method} controls"],
+                out_dir / f"{name}_control.mp4",
+                fps=fps,
+                width=size[0],
+                height=size[1],
+                title=f"{name} {task.name}" + ("" if goal is None else "; green: the goal"),
+                goal=goal,
+            )
+        except RenderError as e:
+            res["video"] = {"error": str(e)}
+    if console is not None:
+        word = "success" if res["success"] else "failure"
+        console.print(
+            f"{name} {task.name} ({sol.method}): {word} on the teacher in {sol.wall_s:.1f} s",
+            highlight=False,
+        )
+    return res
+
+
 def _viewer_shots(out_dir: Path, names: list[str], console) -> dict:
     """Screenshots of the live viewer, or {"error": why} where they cannot be taken."""
     from .errors import ConfigError
@@ -164,6 +215,96 @@ def _viewer_shots(out_dir: Path, names: list[str], console) -> dict:
         if console is not None:
             console.print(f"[yellow]no viewer screenshots:[/] {e}", highlight=False)
         return {"error": str(e)}
+
+
+SUMMARY_HORIZONS = (0.5, 1.0, 2.0)
+
+
+def summary_rows(results: dict) -> list[dict]:
+    """The summary table's figures, per model, from ``run_demo``'s results (the page shows
+    them rounded; the tests check them against the JSON)."""
+    rows = []
+    for name, r in results.items():
+        acc, spd, ctl = r["accuracy"], r["speed"], r.get("control")
+        hz = [round(h, 6) for h in acc["horizons_s"]]
+        rows.append(
+            {
+                "model": name,
+                "speedup_batch1": spd["speedup_batch1"],
+                "speedup_batch1024": spd["speedup_batch1024"],
+                **{
+                    f"median_{h:g}s": acc["median"][hz.index(h)]
+                    for h in SUMMARY_HORIZONS
+                    if h in hz
+                },
+                "task": ctl["task"] if ctl else None,
+                "success": ctl["success"] if ctl else None,
+                "control_wall_s": ctl["wall_s"] if ctl else None,
+            }
+        )
+    return rows
+
+
+def _summary(results: dict) -> str:
+    e = html.escape
+    head = ["model", "speedup, batch 1", "batch 1024"]
+    head += [f"error at {h:g} s" for h in SUMMARY_HORIZONS] + ["control task", "on the teacher"]
+    out = ['<h2 id="summary">Summary</h2><table class="summary"><tr>']
+    out += [f"<th>{e(h)}</th>" for h in head] + ["</tr>"]
+    for row in summary_rows(results):
+        n = row["model"]
+        cells = [f'<a href="#{e(n)}">{e(n)}</a>']
+        cells += [f"{row['speedup_batch1']:.0f}×", f"{row['speedup_batch1024']:.0f}×"]
+        cells += [e(_pct(row.get(f"median_{h:g}s", np.nan))) for h in SUMMARY_HORIZONS]
+        if row["task"] is None:
+            cells += ["–", "–"]
+        else:
+            word = "success" if row["success"] else "failure"
+            cells += [
+                f'<a href="#control-{e(n)}">{e(row["task"])}</a>',
+                f'<span class="{"ok" if row["success"] else "bad"}">{word}</span> in '
+                f"{row['control_wall_s']:.1f} s",
+            ]
+        out.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    out.append("</table>")
+    out.append(
+        '<p class="note">Speedup: teacher time over emulator time per simulated second (see each '
+        "model's speed table). Error: median key-point distance between emulator and teacher, "
+        "in % of the model's length, on held-out rollouts. Control: the model's default task "
+        "solved through the emulator by gradient descent (its own method: MPC or one open-loop "
+        "plan), judged on the teacher; the time includes compilation. The search baselines "
+        "(CMA-ES, simulated annealing on the teacher) run in <code>benchmarks/control.py</code>, "
+        "not here.</p>"
+    )
+    return "\n".join(out)
+
+
+def _control_section(results: dict, base: Path) -> str:
+    e = html.escape
+    parts = ['<h2 id="control">Control through the emulator</h2>']
+    for name, r in results.items():
+        c = r.get("control")
+        if not c:
+            continue
+        word = "success" if c["success"] else "failure"
+        errs = ", ".join(f"{k} {v:.3g}" for k, v in c["errors"].items())
+        parts.append(
+            f'<h3 id="control-{e(name)}">{e(name)}: {e(c["task"])}</h3>'
+            f"<p>{e(c['description'])}</p>"
+            f'<p><span class="{"ok" if c["success"] else "bad"}">{word}</span> on the teacher '
+            f"({e(c['method'])}, {c['wall_s']:.1f} s, seed {c['seed']}): {e(errs)}.</p>"
+        )
+        vid = c.get("video") or {}
+        if "path" in vid:
+            parts.append(
+                f'<video class="clip" controls loop muted autoplay playsinline '
+                f'src="{_rel(vid["path"], base)}"></video><p class="note">The teacher under the '
+                "synthesized controls (the physics, not the emulator); the goal in translucent "
+                "green where the task has a goal pose.</p>"
+            )
+        elif "error" in vid:
+            parts.append(f'<p class="note">No video: {e(vid["error"])}</p>')
+    return "\n".join(parts)
 
 
 def _viewer_section(shots: dict, base: Path) -> str:
@@ -218,6 +359,9 @@ th { background: #f1f3f6; } td:first-child, th:first-child { text-align: left; }
 .note { color: #555; font-size: .9em; } code { background: #f1f3f6; padding: 0 .2em; }
 .figs { display: flex; flex-wrap: wrap; gap: 1em; } .figs img { flex: 1 1 440px; }
 .figs figure { flex: 1 1 440px; margin: 0; } .figs figure img { width: 100%; }
+video.clip { width: 100%; height: auto; } details { margin: .4em 0 1em; }
+summary { cursor: pointer; color: #345; } td a { color: inherit; }
+.ok { color: #17612b; font-weight: 600; } .bad { color: #9b1c1c; font-weight: 600; }
 """
 
 
@@ -238,7 +382,7 @@ def _pct(x: float) -> str:
 def _section(name: str, r: dict, base: Path) -> str:
     acc, spd, emu = r["accuracy"], r["speed"], r["emulator"]
     e = html.escape
-    parts = [f'<h2 id="{e(name)}">{e(name)}</h2>', f"<p>{e(r['description'])}</p>"]
+    parts = [f'<h2 id="{e(name)}">{e(name)}</h2>']
     vid = r.get("video")
     if vid and "path" in vid:
         cap = (
@@ -248,11 +392,12 @@ def _section(name: str, r: dict, base: Path) -> str:
             f"orange. Rendered at {vid['frames_per_second']:.0f} frames/s by {vid['renderer']}."
         )
         parts.append(
-            f'<video controls loop muted autoplay playsinline width="{vid["width"]}" '
+            f'<video class="clip" controls loop muted autoplay playsinline '
             f'src="{_rel(vid["path"], base)}"></video><p class="note">{e(cap)}</p>'
         )
     elif vid and "error" in vid:
         parts.append(f'<p class="note">No video: {e(vid["error"])}</p>')
+    parts.append(f"<details><summary>The model</summary><p>{e(r['description'])}</p></details>")
     parts.append("<h3>Speed</h3>")
     rows = []
     for b in spd["batches"]:
@@ -343,6 +488,9 @@ def write_index(out_dir: str | os.PathLike, results: dict, shots: dict | None = 
     )
     toc = " · ".join(f'<a href="#{html.escape(n)}">{html.escape(n)}</a>' for n in results)
     body = "\n".join(_section(n, r, out_dir) for n, r in results.items())
+    if any(r.get("control") for r in results.values()):
+        body += "\n" + _control_section(results, out_dir)
+        toc += ' · <a href="#control">control</a>'
     if shots:
         body += "\n" + _viewer_section(shots, out_dir)
         toc += ' · <a href="#viewer">live viewer</a>'
@@ -356,8 +504,10 @@ def write_index(out_dir: str | os.PathLike, results: dict, shots: dict | None = 
 <h1>NeuroAnimator: neural emulators against their physics</h1>
 <p class="sub">{html.escape(head)}</p>
 <p>Each shipped emulator (a neural network trained to predict its teacher's state one super step
-ahead) against its teacher (the MuJoCo simulation it learned): a side-by-side video, speed and
-accuracy. Made by <code>neuroanimator demo</code>. Models: {toc}</p>
+ahead) against its teacher (the simulation it learned): a side-by-side video, speed and
+accuracy, and control through it judged on the teacher. Made by <code>neuroanimator demo</code>.
+Sections: {toc}</p>
+{_summary(results) if results else ""}
 {body}
 </body></html>
 """

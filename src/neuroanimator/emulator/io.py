@@ -17,6 +17,7 @@ import platform
 import shutil
 import sys
 import tempfile
+import tokenize
 import zipfile
 from importlib import resources
 from pathlib import Path
@@ -226,7 +227,14 @@ def _read_weights(path: Path) -> dict[str, np.ndarray]:
                 read_header = (
                     fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
                 )
-                shape, fortran, dtype = read_header(fh)
+                try:
+                    shape, fortran, dtype = read_header(fh)
+                except (ValueError, SyntaxError, tokenize.TokenError) as e:
+                    # numpy parses the header as a Python literal: a mangled one can fail
+                    # in the tokenizer as well as in the parser
+                    raise EmulatorError(
+                        f"{path}: array {name!r} has a corrupt header ({type(e).__name__})"
+                    ) from None
                 if dtype.hasobject or dtype.kind not in "biuf":
                     raise EmulatorError(f"{path}: array {name!r} has dtype {dtype}")
                 n = int(np.prod(shape, dtype=np.int64))
