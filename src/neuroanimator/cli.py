@@ -715,12 +715,12 @@ def control(
         task = na.control.get_task(teacher.spec.name, task_name)
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     key = jax.random.key(seed)
-    chunk = min(replan_iterations if closed_loop else 50, iterations)
-    plan = na.control.SynthConfig(
+    plan = na.control.plan_for(
+        closed_loop,
         iterations=iterations,
         restarts=restarts,
-        chunk=chunk,
-        check_on_teacher=teacher_checks and not closed_loop,
+        replan_iterations=replan_iterations,
+        teacher_checks=teacher_checks,
     )
     with _progress(as_json) as prog:
         if refine:

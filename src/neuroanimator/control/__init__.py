@@ -14,7 +14,7 @@ from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma
 from .generic import generic_task, point_task, pose_task
 from .mpc import MPCConfig, MPCResult, mpc
 from .refine import RefineConfig, RefineResult, refine
-from .solve import Solution, solve
+from .solve import Solution, plan_for, solve
 from .synthesize import (
     SynthConfig,
     SynthesisResult,
@@ -55,6 +55,7 @@ __all__ = [
     "goal_task",
     "mpc",
     "objectives",
+    "plan_for",
     "point_task",
     "pose_task",
     "reach_points",

@@ -36,6 +36,25 @@ class Solution:
     figures: dict
 
 
+def plan_for(
+    closed_loop: bool,
+    *,
+    iterations: int = 400,
+    restarts: int = 8,
+    replan_iterations: int = 100,
+    teacher_checks: bool = True,
+) -> SynthConfig:
+    """The planner's settings for a method: MPC re-plans with ``replan_iterations`` optimizer
+    steps (the first plan with ``iterations``); one open-loop plan plays its best restarts on
+    the teacher every 50 iterations and stops at the first success (``teacher_checks``)."""
+    return SynthConfig(
+        iterations=iterations,
+        restarts=restarts,
+        chunk=min(replan_iterations if closed_loop else 50, iterations),
+        check_on_teacher=teacher_checks and not closed_loop,
+    )
+
+
 def solve(
     emulator,
     task: Task,
@@ -48,9 +67,10 @@ def solve(
 ) -> Solution:
     """Solve ``task`` through ``emulator`` by gradient descent: MPC where ``closed_loop``
     (default: ``task.closed_loop``), else one open-loop plan; judged on the teacher.
+    ``plan`` defaults to ``plan_for(closed_loop)``, what ``neuroanimator control`` runs.
     ``progress_fn(done, total)`` reports super steps (MPC) or iterations (open loop)."""
-    plan = SynthConfig() if plan is None else plan
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
+    plan = plan_for(closed_loop) if plan is None else plan
     if closed_loop:
         res = mpc(
             emulator,
