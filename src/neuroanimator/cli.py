@@ -912,8 +912,11 @@ def view(
     import time
     import webbrowser
 
+    from neuroanimator.errors import ConfigError
     from neuroanimator.viewer import ZOO, build_site, running
 
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--port {port}: give a port from 0 (any free one) to 65535")
     names = list(models) if models else list(ZOO)
     with tempfile.TemporaryDirectory(prefix="neuroanimator-view-") as root:
         with _progress() as prog:
