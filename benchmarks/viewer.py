@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from neuroanimator.export import OnnxStep
-from neuroanimator.viewer import CHROMIUM_ARGS, ZOO, build_site, chromium_path, running
+from neuroanimator.export.viewer import CHROMIUM_ARGS, ZOO, build_site, chromium_path, running
 
 
 def _page_figures(browser, url: str, model: str, seconds: float) -> dict:

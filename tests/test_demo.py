@@ -9,7 +9,7 @@ import pytest
 from test_render import read_mp4
 
 from neuroanimator.demo import run_demo, shipped
-from neuroanimator.viewer import app_dir, chromium_path
+from neuroanimator.export.viewer import app_dir, chromium_path
 
 BUILT = (app_dir() / "index.html").is_file()
 

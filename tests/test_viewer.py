@@ -19,7 +19,7 @@ import pytest
 import neuroanimator as na
 from neuroanimator.errors import ConfigError
 from neuroanimator.export import OnnxStep
-from neuroanimator.viewer import (
+from neuroanimator.export.viewer import (
     CHROMIUM_ARGS,
     ZOO,
     ViewerServer,
@@ -140,7 +140,7 @@ def test_server_refuses_a_busy_port(tmp_path):
 
 
 def test_build_site_needs_the_built_app(tmp_path, monkeypatch):
-    monkeypatch.setattr("neuroanimator.viewer.app_dir", lambda: tmp_path / "missing")
+    monkeypatch.setattr("neuroanimator.export.viewer.app_dir", lambda: tmp_path / "missing")
     with pytest.raises(ConfigError, match="make web"):
         build_site(tmp_path / "site", ["pendulum"])
 

@@ -913,7 +913,7 @@ def view(
     import webbrowser
 
     from neuroanimator.errors import ConfigError
-    from neuroanimator.viewer import ZOO, build_site, running
+    from neuroanimator.export.viewer import ZOO, build_site, running
 
     if not 0 <= port <= 65535:
         raise ConfigError(f"--port {port}: give a port from 0 (any free one) to 65535")

@@ -207,7 +207,7 @@ def _control(emu, out_dir: Path, name: str, fps: float, size, video: bool, conso
 def _viewer_shots(out_dir: Path, names: list[str], console) -> dict:
     """Screenshots of the live viewer, or {"error": why} where they cannot be taken."""
     from .errors import ConfigError
-    from .viewer import screenshots
+    from .export.viewer import screenshots
 
     try:
         return {"shots": screenshots(out_dir, names)}

@@ -27,11 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import __version__
-from .emulator.emulator import Emulator
-from .emulator.rollout import fold
-from .errors import ConfigError
-from .render.frames import atomic_output
+from .. import __version__
+from ..emulator.emulator import Emulator
+from ..emulator.rollout import fold
+from ..errors import ConfigError
+from ..render.frames import atomic_output
 
 INPUTS = ("state", "control", "force")
 CHECK_SEED = 2718281  # the check rollouts' seed, never a training or validation seed
@@ -185,7 +185,7 @@ def check_export(
     the same figure between JAX's own two float32 evaluations of the chain (folded, as every
     rollout runs, and unfolded), the rounding noise that any float32 runtime sits within.
     """
-    from .emulator.rollout import batch_rollout, host_inputs
+    from ..emulator.rollout import batch_rollout, host_inputs
 
     t = emulator.teacher
     T = max(1, round(seconds / t.spec.dt_super))

@@ -2,7 +2,7 @@
 
 ``build_site(root, models)`` assembles what the page needs in one folder: the built web app
 (``web/``, built by ``make web`` into ``neuroanimator/viewer_app``), and per model its
-exported super step (``export.py``) and a manifest (``models/NAME.json``): the spec, a start
+exported super step (``onnx_step.py``) and a manifest (``models/NAME.json``): the spec, a start
 state, how to draw the key points (boxes, links, spheres, the dolphin's surface), the key
 bindings of the controls, and a precomputed teacher clip from the same start and controls for
 the page's "compare" mode. ``serve(root)`` serves that folder, and nothing else, on 127.0.0.1.
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
-from .render.frames import atomic_output
+from ..errors import ConfigError
+from ..render.frames import atomic_output
 
 COMPARE_SEED = 3141592  # the compare clips' controls, never a training seed
 COMPARE_SECONDS = 8.0
@@ -157,7 +157,7 @@ def _start(emulator) -> tuple[np.ndarray, np.ndarray]:
     """A start state and the controls held when no key is pressed: the model's default control
     task's start and nominal plan where it has one, else a typical-use start and zero
     controls (within bounds)."""
-    from .control.tasks import tasks_for
+    from ..control.tasks import tasks_for
 
     t = emulator.teacher
     sp = t.spec
@@ -214,8 +214,8 @@ def build_site(root: str | os.PathLike, models=ZOO, progress=None) -> Path:
     """Assemble the viewer in ``root``: the built app plus, per model (a shipped name or an
     emulator directory), ``models/NAME.onnx`` and ``models/NAME.json``, and
     ``models/index.json`` listing them. ``progress(name)`` is called before each model."""
-    from . import load
-    from .export import export_onnx
+    from ..emulator.io import load
+    from .onnx_step import export_onnx
 
     app = _require_app()
     root = Path(root)
