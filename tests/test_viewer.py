@@ -308,3 +308,13 @@ def test_dragging_a_link_pushes_it(browser):
     assert problems == []
     assert forces[4] > 1.0 and forces[0] == forces[2] == 0.0  # link 3's x force, only
     assert pushed[2, 0] - still[2, 0] > 0.05  # the tip went the mouse's way (+x on screen)
+
+
+def test_manifest_of_a_fitted_model(generic_emulator_dir):
+    """A model made from an MJCF file gets the generic sketch (its key points) and sliders,
+    never a zoo model's drawing, and a typical-use start."""
+    emu = na.load(generic_emulator_dir)
+    m = manifest(emu, "chain")
+    P = len(m["point_names"])
+    assert m["sketch"]["spheres"] == list(range(P)) and m["sketch"]["keys"] == []
+    assert np.asarray(m["compare"]["teacher_points"]).shape[1:] == (P, 3)

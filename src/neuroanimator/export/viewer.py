@@ -145,6 +145,13 @@ def _sketch_points(teacher, p0: np.ndarray) -> dict:
     }
 
 
+def _zoo_model(teacher) -> str | None:
+    """The zoo model a teacher is (a registered one), or None (a model made from a file, even
+    one whose file is named like a zoo model)."""
+    rec = teacher.record()
+    return rec["name"] if rec.get("kind") == "registered" and rec["name"] in ZOO else None
+
+
 _SKETCHES = {
     "pendulum": _sketch_pendulum,
     "truck": _sketch_truck,
@@ -162,7 +169,7 @@ def _start(emulator) -> tuple[np.ndarray, np.ndarray]:
     t = emulator.teacher
     sp = t.spec
     low, high = np.asarray(sp.control_low), np.asarray(sp.control_high)
-    tasks = tasks_for(sp.name) if sp.name in ZOO else []
+    tasks = tasks_for(sp.name) if _zoo_model(t) else []
     if tasks:
         task = tasks[0]
         rest = np.asarray(task.nominal if task.nominal is not None else np.zeros(sp.ncontrol))
@@ -177,7 +184,7 @@ def manifest(emulator, name: str) -> dict:
     sp = t.spec
     s0, rest = _start(emulator)
     p0 = np.asarray(t.points(s0[None]))[0]
-    sketch = _SKETCHES.get(sp.name, _sketch_points)(t, p0)
+    sketch = _SKETCHES.get(_zoo_model(t), _sketch_points)(t, p0)
     # the compare clip: the teacher from the same start under typical-use controls
     T = max(1, round(COMPARE_SECONDS / sp.dt_super))
     rng = np.random.default_rng(COMPARE_SEED)
@@ -230,6 +237,8 @@ def build_site(root: str | os.PathLike, models=ZOO, progress=None) -> Path:
         emu = load(m)
         name = emu.spec.name if str(m) in ZOO else Path(str(m)).name or emu.spec.name
         name = "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+        if name in names:  # two directories of the same name
+            name = f"{name}-{len(names)}"
         export_onnx(emu, mdir / f"{name}.onnx", source=str(m))
         (mdir / f"{name}.json").write_text(json.dumps(manifest(emu, name)))
         names.append(name)
