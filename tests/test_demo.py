@@ -23,7 +23,9 @@ PNG = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    res = run_demo(out, n_trajectories=8, repeats=1, seconds=0.5, fps=10, video_size=(64, 64))
+    res = run_demo(
+        out, n_trajectories=8, repeats=1, seconds=0.5, fps=10, video_size=(64, 64), baseline_s=1.0
+    )
     return out, res
 
 
@@ -127,6 +129,11 @@ def test_control_section_has_a_clip_per_task(demo):
         assert isinstance(r["control"]["success"], bool)
         assert ("video", f"{name}_control.mp4") in parser.links, name
         assert ("a", f"#control-{name}") in parser.links
+        assert ("img", f"{name}_control_objective.png") in parser.links
+        b = r["control"]["baseline"]
+        assert b["method"] == "cma-es" and b["teacher_evaluations"] > 0
+        # the baseline stopped at success or its budget (plus the batch that was running)
+        assert b["success"] or b["stopped_because"] == "time budget"
 
 
 def test_page_fits_the_viewport(demo):

@@ -51,6 +51,7 @@ def run_demo(
     video_size: tuple[int, int] = (400, 400),
     viewer: bool = True,
     control: bool = True,
+    baseline_s: float = 6.0,
 ) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
@@ -58,7 +59,9 @@ def run_demo(
     plotted against the horizon; the speed protocol; training curves where the emulator's
     metadata has them; with ``control``, the model's default control task solved through the
     emulator by its own method (``control.solve``, seed 0), judged on the teacher, and a clip of
-    the teacher under those controls with the goal drawn; with ``viewer``, screenshots of the
+    the teacher under those controls with the goal drawn, and, with ``baseline_s`` > 0, CMA-ES
+    on the teacher for that long, its objective plotted against time beside the gradient
+    method's; with ``viewer``, screenshots of the
     live viewer (``neuroanimator view``) in headless Chromium where it is installed; and
     ``out_dir/index.html`` showing it all, a summary table first.
 
@@ -120,7 +123,11 @@ def run_demo(
             else None
         )
         spd = bench(emu, repeats=repeats)
-        ctl = _control(emu, out_dir, name, fps, video_size, video, console) if control else None
+        ctl = (
+            _control(emu, out_dir, name, fps, video_size, video, baseline_s, console)
+            if control
+            else None
+        )
         results[name] = {
             "plot": str(png),
             "error_plot": str(err_png),
@@ -158,12 +165,16 @@ def run_demo(
     return results
 
 
-def _control(emu, out_dir: Path, name: str, fps: float, size, video: bool, console) -> dict:
+def _control(
+    emu, out_dir: Path, name: str, fps: float, size, video: bool, baseline_s: float, console
+) -> dict:
     """The model's default task solved through the emulator, judged on the teacher; its clip
-    (the teacher under the controls, the goal in green)."""
+    (the teacher under the controls, the goal in green); CMA-ES on the teacher for
+    ``baseline_s`` seconds and the objective of both against time."""
     import jax
 
-    from .control import get_task, solve
+    from .control import BaselineConfig, cma_es, get_task, solve
+    from .render.plots import plot_control_objective
 
     task = get_task(emu.spec.name)
     sol = solve(emu, task, key=jax.random.key(0))
@@ -177,6 +188,41 @@ def _control(emu, out_dir: Path, name: str, fps: float, size, video: bool, conso
         "wall_s": float(sol.wall_s),
         "seed": 0,
     }
+    curves = [
+        {
+            "label": sol.method,
+            "t": sol.figures.get("history_s", []),
+            "objective": sol.figures.get("history", []),
+            "on": "emulator",
+            "final": (sol.wall_s, sol.verdict.objective, sol.verdict.success),
+        }
+    ]
+    if baseline_s > 0:
+        base = cma_es(emu.teacher, task, BaselineConfig(budget_s=baseline_s, seed=0))
+        res["baseline"] = {
+            "method": base.method,
+            "success": bool(base.verdict.success),
+            "objective": float(base.verdict.objective),
+            "wall_s": float(base.wall_s),
+            "teacher_evaluations": int(base.teacher_evaluations),
+            "stopped_because": base.stopped_because,
+            "budget_s": baseline_s,
+        }
+        t, obj = zip(*base.trace, strict=True) if base.trace else ((), ())
+        curves.append(
+            {
+                "label": base.method,
+                "t": list(t),
+                "objective": list(obj),
+                "on": "teacher",
+                "final": (base.wall_s, base.verdict.objective, base.verdict.success),
+            }
+        )
+    res["objective_plot"] = str(
+        plot_control_objective(
+            curves, out_dir / f"{name}_control_objective.png", title=f"{name} {task.name}"
+        )
+    )
     if video:
         from .render.video import render_trajectories
 
@@ -294,7 +340,26 @@ def _control_section(results: dict, base: Path) -> str:
             f'<p><span class="{"ok" if c["success"] else "bad"}">{word}</span> on the teacher '
             f"({e(c['method'])}, {c['wall_s']:.1f} s, seed {c['seed']}): {e(errs)}.</p>"
         )
+        b = c.get("baseline")
+        if b:
+            bword = "succeeded" if b["success"] else "did not succeed"
+            parts.append(
+                f"<p>CMA-ES on the teacher, given {b['budget_s']:g} s here, {bword} "
+                f"({b['teacher_evaluations']} teacher rollouts, {b['wall_s']:.1f} s, stopped: "
+                f"{e(b['stopped_because'])}; best objective {b['objective']:.4g} against the "
+                f"gradient method's {c['objective']:.4g}).</p>"
+            )
         vid = c.get("video") or {}
+        if c.get("objective_plot"):
+            p = c["objective_plot"]
+            parts.append(
+                f'<div class="figs"><a href="{_rel(p, base)}"><img src="{_rel(p, base)}" '
+                f'alt="objective against time"></a></div><p class="note">The task objective '
+                "against wall-clock time (log scales): the gradient method's best restart on the "
+                "emulator per chunk of iterations (dashed; MPC re-plans have no single curve), "
+                "CMA-ES's best on the teacher; stars: the verdict on the teacher (filled: "
+                "success).</p>"
+            )
         if "path" in vid:
             parts.append(
                 f'<video class="clip" controls loop muted autoplay playsinline '

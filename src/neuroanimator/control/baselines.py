@@ -53,6 +53,8 @@ class BaselineResult:
         wall_s: seconds until success (or until the budget ran out).
         teacher_evaluations: teacher trajectories simulated.
         stopped_because: "success", "time budget" or "evaluation budget" (or "converged").
+        trace: (seconds since the start, best objective on the teacher so far) after each
+            batch of evaluations.
     """
 
     method: str
@@ -60,6 +62,7 @@ class BaselineResult:
     wall_s: float
     teacher_evaluations: int
     stopped_because: str
+    trace: tuple[tuple[float, float], ...] = ()
 
 
 class _Stop(Exception):
@@ -80,6 +83,7 @@ class _Search:
         self.success: Verdict | None = None
         self.reason = ""
         self.t0 = time.perf_counter()
+        self.trace: list[tuple[float, float]] = []
 
     def evaluate(self, x: np.ndarray) -> np.ndarray:
         """x (B, T·U) flat controls -> (B,) objectives on the teacher; raises _Stop at the
@@ -93,6 +97,7 @@ class _Search:
         i = int(np.argmin(obj))
         if self.best is None or obj[i] < self.best[0]:
             self.best = (float(obj[i]), states[i], u[i])
+        self.trace.append((time.perf_counter() - self.t0, self.best[0]))
         for b in np.argsort(obj):
             ok, _ = self.task.success(self.teacher, states[b], u[b])
             if ok:
@@ -117,7 +122,9 @@ class _Search:
         else:
             _, states, u = self.best
             verdict = judge(self.teacher, self.task, states, u)
-        return BaselineResult(method, verdict, wall, self.evals, self.reason or "converged")
+        return BaselineResult(
+            method, verdict, wall, self.evals, self.reason or "converged", tuple(self.trace)
+        )
 
 
 def cma_es(

@@ -89,5 +89,7 @@ def solve(
         "teacher_evaluations": max(1, res.teacher_evaluations),
         "iterations": res.iterations,
         "compile_s": res.compile_s,
+        "history": list(res.history),
+        "history_s": list(res.history_s),
     }
     return Solution("gradient-open-loop", verdict, res.controls, res.wall_s, figures)

@@ -98,7 +98,8 @@ class SynthesisResult:
         emulator_evaluations: emulated trajectories with their gradient (iterations × restarts).
         teacher_evaluations: teacher trajectories simulated (``check_on_teacher`` only).
         verdict: the teacher's verdict when ``check_on_teacher`` ran, else None.
-        history: best emulator objective after each chunk.
+        history: best emulator objective after each chunk; history_s: the wall-clock
+            seconds since the start at which each was reached.
     """
 
     controls: np.ndarray
@@ -110,6 +111,7 @@ class SynthesisResult:
     teacher_evaluations: int
     verdict: Verdict | None
     history: tuple[float, ...]
+    history_s: tuple[float, ...] = ()
 
 
 # ---- parametrization ------------------------------------------------------------------------
@@ -278,6 +280,7 @@ def synthesize(
     mid, half = _bounds(teacher)
     n_chunks = -(-config.iterations // config.chunk)
     done, history, compile_s, t_evals, verdict = 0, [], 0.0, 0, None
+    history_s: list[float] = []
     for c in range(n_chunks):
         t0 = time.perf_counter()
         state = plan.run(state, s0, 0, u_past)
@@ -289,6 +292,7 @@ def synthesize(
             compile_s = max(0.0, first - dt)
         done += config.chunk
         history.append(float(bl.min()))
+        history_s.append(time.perf_counter() - t_start)
         if progress_fn is not None:
             progress_fn(min(done, n_chunks * config.chunk), n_chunks * config.chunk)
         if config.check_on_teacher:
@@ -316,6 +320,7 @@ def synthesize(
         teacher_evaluations=t_evals,
         verdict=verdict,
         history=tuple(history),
+        history_s=tuple(history_s),
     )
 
 

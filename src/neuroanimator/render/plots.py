@@ -189,3 +189,47 @@ def plot_training_curves(
     ax.legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_control_objective(curves: list[dict], path: str | os.PathLike, *, title: str = "") -> Path:
+    """The task objective against wall-clock time, one curve per method, log scales.
+
+    Args:
+        curves: per method {"label", "t" (s), "objective" (best so far), "on" ("teacher" or
+            "emulator": which model the objective was measured on), and optionally "final":
+            (t, teacher objective, success) — the verdict, drawn as a star (filled: success)}.
+    """
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for k, c in enumerate(curves):
+        color = f"C{k}"
+        if len(c.get("t", ())):
+            style = "-" if c.get("on") == "teacher" else "--"
+            ax.step(
+                c["t"],
+                c["objective"],
+                style,
+                where="post",
+                color=color,
+                lw=1.6,
+                label=f"{c['label']} (on the {c.get('on', 'teacher')})",
+            )
+        if c.get("final") is not None:
+            t, obj, ok = c["final"]
+            ax.plot(
+                [t],
+                [obj],
+                "*",
+                ms=13,
+                color=color,
+                mfc=color if ok else "white",
+                label=f"{c['label']}: {'success' if ok else 'failure'} on the teacher",
+            )
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall-clock time (s)")
+    ax.set_ylabel("task objective (best so far)")
+    ax.set_title(title or "control: objective against time")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.25)
+    fig.tight_layout()
+    return _save(fig, path)
