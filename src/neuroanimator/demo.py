@@ -51,7 +51,7 @@ def run_demo(
     video_size: tuple[int, int] = (400, 400),
     viewer: bool = True,
     control: bool = True,
-    baseline_s: float = 6.0,
+    baseline_s: float = 4.0,
 ) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
@@ -256,7 +256,7 @@ def _viewer_shots(out_dir: Path, names: list[str], console) -> dict:
     from .export.viewer import screenshots
 
     try:
-        return {"shots": screenshots(out_dir, names)}
+        return {"shots": screenshots(out_dir, names, seconds=1.5)}
     except ConfigError as e:
         if console is not None:
             console.print(f"[yellow]no viewer screenshots:[/] {e}", highlight=False)

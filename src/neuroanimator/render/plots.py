@@ -204,14 +204,15 @@ def plot_control_objective(curves: list[dict], path: str | os.PathLike, *, title
         color = f"C{k}"
         if len(c.get("t", ())):
             style = "-" if c.get("on") == "teacher" else "--"
-            ax.step(
+            on = c.get("on", "teacher")
+            ax.step(c["t"], c["objective"], style, where="post", color=color, lw=1.6)
+            ax.plot(
                 c["t"],
                 c["objective"],
-                style,
-                where="post",
+                "o",
+                ms=3.5,
                 color=color,
-                lw=1.6,
-                label=f"{c['label']} (on the {c.get('on', 'teacher')})",
+                label=f"{c['label']} (on the {on}; {len(c['t'])} point{'s' * (len(c['t']) != 1)})",
             )
         if c.get("final") is not None:
             t, obj, ok = c["final"]
