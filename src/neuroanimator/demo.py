@@ -165,6 +165,9 @@ def run_demo(
     return results
 
 
+CONTROL_CLIP_FPS = 20.0
+
+
 def _control(
     emu, out_dir: Path, name: str, fps: float, size, video: bool, baseline_s: float, console
 ) -> dict:
@@ -233,7 +236,7 @@ def _control(
                 [sol.verdict.states],
                 [f"teacher under the {sol.method} controls"],
                 out_dir / f"{name}_control.mp4",
-                fps=fps,
+                fps=min(fps, CONTROL_CLIP_FPS),  # whole tasks, 6-12 s: fewer frames
                 width=size[0],
                 height=size[1],
                 title=f"{name} {task.name}" + ("" if goal is None else "; green: the goal"),
