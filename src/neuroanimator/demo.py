@@ -181,16 +181,7 @@ def _control(
 
     task = get_task(emu.spec.name)
     sol = solve(emu, task, key=jax.random.key(0))
-    res = {
-        "task": task.name,
-        "description": task.description,
-        "method": sol.method,
-        "success": bool(sol.verdict.success),
-        "objective": float(sol.verdict.objective),
-        "errors": {k: float(v) for k, v in sol.verdict.errors.items()},
-        "wall_s": float(sol.wall_s),
-        "seed": 0,
-    }
+    res = {"task": task.name, "description": task.description, **sol.summary(), "seed": 0}
     curves = [
         {
             "label": sol.method,

@@ -35,6 +35,16 @@ class Solution:
     wall_s: float
     figures: dict
 
+    def summary(self) -> dict:
+        """The outcome as JSON: method, verdict (success, objective, errors), wall_s and the
+        method's figures."""
+        return {
+            "method": self.method,
+            **self.verdict.to_dict(),
+            "wall_s": float(self.wall_s),
+            **self.figures,
+        }
+
 
 def plan_for(
     closed_loop: bool,

@@ -164,14 +164,13 @@ def _start(emulator) -> tuple[np.ndarray, np.ndarray]:
     """A start state and the controls held when no key is pressed: the model's default control
     task's start and nominal plan where it has one, else a typical-use start and zero
     controls (within bounds)."""
-    from ..control.tasks import tasks_for
+    from ..control.tasks import get_task
 
     t = emulator.teacher
     sp = t.spec
     low, high = np.asarray(sp.control_low), np.asarray(sp.control_high)
-    tasks = tasks_for(sp.name) if _zoo_model(t) else []
-    if tasks:
-        task = tasks[0]
+    if _zoo_model(t):
+        task = get_task(sp.name)
         rest = np.asarray(task.nominal if task.nominal is not None else np.zeros(sp.ncontrol))
         return task.start_state(), np.clip(rest, low, high)
     s0 = t.sample_states(np.random.default_rng(COMPARE_SEED), 1)[0]
