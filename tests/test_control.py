@@ -140,6 +140,9 @@ def test_mpc_replans_from_the_teachers_state(emu):
     res = na.control.mpc(emu, task, cfg, key=jax.random.key(0))
     assert res.replans == 3 and res.emulator_evaluations == (4 + 1 + 1) * 50 * 4
     assert res.verdict.success, res.verdict.errors
+    # one predicted objective per plan, timed in order
+    assert len(res.history) == len(res.history_s) == 3 and np.all(np.diff(res.history_s) > 0)
+    assert np.all(np.isfinite(res.history))
     assert np.all(np.abs(res.controls) <= 1.0)
 
 

@@ -130,10 +130,12 @@ def test_control_section_has_a_clip_per_task(demo):
         assert ("video", f"{name}_control.mp4") in parser.links, name
         assert ("a", f"#control-{name}") in parser.links
         assert ("img", f"{name}_control_objective.png") in parser.links
-        b = r["control"]["baseline"]
-        assert b["method"] == "cma-es" and b["teacher_evaluations"] > 0
-        # the baseline stopped at success or its budget (plus the batch that was running)
-        assert b["success"] or b["stopped_because"] == "time budget"
+        bases = r["control"]["baselines"]
+        assert [b["method"] for b in bases] == ["cma-es", "annealing"]
+        for b in bases:
+            assert b["teacher_evaluations"] > 0
+            # each stopped at success or its budget (plus the batch that was running)
+            assert b["success"] or b["stopped_because"] == "time budget"
 
 
 def test_page_fits_the_viewport(demo):

@@ -64,7 +64,7 @@ def bench(
     repeats: int = 7,
     seed: int = HELD_OUT_SEED,
     backend: str = "auto",
-    progress_fn: Callable[[str], None] | None = None,
+    progress_fn: Callable[[int, int, str], None] | None = None,
 ) -> dict:
     """Speedups of ``emulator`` over ``teacher`` (JSON-ready dict), and the emulator against
     the machine's floor.
@@ -78,16 +78,25 @@ def bench(
     (one ``compiled.step`` call per super step, batch 1, from Python),
     ``teacher_call_latency_us`` (one ``simulate`` call per super step), ``peak_gflops`` (an
     fp32 2048² matmul in the same run), ``flops_per_step`` (the network's multiply-adds ×2),
-    ``cpu``, ``teacher_config``.
+    ``cpu``, ``teacher_config``. ``progress_fn(done, total, stage)`` counts the measurements
+    (the peak, each batch's compilation and repeats, the per-call latency).
     """
     teacher = emulator.teacher if teacher is None else teacher
     steps = 40 if steps is None else int(steps)
-    say = progress_fn or (lambda msg: None)
+    total = 2 + len(batches) * (1 + repeats)
+    done = 0
+
+    def say(now: str, step: int = 1) -> None:  # ``step`` more done; ``now`` running
+        nonlocal done
+        done += step
+        if progress_fn is not None:
+            progress_fn(done, total, now)
+
+    say("matmul peak", 0)
     compiled = emulator.compile(backend)
     sp = teacher.spec
     zeros = [jnp.zeros(n, jnp.float32) for n in (sp.nstate, sp.ncontrol, sp.nforce)]
     flops_per_step = flops(lambda s, u, f: compiled.folded.step(s, u, f), *zeros)
-    say("measuring the matmul peak")
     peak = peak_gflops()
     by_batch = {}
     for B in batches:
@@ -106,6 +115,7 @@ def bench(
         teacher.simulate(s0, u, f)
         # an expensive teacher gets fewer repeats (each call is a long measurement already)
         reps = repeats if time.perf_counter() - t0 < 2.0 else min(repeats, 3)
+        total -= repeats - reps
         for r in range(reps):
             say(f"batch {B}: repeat {r + 1} of {reps}")
             tt.append(_time(lambda: teacher.simulate(s0, u, f)))  # noqa: B023
@@ -131,6 +141,7 @@ def bench(
     compiled.step(cs, cu, cf)
     lat = float(np.median([_time(lambda: compiled.step(cs, cu, cf)) for _ in range(repeats)]))
     tlat = float(np.median([_time(lambda: teacher.simulate(s0, u, f)) for _ in range(repeats)]))
+    say("done")
     res = {
         "model": sp.name,
         "teacher_config": teacher_config(teacher),

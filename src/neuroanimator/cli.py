@@ -43,14 +43,14 @@ def _progress(quiet: bool = False) -> Progress:
 
 
 def _lazy_bar(prog: Progress, description: str):
-    """A ``progress_fn(done, total)`` whose bar appears at its first call, that is once the
-    library has accepted the inputs (a refused run prints its error and no empty bar)."""
+    """A ``progress_fn(done, total[, info])`` whose bar appears at its first call, that is once
+    the library has accepted the inputs (a refused run prints its error and no empty bar)."""
     tasks: list = []
 
-    def update(done: int, total: int) -> None:
+    def update(done: int, total: int, info: str = "") -> None:
         if not tasks:
-            tasks.append(prog.add_task(description, total=total, info=""))
-        prog.update(tasks[0], completed=done)
+            tasks.append(prog.add_task(description, total=total, info=info))
+        prog.update(tasks[0], completed=done, total=total, info=info)
 
     return update
 
@@ -308,14 +308,13 @@ def evaluate(
     from neuroanimator.evaluate import HELD_OUT_SEED
 
     emu = na.load(emulator)
-    quiet = as_json or not err.is_terminal
-    with contextlib.nullcontext() if quiet else err.status("", spinner="dots") as status:
+    with _progress(as_json) as prog:
         res = na.evaluate(
             emu,
             n_trajectories=trajectories,
             seed=HELD_OUT_SEED if seed is None else seed,
             long_horizons_s=(5.0, 10.0) if long else (),
-            progress_fn=None if quiet else lambda msg: status.update(f"{emu.spec.name}: {msg}"),
+            progress_fn=_lazy_bar(prog, f"{emu.spec.name}: rollouts"),
         )
     if as_json:
         _emit(res)
@@ -385,17 +384,12 @@ def bench(
         raise ConfigError("give one emulator or --all")
     names = na.models.names() if all_models else [emulator]
     results = []
-    quiet = as_json or not err.is_terminal
-    with contextlib.nullcontext() if quiet else err.status("", spinner="dots") as status:
+    with _progress(as_json) as prog:
         for name in names:
             emu = na.load(name)
-
-            def say(msg: str, name=name) -> None:
-                if not quiet:
-                    status.update(f"{name}: {msg}")
-
+            bar = _lazy_bar(prog, f"{emu.spec.name}: timing")
             results.append(
-                run_bench(emu, repeats=repeats, steps=steps, backend=backend, progress_fn=say)
+                run_bench(emu, repeats=repeats, steps=steps, backend=backend, progress_fn=bar)
             )
     if as_json:
         _emit(results[0] if not all_models else {"models": results})

@@ -51,7 +51,7 @@ def run_demo(
     video_size: tuple[int, int] = (400, 400),
     viewer: bool = True,
     control: bool = True,
-    baseline_s: float = 4.0,
+    baseline_s: float = 5.0,
 ) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
@@ -59,9 +59,9 @@ def run_demo(
     plotted against the horizon; the speed protocol; training curves where the emulator's
     metadata has them; with ``control``, the model's default control task solved through the
     emulator by its own method (``control.solve``, seed 0), judged on the teacher, and a clip of
-    the teacher under those controls with the goal drawn, and, with ``baseline_s`` > 0, CMA-ES
-    on the teacher for that long, its objective plotted against time beside the gradient
-    method's; with ``viewer``, screenshots of the
+    the teacher under those controls with the goal drawn, and, with ``baseline_s`` > 0, the
+    search baselines (CMA-ES, simulated annealing) on the teacher for that long together,
+    their objectives plotted against time beside the gradient method's; with ``viewer``, screenshots of the
     live viewer (``neuroanimator view``) in headless Chromium where it is installed; and
     ``out_dir/index.html`` showing it all, a summary table first.
 
@@ -172,40 +172,45 @@ def _control(
     emu, out_dir: Path, name: str, fps: float, size, video: bool, baseline_s: float, console
 ) -> dict:
     """The model's default task solved through the emulator, judged on the teacher; its clip
-    (the teacher under the controls, the goal in green); CMA-ES on the teacher for
-    ``baseline_s`` seconds and the objective of both against time."""
+    (the teacher under the controls, the goal in green); the search baselines on the teacher,
+    ``baseline_s`` seconds shared between them, and the objective of each against time."""
     import jax
 
-    from .control import BaselineConfig, cma_es, get_task, solve
+    from .control import BASELINES, BaselineConfig, get_task, solve
     from .render.plots import plot_control_objective
 
     task = get_task(emu.spec.name)
     sol = solve(emu, task, key=jax.random.key(0))
     res = {"task": task.name, "description": task.description, **sol.summary(), "seed": 0}
+    mpc = sol.method == "gradient-mpc"
     curves = [
         {
-            "label": sol.method,
+            "label": sol.method + (": predicted at each re-plan" if mpc else ": best restart"),
             "t": sol.figures.get("history_s", []),
             "objective": sol.figures.get("history", []),
             "on": "emulator",
             "final": (sol.wall_s, sol.verdict.objective, sol.verdict.success),
         }
     ]
-    if baseline_s > 0:
-        base = cma_es(emu.teacher, task, BaselineConfig(budget_s=baseline_s, seed=0))
-        res["baseline"] = {
-            "method": base.method,
-            "success": bool(base.verdict.success),
-            "objective": float(base.verdict.objective),
-            "wall_s": float(base.wall_s),
-            "teacher_evaluations": int(base.teacher_evaluations),
-            "stopped_because": base.stopped_because,
-            "budget_s": baseline_s,
-        }
+    res["baselines"] = []
+    for method, search in BASELINES.items() if baseline_s > 0 else ():
+        budget = baseline_s / len(BASELINES)
+        base = search(emu.teacher, task, BaselineConfig(budget_s=budget, seed=0))
+        res["baselines"].append(
+            {
+                "method": base.method,
+                "success": bool(base.verdict.success),
+                "objective": float(base.verdict.objective),
+                "wall_s": float(base.wall_s),
+                "teacher_evaluations": int(base.teacher_evaluations),
+                "stopped_because": base.stopped_because,
+                "budget_s": budget,
+            }
+        )
         t, obj = zip(*base.trace, strict=True) if base.trace else ((), ())
         curves.append(
             {
-                "label": base.method,
+                "label": f"{method}: best so far",
                 "t": list(t),
                 "objective": list(obj),
                 "on": "teacher",
@@ -313,10 +318,13 @@ def _summary(results: dict) -> str:
         "in % of the model's length, on held-out rollouts. Control: the model's default task "
         "solved through the emulator by gradient descent (its own method: MPC or one open-loop "
         "plan), judged on the teacher; the time includes compilation. The search baselines "
-        "(CMA-ES, simulated annealing on the teacher) run in <code>benchmarks/control.py</code>, "
-        "not here.</p>"
+        "(CMA-ES, simulated annealing on the teacher) get a few seconds each here (see the "
+        "control section) and minutes in <code>benchmarks/control.py</code>.</p>"
     )
     return "\n".join(out)
+
+
+_BASELINE_NAMES = {"cma-es": "CMA-ES", "annealing": "Simulated annealing"}
 
 
 def _control_section(results: dict, base: Path) -> str:
@@ -334,14 +342,13 @@ def _control_section(results: dict, base: Path) -> str:
             f'<p><span class="{"ok" if c["success"] else "bad"}">{word}</span> on the teacher '
             f"({e(c['method'])}, {c['wall_s']:.1f} s, seed {c['seed']}): {e(errs)}.</p>"
         )
-        b = c.get("baseline")
-        if b:
+        for b in c.get("baselines", ()):
             bword = "succeeded" if b["success"] else "did not succeed"
             parts.append(
-                f"<p>CMA-ES on the teacher, given {b['budget_s']:g} s here, {bword} "
-                f"({b['teacher_evaluations']} teacher rollouts, {b['wall_s']:.1f} s, stopped: "
-                f"{e(b['stopped_because'])}; best objective {b['objective']:.4g} against the "
-                f"gradient method's {c['objective']:.4g}).</p>"
+                f"<p>{e(_BASELINE_NAMES.get(b['method'], b['method']))} on the teacher, given "
+                f"{b['budget_s']:g} s here, {bword} ({b['teacher_evaluations']} teacher rollouts, "
+                f"{b['wall_s']:.1f} s, stopped: {e(b['stopped_because'])}; best objective "
+                f"{b['objective']:.4g} against the gradient method's {c['objective']:.4g}).</p>"
             )
         vid = c.get("video") or {}
         if c.get("objective_plot"):
@@ -349,9 +356,11 @@ def _control_section(results: dict, base: Path) -> str:
             parts.append(
                 f'<div class="figs"><a href="{_rel(p, base)}"><img src="{_rel(p, base)}" '
                 f'alt="objective against time"></a></div><p class="note">The task objective '
-                "against wall-clock time (log scales): the gradient method's best restart on the "
-                "emulator per chunk of iterations (dashed; MPC re-plans have no single curve), "
-                "CMA-ES's best on the teacher; stars: the verdict on the teacher (filled: "
+                "against wall-clock time (log scales). Dashed, on the emulator: one open-loop "
+                "plan's best restart per chunk of iterations, or for MPC the objective the "
+                "emulator predicts at each re-plan (the controls executed so far followed by the "
+                "new plan, from the teacher's state). Solid, on the teacher: the best so far of "
+                "CMA-ES and simulated annealing. Stars: each verdict on the teacher (filled: "
                 "success).</p>"
             )
         if "path" in vid:

@@ -64,18 +64,19 @@ def evaluate(
     10 s) also ``long``: the same errors and blow-up fraction over ``n_long`` longer held-out
     rollouts, and ``passive``: from the same starts with zero controls and forces, the final
     key-point speed of emulator and teacher (m/s) and the final point error — whether the
-    model comes to rest where its teacher does. ``progress_fn(message)``, if given, is
-    called as each stage starts.
+    model comes to rest where its teacher does. ``progress_fn(done, total, stage)``, if
+    given, counts the rollouts simulated (teacher, emulator and perturbed teacher alike).
     """
     teacher = emulator.teacher if teacher is None else teacher
     check_held_out_seed(emulator, seed)
     dts = teacher.spec.dt_super
-    say = progress_fn if progress_fn is not None else (lambda msg: None)
+    total = 3 * n_trajectories + (4 * n_long if long_horizons_s else 0)
+    run = _Counted(progress_fn, total)
     steps = [max(1, round(h / dts)) for h in horizons_s]
     s0, u, f = held_out(teacher, n_trajectories, max(steps), seed)
-    say(f"{n_trajectories} held-out rollouts of {max(steps) * dts:g} s")
-    err, _, ref = _rollout_errors(emulator, teacher, s0, u, f)  # (B, H+1)
-    pert = teacher.simulate(teacher.perturb(s0, perturbation), u, f)
+    run.stage = f"{max(steps) * dts:g} s rollouts"
+    err, _, ref = _rollout_errors(emulator, teacher, s0, u, f, run)  # (B, H+1)
+    pert = run(teacher.simulate, teacher.perturb(s0, perturbation), u, f)
     sens = point_error(teacher, pert, ref)
     q = lambda e, p, ks: [_quantile(e[:, k], p) for k in ks]  # noqa: E731
     res = {
@@ -95,8 +96,8 @@ def evaluate(
         ls = [max(1, round(h / dts)) for h in long_horizons_s]
         check_held_out_seed(emulator, seed + 1)
         s0, u, f = held_out(teacher, n_long, max(ls), seed + 1)
-        say(f"{n_long} long rollouts of {max(ls) * dts:g} s")
-        err, _, _ = _rollout_errors(emulator, teacher, s0, u, f)
+        run.stage = f"{max(ls) * dts:g} s rollouts"
+        err, _, _ = _rollout_errors(emulator, teacher, s0, u, f, run)
         res["long"] = {
             "horizons_s": [float(k * dts) for k in ls],
             "median": q(err, 0.5, ls),
@@ -105,8 +106,9 @@ def evaluate(
             "n_trajectories": int(n_long),
             "seed": int(seed + 1),
         }
-        say(f"{n_long} passive rollouts (no controls or forces)")
-        err, out, ref = _rollout_errors(emulator, teacher, s0, np.zeros_like(u), np.zeros_like(f))
+        run.stage = "passive rollouts"
+        zu, zf = np.zeros_like(u), np.zeros_like(f)
+        err, out, ref = _rollout_errors(emulator, teacher, s0, zu, zf, run)
         res["passive"] = {
             "seconds": float(max(ls) * dts),
             "final_speed_emulator_median": float(np.median(_final_speed(teacher, out))),
@@ -120,12 +122,42 @@ def evaluate(
 BLOWUP_LENGTHS = 10.0
 
 
-def _rollout_errors(emulator: Emulator, teacher: AbstractTeacher, s0, u, f):
+def _rollout_errors(emulator: Emulator, teacher: AbstractTeacher, s0, u, f, run):
     """(point error (B, H+1) with non-finite as inf, emulator rollout, teacher rollout)."""
-    ref = teacher.simulate(s0, u, f)
-    out = emulator.rollout(s0, u, f, check_finite=False)
+    ref = run(teacher.simulate, s0, u, f)
+    out = run(lambda *a: emulator.rollout(*a, check_finite=False), s0, u, f)
     err = point_error(teacher, out, ref)
     return np.where(np.isfinite(err), err, np.inf), out, ref
+
+
+class _Counted:
+    """Runs batched rollouts ``fn(s0, u, f)`` in chunks of at most ``CHUNK`` (the last padded
+    to the same size, so that nothing compiles twice) and reports the rollouts done to
+    ``progress_fn(done, total, stage)``. Chunked whether or not anyone listens, so that a run
+    gives the same figures with and without a progress bar."""
+
+    CHUNK = 32
+
+    def __init__(self, progress_fn, total: int):
+        self.progress_fn, self.total, self.done, self.stage = progress_fn, total, 0, ""
+
+    def __call__(self, fn, s0, u, f):
+        B = len(s0)
+        if B <= self.CHUNK:
+            out = np.asarray(fn(s0, u, f))
+            self._tick(B)
+            return out
+        parts = []
+        for i in range(0, B, self.CHUNK):
+            idx = np.minimum(np.arange(i, i + self.CHUNK), B - 1)  # pad with the last row
+            parts.append(np.asarray(fn(s0[idx], u[idx], f[idx]))[: min(self.CHUNK, B - i)])
+            self._tick(len(parts[-1]))
+        return np.concatenate(parts)
+
+    def _tick(self, n: int) -> None:
+        self.done += n
+        if self.progress_fn is not None:
+            self.progress_fn(self.done, self.total, self.stage)
 
 
 def _quantile(e: np.ndarray, p: float) -> float:

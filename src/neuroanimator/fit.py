@@ -372,12 +372,16 @@ def fit(
             emu,
             n_trajectories=256,
             horizons_s=(0.5, 1.0, 2.0),
-            progress_fn=lambda msg: say(f"evaluating: {msg}", 0, 1),
+            progress_fn=lambda done, total, stage: say(f"evaluating: {stage}", done, total),
         )
         state.finish("evaluate", acc)
     speed = state.done("bench")
     if speed is None:
-        speed = bench(emu, repeats=3, progress_fn=lambda msg: say(f"timing: {msg}", 0, 1))
+        speed = bench(
+            emu,
+            repeats=3,
+            progress_fn=lambda done, total, stage: say(f"timing: {stage}", done, total),
+        )
         state.finish("bench", speed)
     video = state.done("video")
     if video is None and config.video:

@@ -65,6 +65,9 @@ class MPCResult:
         replans: number of plans made (the first included).
         emulator_evaluations: emulated trajectories with gradients over all plans.
         teacher_evaluations: teacher super steps simulated / horizon (trajectory equivalents).
+        history: per plan, the task objective the emulator predicts for the best plan (the
+            executed controls followed by the planned ones, from the teacher's state then).
+        history_s: wall-clock seconds since the start at each plan of ``history``.
     """
 
     verdict: Verdict
@@ -73,6 +76,8 @@ class MPCResult:
     replans: int
     emulator_evaluations: int
     teacher_evaluations: float
+    history: tuple[float, ...] = ()
+    history_s: tuple[float, ...] = ()
 
 
 def mpc(
@@ -106,6 +111,8 @@ def mpc(
     executed = np.zeros((T, U))
     states = [s]
     t, replans, e_evals, chunks = 0, 0, 0, max(1, -(-pc.iterations // pc.chunk))
+    history: list[float] = []
+    history_s: list[float] = []
     while t < T:
         s0 = jnp.asarray(s, jnp.float32)
         past = jnp.asarray(executed, jnp.float32)
@@ -116,6 +123,8 @@ def mpc(
         chunks = 1
         bl = np.asarray(state[3])
         plan = np.asarray(squash(state[2][int(np.argmin(bl))], lo, hi), np.float64)
+        history.append(float(bl.min()))
+        history_s.append(time.perf_counter() - t_start)
         k = min(config.replan_every, T - t)
         executed[t : t + k] = plan[t : t + k]
         seg = teacher.simulate(s[None], executed[None, t : t + k])[0]
@@ -135,4 +144,6 @@ def mpc(
         replans=replans,
         emulator_evaluations=e_evals,
         teacher_evaluations=1.0,
+        history=tuple(history),
+        history_s=tuple(history_s),
     )

@@ -89,7 +89,12 @@ def solve(
             key=key,
             progress_fn=progress_fn,
         )
-        figures = {"replans": res.replans, "emulator_evaluations": res.emulator_evaluations}
+        figures = {
+            "replans": res.replans,
+            "emulator_evaluations": res.emulator_evaluations,
+            "history": list(res.history),
+            "history_s": list(res.history_s),
+        }
         return Solution("gradient-mpc", res.verdict, res.controls, res.wall_s, figures)
     res = synthesize(emulator, task, plan, key=key, progress_fn=progress_fn)
     verdict = res.verdict or validate(emulator.teacher, task, res.controls)

@@ -195,7 +195,7 @@ def plot_control_objective(curves: list[dict], path: str | os.PathLike, *, title
     """The task objective against wall-clock time, one curve per method, log scales.
 
     Args:
-        curves: per method {"label", "t" (s), "objective" (best so far), "on" ("teacher" or
+        curves: per method {"label", "t" (s), "objective", "on" ("teacher" or
             "emulator": which model the objective was measured on), and optionally "final":
             (t, teacher objective, success) — the verdict, drawn as a star (filled: success)}.
     """
@@ -228,7 +228,7 @@ def plot_control_objective(curves: list[dict], path: str | os.PathLike, *, title
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("wall-clock time (s)")
-    ax.set_ylabel("task objective (best so far)")
+    ax.set_ylabel("task objective")
     ax.set_title(title or "control: objective against time")
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.25)
