@@ -61,8 +61,9 @@ def run_demo(
     emulator by its own method (``control.solve``, seed 0), judged on the teacher, and a clip of
     the teacher under those controls with the goal drawn, and, with ``baseline_s`` > 0, the
     search baselines (CMA-ES, simulated annealing) on the teacher for that long together,
-    their objectives plotted against time beside the gradient method's; with ``viewer``, screenshots of the
-    live viewer (``neuroanimator view``) in headless Chromium where it is installed; and
+    their objectives plotted against time beside the gradient method's; with ``viewer``,
+    screenshots of the live viewer (``neuroanimator view``) in headless Chromium where it is
+    installed; and
     ``out_dir/index.html`` showing it all, a summary table first.
 
     Returns:
