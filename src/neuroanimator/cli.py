@@ -636,6 +636,23 @@ def control(
     emulator: Annotated[
         str | None, typer.Option(help="Emulator directory (default: the shipped one).")
     ] = None,
+    goal_schedule: Annotated[
+        Path | None,
+        typer.Option(
+            "--goal-schedule",
+            help='Goals that change while it runs: a JSON list of {"t": seconds, "goal": '
+            "[values]}, the first at t = 0, followed by MPC (--seconds: the horizon, default "
+            "long enough for each goal from when it is set).",
+        ),
+    ] = None,
+    policy: Annotated[
+        Path | None,
+        typer.Option(
+            "--policy",
+            help="A goal-conditioned policy (a directory written by train-policy): play it on "
+            "the teacher toward --goal, no optimization at run time.",
+        ),
+    ] = None,
     closed_loop: Annotated[
         bool | None,
         typer.Option(
@@ -693,9 +710,32 @@ def control(
         raise ConfigError("--refine must be 0 or more rounds")
     if video and out_dir is None:
         raise ConfigError("--video needs --out")
-    emu = na.load(emulator if emulator else model)
+    if policy is not None:
+        if emulator or refine or closed_loop is not None:
+            raise ConfigError("--policy brings its own emulator: no --emulator, --refine, --*-loop")
+        pol, emu = na.control.load_policy(policy)
+        if emu.spec.name != model:
+            raise ConfigError(f"{policy} is a policy for {emu.spec.name!r}, not {model!r}")
+        task_name = task_name or pol.task
+        if task_name != pol.task:
+            raise ConfigError(f"{policy} is a policy for {pol.task!r}, not {task_name!r}")
+    else:
+        emu = na.load(emulator if emulator else model)
     teacher = emu.teacher
-    if isinstance(teacher, GenericMjcf):
+    schedule = None
+    if goal_schedule is not None:
+        if goal is not None or policy is not None or refine or closed_loop is False:
+            raise ConfigError(
+                "--goal-schedule replaces --goal; not with --policy, --refine or --open-loop"
+            )
+        if isinstance(teacher, GenericMjcf):
+            raise ConfigError("--goal-schedule is for the shipped models' goal families")
+        from neuroanimator.control.tasks import read_goal_schedule
+
+        entries = read_goal_schedule(goal_schedule)
+        schedule = na.control.goal_schedule(teacher.spec.name, task_name, entries, seconds)
+        task = schedule.task
+    elif isinstance(teacher, GenericMjcf):
         task = na.control.generic_task(
             teacher, task_name or "pose", goal or "", seconds=seconds, start=start
         )
@@ -717,7 +757,17 @@ def control(
         teacher_checks=teacher_checks,
     )
     with _progress(as_json) as prog:
-        if refine:
+        if policy is not None:
+            bar = _lazy_bar(prog, f"{model} {task.name}: policy on the teacher (super steps)")
+            res = na.control.run_policy(pol, task, progress_fn=bar)
+            verdict, controls, method = res.verdict, res.verdict.controls, "policy"
+            trained = pol.metadata
+            extra = {
+                "policy": str(policy),
+                "policy_training_s": trained.get("seconds"),
+                "policy_command": trained.get("command"),
+            }
+        elif refine:
             cfg = na.control.RefineConfig(
                 rounds=refine,
                 plan=plan,
@@ -745,8 +795,11 @@ def control(
                 closed_loop=closed_loop,
                 replan_every=replan_every,
                 progress_fn=bar,
+                schedule=schedule,
             )
             verdict, controls, method, extra = res.verdict, res.controls, res.method, res.figures
+            if schedule is not None:
+                extra = {**extra, "goal_schedule": schedule.to_dict()}
     result = {
         "model": model,
         "task": task.name,
@@ -804,6 +857,91 @@ def control(
     out.print(f"  task: {task.description}")
     if out_dir is not None:
         out.print(f"  wrote {out_dir}/controls.npz and task.json")
+
+
+@app.command("train-policy")
+def train_policy(
+    model: Annotated[
+        str, typer.Argument(help="Model name (its shipped emulator), or an emulator directory.")
+    ],
+    out_dir: Annotated[Path, typer.Option("--out", help="Output directory of the policy.")],
+    task_name: Annotated[
+        str | None, typer.Option("--task", help="Task family (default: the model's first).")
+    ] = None,
+    iterations: Annotated[int, typer.Option(help="Most optimizer steps.")] = 3000,
+    minutes: Annotated[
+        float | None, typer.Option(help="Most wall-clock minutes of training.")
+    ] = None,
+    batch: Annotated[int, typer.Option(help="Random goals per optimizer step.")] = 128,
+    hidden: Annotated[str, typer.Option(help="Hidden widths, comma separated.")] = "128,128",
+    seed: Annotated[int, typer.Option(help="Seed of the training goals and weights.")] = 0,
+    check: Annotated[
+        int, typer.Option(help="Random held-out goals the policy is then played on the teacher.")
+    ] = 8,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train a goal-conditioned policy by backpropagation through emulator rollouts over
+    random goals of a task family; save it; play it on the teacher on held-out goals."""
+    import neuroanimator as na
+    from neuroanimator.errors import ConfigError
+    from neuroanimator.evaluate import HELD_OUT_SEED
+
+    try:
+        widths = tuple(int(h) for h in hidden.split(","))
+    except ValueError:
+        raise ConfigError(f"--hidden takes comma-separated widths, got {hidden!r}") from None
+    if minutes is not None and not minutes > 0:
+        raise ConfigError("--minutes must be positive")
+    if check < 0:
+        raise ConfigError("--check must be 0 or more goals")
+    if out_dir.exists() and not (out_dir / "policy.json").is_file():
+        raise ConfigError(f"--out {out_dir} exists and is not a policy directory")
+    emu = na.load(model)
+    config = na.control.PolicyConfig(
+        hidden=widths,
+        batch=batch,
+        iterations=iterations,
+        seconds=None if minutes is None else 60.0 * minutes,
+        seed=seed,
+    )
+    with _progress(as_json) as prog:
+        res = na.control.train_policy(
+            emu,
+            task_name,
+            config,
+            progress_fn=_lazy_bar(prog, f"{emu.spec.name}: policy training"),
+            command=_command_line(),
+        )
+    na.control.save_policy(res.policy, emu, out_dir)
+    runs = []
+    goals = na.control.random_goals(emu.spec.name, res.policy.task, check, HELD_OUT_SEED)
+    for g in goals:
+        task = na.control.goal_task(emu.spec.name, res.policy.task, g)
+        run = na.control.run_policy(res.policy, task)
+        runs.append({"goal": g, **run.verdict.to_dict(), "wall_s": run.wall_s})
+    result = {
+        "model": emu.spec.name,
+        "task": res.policy.task,
+        "out": str(out_dir),
+        "iterations": res.iterations,
+        "seconds": res.seconds,
+        "stopped_because": res.stopped_because,
+        "validation_objective": min(h["validation_objective"] for h in res.history),
+        "check_goal_seed": HELD_OUT_SEED,
+        "check_success_rate": (sum(r["success"] for r in runs) / len(runs)) if runs else None,
+        "checks": runs,
+    }
+    if as_json:
+        _emit(result)
+        return
+    out.print(
+        f"{emu.spec.name} {res.policy.task} policy: {res.iterations} iterations in "
+        f"{res.seconds:.0f} s ({res.stopped_because}); validation objective on the emulator "
+        f"{result['validation_objective']:.4g}; wrote {out_dir}"
+    )
+    if runs:
+        ok = sum(r["success"] for r in runs)
+        out.print(f"  on the teacher: {ok} of {len(runs)} held-out random goals reached")
 
 
 @app.command()

@@ -13,6 +13,16 @@ from . import objectives
 from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma_es
 from .generic import generic_task, point_task, pose_task
 from .mpc import MPCConfig, MPCResult, mpc
+from .policy import (
+    Policy,
+    PolicyConfig,
+    PolicyRun,
+    PolicyTrainResult,
+    load_policy,
+    run_policy,
+    save_policy,
+    train_policy,
+)
 from .refine import RefineConfig, RefineResult, refine
 from .solve import Solution, plan_for, solve
 from .synthesize import (
@@ -28,7 +38,9 @@ from .tasks import (
     Task,
     get_task,
     goal_help,
+    goal_schedule,
     goal_task,
+    random_goals,
     reach_points,
     register_task,
     tasks_for,
@@ -40,6 +52,10 @@ __all__ = [
     "BaselineResult",
     "MPCConfig",
     "MPCResult",
+    "Policy",
+    "PolicyConfig",
+    "PolicyRun",
+    "PolicyTrainResult",
     "RefineConfig",
     "RefineResult",
     "Solution",
@@ -52,19 +68,25 @@ __all__ = [
     "generic_task",
     "get_task",
     "goal_help",
+    "goal_schedule",
     "goal_task",
+    "load_policy",
     "mpc",
     "objectives",
     "plan_for",
     "point_task",
     "pose_task",
+    "random_goals",
     "reach_points",
     "refine",
     "register_task",
+    "run_policy",
+    "save_policy",
     "solve",
     "squash",
     "synthesize",
     "tasks_for",
+    "train_policy",
     "validate",
     "validate_batch",
 ]

@@ -30,7 +30,7 @@ from .synthesize import (
     judge,
     squash,
 )
-from .tasks import Task
+from .tasks import GoalSchedule, Task
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,6 +87,7 @@ def mpc(
     *,
     key: jax.Array,
     progress_fn: ProgressFn | None = None,
+    schedule: GoalSchedule | None = None,
 ) -> MPCResult:
     """Run ``task`` closed loop on the teacher, re-planning on ``emulator``.
 
@@ -94,14 +95,22 @@ def mpc(
         config: settings (default ``MPCConfig()``).
         key: PRNG key of the first plan's restarts and the warm-start perturbations.
         progress_fn: ``progress_fn(super steps executed, horizon)``.
+        schedule: goals that change while it runs (``tasks.goal_schedule``): each re-plan
+            aims at the goal in force then (one compilation for all of them), a goal change
+            triggers a re-plan at once, and ``task`` must be ``schedule.task`` (the last
+            goal's, over the whole horizon, whose success test judges the end).
     """
     config = config or MPCConfig()
     config.validate()
     _check_task(emulator, task)
+    if schedule is not None and task is not schedule.task:
+        raise ConfigError("with a goal schedule, the task is the schedule's own (schedule.task)")
     teacher = emulator.teacher
     pc = config.plan
     t_start = time.perf_counter()
-    planner = Planner(emulator, task, pc)
+    planner = Planner(emulator, task, pc, None if schedule is None else schedule.family)
+    goal_at = (lambda t: None) if schedule is None else schedule.goal_at
+    switches = () if schedule is None else schedule.steps[1:]
     T, U = task.horizon, teacher.spec.ncontrol
     mid, half = _bounds(teacher)
     lo, hi = mid - half, mid + half
@@ -116,8 +125,9 @@ def mpc(
     while t < T:
         s0 = jnp.asarray(s, jnp.float32)
         past = jnp.asarray(executed, jnp.float32)
+        goal = goal_at(t)
         for _ in range(chunks):
-            state = planner.run(state, s0, t, past)
+            state = planner.run(state, s0, t, past, goal)
         e_evals += chunks * pc.chunk * pc.restarts
         replans += 1
         chunks = 1
@@ -125,7 +135,8 @@ def mpc(
         plan = np.asarray(squash(state[2][int(np.argmin(bl))], lo, hi), np.float64)
         history.append(float(bl.min()))
         history_s.append(time.perf_counter() - t_start)
-        k = min(config.replan_every, T - t)
+        # execute up to the next re-plan, or the next change of goal if that comes first
+        k = min([config.replan_every, T - t] + [c - t for c in switches if c > t])
         executed[t : t + k] = plan[t : t + k]
         seg = teacher.simulate(s[None], executed[None, t : t + k])[0]
         states.extend(seg[1:])

@@ -142,7 +142,9 @@ def heading_error(quat: int, target_heading: float, mu: float = 1.0) -> Objectiv
     """μ (1 − cos(ψ − ψ*)) at the final state: ψ the heading of the body x axis on the ground
     plane (as ``models.freebody.heading``), computed from the rotation matrix, smooth
     everywhere (≈ (ψ − ψ*)²/2 near the target)."""
-    c, s = float(jnp.cos(target_heading)), float(jnp.sin(target_heading))
+    # jnp throughout, so that the target heading may be a traced value (goal-conditioned
+    # training draws goals inside one compiled loss)
+    c, s = jnp.cos(target_heading), jnp.sin(target_heading)
 
     def fn(st, u):
         w, x, y, z = (st[-1, quat + i] for i in range(4))

@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 
+from ..errors import ConfigError
 from .mpc import MPCConfig, mpc
 from .synthesize import SynthConfig, Verdict, synthesize, validate
 from .tasks import Task
@@ -74,11 +75,17 @@ def solve(
     closed_loop: bool | None = None,
     replan_every: int = 5,
     progress_fn=None,
+    schedule=None,
 ) -> Solution:
     """Solve ``task`` through ``emulator`` by gradient descent: MPC where ``closed_loop``
     (default: ``task.closed_loop``), else one open-loop plan; judged on the teacher.
     ``plan`` defaults to ``plan_for(closed_loop)``, what ``neuroanimator control`` runs.
-    ``progress_fn(done, total)`` reports super steps (MPC) or iterations (open loop)."""
+    ``progress_fn(done, total)`` reports super steps (MPC) or iterations (open loop). A goal
+    ``schedule`` (``tasks.goal_schedule``; ``task`` its own) is followed by MPC."""
+    if schedule is not None:
+        if closed_loop is False:
+            raise ConfigError("a goal schedule is followed closed loop (MPC), not open loop")
+        closed_loop = True
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     plan = plan_for(closed_loop) if plan is None else plan
     if closed_loop:
@@ -88,6 +95,7 @@ def solve(
             MPCConfig(plan=plan, replan_every=replan_every),
             key=key,
             progress_fn=progress_fn,
+            schedule=schedule,
         )
         figures = {
             "replans": res.replans,

@@ -26,6 +26,7 @@ from ..emulator.rollout import fold, rollout_jax
 from ..errors import ConfigError
 from ..models.base import AbstractTeacher
 from .tasks import Task
+from .tasks.core import GoalFamily
 
 ProgressFn = Callable[[int, int], None]
 
@@ -136,17 +137,20 @@ def unsquash(u, low, high, margin: float = 1e-3):
 
 
 # ---- the planner ----------------------------------------------------------------------------
-def _loss_fn(emulator: Emulator, task: Task):
-    """``loss(p (T, U), s0 (S,), t0, u_past (T, U), f (T, F))``: the task objective of the
-    emulated trajectory under ``squash(p)``, with the steps before ``t0`` already executed
-    (controls ``u_past``, state held at s0: ``rollout_jax(..., t0=t0)``)."""
+def _loss_fn(emulator: Emulator, task: Task, family=None):
+    """``loss(p (T, U), s0 (S,), t0, u_past (T, U), f (T, F), goal)``: the task objective of
+    the emulated trajectory under ``squash(p)``, with the steps before ``t0`` already executed
+    (controls ``u_past``, state held at s0: ``rollout_jax(..., t0=t0)``). With a goal
+    ``family`` the objective is ``family.objective(goal, T)`` of the (traced) goal values, so
+    one compilation serves every goal; else ``task.objective`` (``goal`` unused)."""
     mid, half = _bounds(emulator.teacher)
     lo, hi = mid - half, mid + half
 
-    def loss(p, s0, t0, u_past, f):
+    def loss(p, s0, t0, u_past, f, goal):
         u = squash(p, lo, hi)
         u = jnp.where((jnp.arange(u.shape[0]) < t0)[:, None], u_past, u)
-        return task.objective(rollout_jax(emulator, s0, u, f, t0=t0), u)
+        objective = task.objective if family is None else family.objective(goal, task.horizon)
+        return objective(rollout_jax(emulator, s0, u, f, t0=t0), u)
 
     return loss
 
@@ -173,10 +177,12 @@ def _plan_init(p, *, config: SynthConfig):
     return p, jax.vmap(opt.init)(p), p, jnp.full(p.shape[:1], jnp.inf, jnp.float32)
 
 
-@functools.partial(jax.jit, static_argnames=("task", "config"))
-def _plan_run(emulator: Emulator, state, s0, t0, u_past, *, task: Task, config: SynthConfig):
+@functools.partial(jax.jit, static_argnames=("task", "config", "family"))
+def _plan_run(
+    emulator: Emulator, state, s0, t0, u_past, goal, *, task: Task, config: SynthConfig, family
+):
     opt = _optimizer(config)
-    loss = _loss_fn(fold(emulator), task)
+    loss = _loss_fn(fold(emulator), task, family)
     grad = jax.value_and_grad(loss)
     F = emulator.teacher.spec.nforce
 
@@ -185,7 +191,7 @@ def _plan_run(emulator: Emulator, state, s0, t0, u_past, *, task: Task, config: 
 
         def it(c, _):
             p, o, bp, bl = c
-            v, g = grad(p, s0, t0, u_past, f)
+            v, g = grad(p, s0, t0, u_past, f, goal)
             better = v < bl
             bp, bl = jnp.where(better, p, bp), jnp.where(better, v, bl)
             upd, o = opt.update(g, o, p)
@@ -193,7 +199,7 @@ def _plan_run(emulator: Emulator, state, s0, t0, u_past, *, task: Task, config: 
 
         (p, o, bp, bl), _ = jax.lax.scan(it, (p, o, bp, bl), None, length=config.chunk)
         # the objective of the last iterate, which the loop has not evaluated yet
-        v = loss(p, s0, t0, u_past, f)
+        v = loss(p, s0, t0, u_past, f, goal)
         better = v < bl
         return p, o, jnp.where(better, p, bp), jnp.where(better, v, bl)
 
@@ -213,13 +219,29 @@ class Planner:
     emulator: Emulator
     task: Task
     config: SynthConfig
+    family: GoalFamily | None = None
 
     def init(self, p):
         return _plan_init(p, config=_solver_settings(self.config))
 
-    def run(self, state, s0, t0, u_past):
+    def run(self, state, s0, t0, u_past, goal=None):
+        """With a ``family``, ``goal`` (its values) sets the objective: changing it compiles
+        nothing."""
         settings = _solver_settings(self.config)
-        return _plan_run(self.emulator, state, s0, t0, u_past, task=self.task, config=settings)
+        if (self.family is None) != (goal is None):
+            raise ConfigError("a planner with a goal family takes a goal, and only then")
+        goal = jnp.zeros(0) if goal is None else jnp.asarray(goal, jnp.float32)
+        return _plan_run(
+            self.emulator,
+            state,
+            s0,
+            t0,
+            u_past,
+            goal,
+            task=self.task,
+            config=settings,
+            family=self.family,
+        )
 
 
 def _check_task(emulator: Emulator, task: Task) -> None:

@@ -5,7 +5,7 @@ from .emulator import Emulator
 from .interpolate import interpolate
 from .io import load, save
 from .networks import MLP, Hierarchy
-from .rollout import batch_rollout, fold, rollout_jax
+from .rollout import batch_rollout, fold, rollout_feedback, rollout_jax
 from .train import TrainConfig, TrainResult, train
 from .transforms import STRUCTURES, Normalizer
 
@@ -22,6 +22,7 @@ __all__ = [
     "fold",
     "interpolate",
     "load",
+    "rollout_feedback",
     "rollout_jax",
     "save",
     "train",

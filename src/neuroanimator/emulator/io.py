@@ -103,8 +103,6 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
             "cannot save an emulator without normalizers (a folded one, see fold): "
             "save the emulator it was folded from"
         )
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     net = emulator.net
     if isinstance(net, Hierarchy):
         arrays = {}
@@ -142,18 +140,31 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         "training": emulator.metadata,
         "versions": library_versions(),
     }
-    _remove_stale(path)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent))
-    try:
-        os.chmod(tmp, 0o755)
+
+    def fill(tmp: Path) -> None:
         record = emulator.teacher.write_files(tmp)
         if record.get("kind") != "registered":
             meta["teacher"] = record
         np.savez(tmp / "weights.npz", **arrays)
         (tmp / "emulator.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+    return write_directory(path, fill)
+
+
+def write_directory(path: str | os.PathLike, fill) -> Path:
+    """Write the directory ``path`` atomically: ``fill(tmp)`` writes its files into a fresh
+    directory beside it, which then replaces ``path`` in one step (see the module's note);
+    if ``fill`` raises, ``path`` is left as it was."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale(path)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent))
+    try:
+        os.chmod(tmp, 0o755)
+        fill(tmp)
         if not path.exists():
             os.replace(tmp, path)
-        elif _exchange(tmp, path):  # one atomic step: tmp now holds the previous emulator
+        elif _exchange(tmp, path):  # one atomic step: tmp now holds the previous directory
             shutil.rmtree(tmp, ignore_errors=True)
         else:
             old = path.with_name(f".{path.name}.old-{os.getpid()}")

@@ -64,6 +64,25 @@ def rollout_jax(emulator: Emulator, s0, u, f, *, t0=None, unroll: int = 1):
     return jnp.concatenate([s0[None], traj], axis=0)
 
 
+def rollout_feedback(emulator: Emulator, s0, controller, steps: int, f=None):
+    """Closed-loop rollout of one sample: the control of each super step is
+    ``controller(s_t, t)`` of the state reached, s0 (S,) -> states (T+1, S), s0 first, and
+    controls (T, U); pushes ``f (T, F)`` (default none). Pure, jittable and differentiable
+    through the emulator and the controller (a policy trained by backpropagation through
+    time)."""
+    if f is None:
+        f = jnp.zeros((steps, emulator.spec.nforce), jnp.float32)
+
+    def body(s, x):
+        t, ft = x
+        u = controller(s, t)
+        s1 = emulator.step(s, u, ft)
+        return s1, (s1, u)
+
+    _, (traj, u) = jax.lax.scan(body, s0, (jnp.arange(steps), f))
+    return jnp.concatenate([s0[None], traj], axis=0), u
+
+
 def batch_rollout(emulator: Emulator, s0, u, f):
     """``rollout_jax`` over a leading batch axis: s0 (B, S), u (B, T, U), f (B, T, F) ->
     (B, T+1, S). Pure, jittable and differentiable (with respect to the emulator too)."""

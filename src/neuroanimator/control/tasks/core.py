@@ -32,6 +32,8 @@ import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ...errors import ConfigError
@@ -164,6 +166,20 @@ def _tilt_deg(q: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(1 - 2 * (q[1] ** 2 + q[2] ** 2), -1, 1))))
 
 
+def with_components(base: Sequence[float], values: dict[int, Any]):
+    """``base`` (S,) with the components ``values`` {index: value} replaced: numpy where every
+    value is, else jax.numpy (values may be traced)."""
+    if all(not isinstance(v, jax.Array) for v in values.values()):
+        out = np.array(base, dtype=np.float64)
+        for i, v in values.items():
+            out[i] = v
+        return out
+    out = jnp.asarray(base, jnp.float32)
+    for i, v in values.items():
+        out = out.at[i].set(v)
+    return out
+
+
 def state_index(model: str, *names: str) -> tuple[int, ...]:
     """Indices of the named components of ``model``'s state (``spec.state_names``), so that
     tasks read states through names rather than positions."""
@@ -226,12 +242,17 @@ class GoalFamily:
         count: how many values the goal has.
         sample: ``sample(rng) -> values``, a random goal from the documented range for
             benchmarks, or None.
+        objective: ``objective(values (count,), horizon) -> Objective``: the objective
+            ``build`` gives its task, written so that the values may be traced jax arrays (a
+            goal-conditioned policy draws goals inside one compiled loss; MPC follows a
+            changing goal with one compilation), or None.
     """
 
     doc: str
     build: Callable[[list[float], float | None], Task]
     count: int
     sample: Callable[[np.random.Generator], list[float]] | None = None
+    objective: Callable[[Any, int], Objective] | None = None
 
 
 def goal_task(
@@ -244,19 +265,105 @@ def goal_task(
     family = _goal_families(model).get(task.name)
     if family is None:
         raise ConfigError(f"task {task.name!r} of {model!r} takes no goal")
-    doc, build, count = family.doc, family.build, family.count
+    values = _goal_values(model, task.name, family, goal)
+    if seconds is not None and not seconds > 0:
+        raise ConfigError(f"--seconds must be positive, got {seconds}")
+    return family.build(values, seconds)
+
+
+def _goal_values(model: str, name: str, family: GoalFamily, goal) -> list[float]:
+    """The values of ``goal`` (numbers, or a comma-separated string), checked against the
+    family."""
     if isinstance(goal, str):
         try:
             values = [float(v) for v in goal.split(",")]
         except ValueError:
-            raise ConfigError(f"cannot read the goal {goal!r}: give {doc}") from None
+            raise ConfigError(f"cannot read the goal {goal!r}: give {family.doc}") from None
     else:
         values = [float(v) for v in goal]
-    if len(values) != count or not all(np.isfinite(values)):
-        raise ConfigError(f"{model} {task.name} takes {count} finite goal values: {doc}")
-    if seconds is not None and not seconds > 0:
+    if len(values) != family.count or not all(np.isfinite(values)):
+        raise ConfigError(f"{model} {name} takes {family.count} finite goal values: {family.doc}")
+    return values
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalSchedule:
+    """Goals that change while the model moves: ``goals[k]`` (the family's values) holds from
+    super step ``steps[k]`` on (``steps[0] == 0``, increasing). ``task`` is the family's task
+    toward the last goal over the whole horizon: its success test judges the end."""
+
+    family: GoalFamily
+    steps: tuple[int, ...]
+    goals: tuple[tuple[float, ...], ...]
+    task: Task
+
+    def goal_at(self, t: int) -> tuple[float, ...]:
+        """The goal in force at super step ``t``."""
+        k = int(np.searchsorted(np.asarray(self.steps), t, side="right")) - 1
+        return self.goals[max(k, 0)]
+
+    def to_dict(self) -> dict:
+        dt = make(self.task.model).spec.dt_super
+        return {
+            "goals": [
+                {"t": s * dt, "goal": list(g)} for s, g in zip(self.steps, self.goals, strict=True)
+            ],
+            "seconds": self.task.horizon * dt,
+        }
+
+
+def goal_schedule(
+    model: str,
+    name: str | None,
+    entries: Sequence[tuple[float, str | Sequence[float]]],
+    seconds: float | None = None,
+) -> GoalSchedule:
+    """A ``GoalSchedule`` of task ``name``'s family from ``entries`` [(time in s, goal)], the
+    first at time 0, times increasing; every goal checked as ``goal_task`` checks it. The
+    horizon is ``seconds``, or else long enough for every goal to be reached in its own time
+    from when it is set (the latest of each switch time plus that goal's horizon)."""
+    task = get_task(model, name)
+    family = _goal_families(model).get(task.name)
+    if family is None or family.objective is None:
+        raise ConfigError(f"task {task.name!r} of {model!r} takes no goal schedule")
+    if not entries:
+        raise ConfigError("a goal schedule needs at least one goal")
+    dt = make(model).spec.dt_super
+    times = [float(t) for t, _ in entries]
+    if times[0] != 0.0 or any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        raise ConfigError("goal schedule times must start at 0 and increase")
+    goals = [_goal_values(model, task.name, family, g) for _, g in entries]
+    built = [family.build(g, None) for g in goals]  # each goal checked as goal_task checks it
+    if any(b.start != built[0].start for b in built):
+        raise ConfigError("every goal of a schedule must share the task's start")
+    if seconds is None:
+        seconds = max(t + b.horizon * dt for t, b in zip(times, built, strict=True))
+    elif not seconds > 0:
         raise ConfigError(f"--seconds must be positive, got {seconds}")
-    return build(values, seconds)
+    steps = tuple(round(t / dt) for t in times)
+    if any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
+        raise ConfigError(f"goal schedule times must be at least one super step ({dt:g} s) apart")
+    final = family.build(goals[-1], seconds)
+    if steps[-1] >= final.horizon:
+        raise ConfigError(f"the last goal is set at {times[-1]:g} s, after the horizon")
+    return GoalSchedule(family, steps, tuple(tuple(g) for g in goals), final)
+
+
+def read_goal_schedule(path) -> list[tuple[float, list[float]]]:
+    """Entries of a goal schedule file: JSON, a list of {"t": seconds, "goal": [values]}."""
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+        entries = [(float(e["t"]), [float(v) for v in e["goal"]]) for e in data]
+    except FileNotFoundError:
+        raise ConfigError(f"no goal schedule file {p}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError):
+        raise ConfigError(
+            f'{p}: a goal schedule is a JSON list of {{"t": seconds, "goal": [values]}}'
+        ) from None
+    return entries
 
 
 def goal_help(model: str) -> dict[str, str]:

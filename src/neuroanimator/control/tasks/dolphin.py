@@ -94,21 +94,14 @@ def swim_task(
     seconds = max(8.0, 8.0 * dist / np.hypot(1.5, 0.5)) if seconds is None else seconds
     T = max(1, round(seconds / teacher.spec.dt_super))  # 64 super steps = 8 s
     start = teacher.rest_state()
-    weights = teacher.body.mass / teacher.body.mass.sum()
     target = start.copy()
     target[: 3 * teacher.body.nnode] += np.tile(goal, teacher.body.nnode)
-    objective = (
-        _com_error(weights, goal, 1.0)
-        + _cocontraction(((0, 1), (2, 3), (4, 5)), DOLPHIN_COCONTRACTION)
-        + _smoothness(DOLPHIN_SMOOTHNESS)
-        + _effort(1e-3 / T)
-    )
     return Task(
         name="swim",
         model="dolphin",
         horizon=T,
         start=tuple(float(x) for x in start),
-        objective=objective,
+        objective=swim_objective(goal, T),
         success=reach_com(goal, radius=DOLPHIN_TARGET_RADIUS),
         description=description
         or (
@@ -118,6 +111,20 @@ def swim_task(
         ),
         target=tuple(float(x) for x in target),
         nominal=(0.1,) * 6,  # nearly relaxed, where the squashing still has a gradient
+    )
+
+
+def swim_objective(goal, horizon: int) -> Objective:
+    """The objective of ``swim`` to ``goal`` (x, y, z, m; may be traced) over ``horizon``
+    super steps: the centre of mass there at the end, guarded against co-contraction and
+    jerky muscles, a little effort."""
+    teacher = make("dolphin")
+    weights = teacher.body.mass / teacher.body.mass.sum()
+    return (
+        _com_error(weights, goal, 1.0)
+        + _cocontraction(((0, 1), (2, 3), (4, 5)), DOLPHIN_COCONTRACTION)
+        + _smoothness(DOLPHIN_SMOOTHNESS)
+        + _effort(1e-3 / horizon)
     )
 
 
@@ -134,6 +141,7 @@ GOALS = {
         lambda v, seconds: swim_task(v, seconds),
         3,
         _random_goal,
+        swim_objective,
     )
 }
 

@@ -15,7 +15,16 @@ from ..objectives import state_error as _state
 from ..objectives import term as _term
 from ..objectives import tilt_error as _tilt
 from ..objectives import velocity_error as _vel
-from .core import MAX_TILT_DEG, GoalFamily, SuccessFn, Task, _tilt_deg, named_state, state_index
+from .core import (
+    MAX_TILT_DEG,
+    GoalFamily,
+    SuccessFn,
+    Task,
+    _tilt_deg,
+    named_state,
+    state_index,
+    with_components,
+)
 
 #: Tolerances of the lander's ``land``: at first contact the hull centre within 1.5 m of the
 #: pad centre (horizontally), a vertical speed below 1 m/s and a tilt below 15°; at the final
@@ -206,17 +215,6 @@ def _random_goal(rng) -> list[float]:
     return [float(r * np.cos(a)), float(r * np.sin(a))]
 
 
-#: goal families: task name -> GoalFamily
-GOALS = {
-    "land": GoalFamily(
-        f"X,Y: the pad's centre (m), within {LAND_MAX_DISTANCE:g} m of the start (2, -1.5)",
-        lambda v, seconds: land_task(v, 10.0 if seconds is None else seconds),
-        2,
-        _random_goal,
-    )
-}
-
-
 def _land(pad: tuple[float, float], seconds: float, description: str | None) -> Task:
     """``land``. Besides the final-state terms, the objective has dense guides along the way
     (drift towards the pad, a descent rate falling with height, v*(h) = −(0.45 + 0.45·h) m/s
@@ -228,14 +226,47 @@ def _land(pad: tuple[float, float], seconds: float, description: str | None) -> 
     descent guide is steep enough that plans reach the ground with seconds to spare (with a
     gentler one, 0.4 + 0.3·h at weight 0.2 and the near-ground penalty over ~2 m, plans crept
     down and touched down hard in the last super steps, 1-2 of 5 seeds)."""
-    from ...models.lander import HOVER, REST_HEIGHT
+    from ...models.lander import HOVER
 
     dt = make("lander").spec.dt_super
     T = max(1, round(seconds / dt))  # 80 super steps = 10 s
     start = named_state("lander", x=2.0, y=-1.5, z=10.0, qw=1.0, vx=-0.3, vy=0.3, vz=-1.0)
-    target = named_state("lander", x=pad[0], y=pad[1], z=REST_HEIGHT, qw=1.0)
-    eye = np.eye(len(start))
-    objective = (
+    target = _pad_state(pad)
+    return Task(
+        name="land",
+        model="lander",
+        horizon=T,
+        start=start,
+        objective=land_objective(pad),
+        success=land_on_pad(pad),
+        nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
+        closed_loop=True,  # 10 s of thrust without feedback drifts: open loop never lands
+        description=description
+        or (
+            f"from 10 m up at (2, -1.5) m, drifting, land on a pad at ({pad[0]:g}, "
+            f"{pad[1]:g}) m within {T * dt:g} s ({T} super steps): " + _TOLERANCES
+        ),
+        target=tuple(float(v) for v in target),
+    )
+
+
+def _pad_state(pad):
+    """The lander at rest, upright, on the pad ``pad`` (x, y; numpy, or traced jax)."""
+    from ...models.lander import REST_HEIGHT
+
+    base = named_state("lander", z=REST_HEIGHT, qw=1.0)
+    return with_components(base, {X: pad[0], Y: pad[1]})
+
+
+def land_objective(pad, horizon: int | None = None) -> Objective:
+    """The objective of ``land`` on ``pad`` (x, y, m; may be traced); it does not depend on
+    the horizon."""
+    from ...models.lander import REST_HEIGHT
+
+    dt = make("lander").spec.dt_super
+    target = _pad_state(pad)
+    eye = np.eye(len(target))
+    return (
         _state(target, 1.0, eye[X] + eye[Y] + 10 * eye[Z])  # 1/m²
         + _state(target, 0.05, eye[X] + eye[Y], along_the_way=True)
         + _descent(Z, VZ, REST_HEIGHT, 0.5, touchdown_speed=0.45, rate=0.45)
@@ -248,19 +279,15 @@ def _land(pad: tuple[float, float], seconds: float, description: str | None) -> 
         + _lander_stoppable(REST_HEIGHT, 5.0, accel=1.2, speed=0.5)
         + _effort(0.02, (0.01, 1.0, 1.0, 1.0))  # mostly on the attitude jets
     )
-    return Task(
-        name="land",
-        model="lander",
-        horizon=T,
-        start=start,
-        objective=objective,
-        success=land_on_pad(pad),
-        nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
-        closed_loop=True,  # 10 s of thrust without feedback drifts: open loop never lands
-        description=description
-        or (
-            f"from 10 m up at (2, -1.5) m, drifting, land on a pad at ({pad[0]:g}, "
-            f"{pad[1]:g}) m within {T * dt:g} s ({T} super steps): " + _TOLERANCES
-        ),
-        target=target,
+
+
+#: goal families: task name -> GoalFamily
+GOALS = {
+    "land": GoalFamily(
+        f"X,Y: the pad's centre (m), within {LAND_MAX_DISTANCE:g} m of the start (2, -1.5)",
+        lambda v, seconds: land_task(v, 10.0 if seconds is None else seconds),
+        2,
+        _random_goal,
+        land_objective,
     )
+}

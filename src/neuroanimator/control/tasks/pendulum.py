@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ...models import make
+from ..objectives import Objective
 from ..objectives import control_effort as _effort
 from ..objectives import point_error as _points
 from ..objectives import velocity_error as _vel
@@ -31,11 +34,7 @@ def _pendulum_pose_task(
     tgt = np.asarray(target, dtype=np.float64)
     tips = np.asarray(teacher.points(tgt))  # (3, 3)
     vel = state_index("pendulum", "qd1", "qd2", "qd3")
-    objective = (
-        _points(teacher.points, tips, 10.0, scale=teacher.spec.length)
-        + _vel(vel, 0.05)
-        + _effort(effort / horizon)
-    )
+    objective = _pose_objective(tgt, horizon, effort)
     success = reach_points(tips, tol=PENDULUM_TIP_TOL, speed_idx=vel, max_speed=PENDULUM_MAX_SPEED)
     return Task(
         name=name,
@@ -48,6 +47,26 @@ def _pendulum_pose_task(
         target=tuple(float(x) for x in tgt),
         closed_loop=closed_loop,
     )
+
+
+def _pose_objective(target, horizon: int, effort: float = 1e-3) -> Objective:
+    """Every link tip at its place in the pose ``target`` (S,) (numpy, or traced jax), at rest,
+    at the final time."""
+    teacher = make("pendulum")
+    vel = state_index("pendulum", "qd1", "qd2", "qd3")
+    return (
+        _points(teacher.points, teacher.points(target), 10.0, scale=teacher.spec.length)
+        + _vel(vel, 0.05)
+        + _effort(effort / horizon)
+    )
+
+
+def pose_goal_objective(angles_deg, horizon: int) -> Objective:
+    """The objective of ``pose_goal_task(angles_deg)`` over ``horizon`` super steps; the angles
+    (3,) may be traced."""
+    xp = jnp if isinstance(angles_deg, jax.Array) else np
+    q = xp.radians(xp.asarray(angles_deg))
+    return _pose_objective(xp.concatenate([q, xp.zeros(3, q.dtype)]), horizon)
 
 
 def pose_goal_task(angles_deg: Sequence[float], seconds: float | None = None) -> Task:
@@ -74,8 +93,9 @@ GOALS = {
         3,
         # random goals: each joint uniform in [-90°, 90°]
         lambda rng: [float(x) for x in rng.uniform(-90.0, 90.0, 3)],
+        pose_goal_objective,
     ),
-    "swing-up": GoalFamily("Q1,Q2,Q3 (as reach)", pose_goal_task, 3, None),
+    "swing-up": GoalFamily("Q1,Q2,Q3 (as reach)", pose_goal_task, 3, None, pose_goal_objective),
 }
 
 

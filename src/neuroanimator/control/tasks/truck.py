@@ -4,15 +4,27 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ...errors import ConfigError
 from ...models import make
+from ..objectives import Objective
 from ..objectives import control_effort as _effort
 from ..objectives import heading_error as _heading
 from ..objectives import state_error as _state
 from ..objectives import velocity_error as _vel
-from .core import MAX_TILT_DEG, GoalFamily, SuccessFn, Task, _tilt_deg, named_state, state_index
+from .core import (
+    MAX_TILT_DEG,
+    GoalFamily,
+    SuccessFn,
+    Task,
+    _tilt_deg,
+    named_state,
+    state_index,
+    with_components,
+)
 
 #: Tolerances of the truck's ``park``: chassis centre within 0.5 m of the target (an eighth of
 #: the 4 m chassis), heading within 10°, horizontal speed below 0.5 m/s, chassis tilt below 15°
@@ -60,6 +72,41 @@ def park_pose(
 PARK_MAX_DISTANCE = 12.0
 
 
+def park_start() -> tuple[float, ...]:
+    """The start of every ``park``: at rest at the origin, heading +x, on its wheels."""
+    from ...models.truck import RIDE_HEIGHT
+
+    return named_state("truck", z=RIDE_HEIGHT, qw=1.0)
+
+
+def _park_target(goal, psi):
+    """The parked state: the start moved to ``goal`` (x, y) and turned to ``psi`` (numpy, or
+    traced jax)."""
+    xp = jnp if isinstance(psi, jax.Array) or isinstance(goal, jax.Array) else np
+    x, y, qw, qz = state_index("truck", "x", "y", "qw", "qz")
+    values = {x: goal[0], y: goal[1], qw: xp.cos(psi / 2), qz: xp.sin(psi / 2)}
+    return with_components(park_start(), values)
+
+
+def _park_objective(goal, psi, horizon: int) -> Objective:
+    x, y, qw, vx, vy, wz = state_index("truck", "x", "y", "qw", "vx", "vy", "wz")
+    eye = np.eye(len(park_start()))
+    return (
+        _state(_park_target(goal, psi), 1.0, eye[x] + eye[y])  # centre position, 1/m²
+        + _heading(qw, psi, 20.0)
+        + _vel((vx, vy), 1.0)
+        + _vel((wz,), 1.0)  # yaw rate
+        + _effort(1e-2 / horizon)
+    )
+
+
+def park_goal_objective(values, horizon: int) -> Objective:
+    """The objective of the ``park`` goal ``values`` (x, y in m, heading in degrees; may be
+    traced) over ``horizon`` super steps."""
+    xp = jnp if isinstance(values, jax.Array) else np
+    return _park_objective(values[:2], xp.radians(values[2]), horizon)
+
+
 def park_task(
     goal: Sequence[float] = (-6.0, 3.0),
     psi: float = -np.pi / 3,
@@ -69,8 +116,6 @@ def park_task(
     """``park`` toward the spot ``goal`` (x, y, m) with heading ``psi`` (radians), from rest at
     the origin heading +x; 8 s for the default 6.7 m, a farther spot proportionally more, a
     turned-round one (|heading| > 90°) up to 4 s more."""
-    from ...models.truck import RIDE_HEIGHT
-
     dist = float(np.hypot(*goal))
     if dist > PARK_MAX_DISTANCE:
         raise ConfigError(
@@ -83,24 +128,13 @@ def park_task(
         turn = max(0.0, abs(float(np.arctan2(np.sin(psi), np.cos(psi)))) - np.pi / 2)
         seconds = max(8.0, 8.0 * dist / np.hypot(6.0, 3.0)) + 4.0 * turn / (np.pi / 2)
     T = max(1, round(seconds / make("truck").spec.dt_super))  # 32 super steps = 8 s
-    start = named_state("truck", z=RIDE_HEIGHT, qw=1.0)
-    target = np.array(start)
-    x, y, qw, qz, vx, vy, wz = state_index("truck", "x", "y", "qw", "qz", "vx", "vy", "wz")
-    target[[x, y]], target[qw], target[qz] = goal, np.cos(psi / 2), np.sin(psi / 2)
-    eye = np.eye(len(start))
-    objective = (
-        _state(target, 1.0, eye[x] + eye[y])  # centre position, 1/m²
-        + _heading(qw, psi, 20.0)
-        + _vel((vx, vy), 1.0)
-        + _vel((wz,), 1.0)  # yaw rate
-        + _effort(1e-2 / T)
-    )
+    target = _park_target(goal, psi)
     return Task(
         name="park",
         model="truck",
         horizon=T,
-        start=start,
-        objective=objective,
+        start=park_start(),
+        objective=_park_objective(goal, psi, T),
         success=park_pose(goal, psi),
         description=description
         or (
@@ -108,7 +142,7 @@ def park_task(
             f"heading {np.degrees(psi):g}° after {T * make('truck').spec.dt_super:g} s "
             f"({T} super steps): {_TOLERANCES}"
         ),
-        target=tuple(float(x) for x in target),
+        target=tuple(float(v) for v in target),
         closed_loop=True,  # open loop ends 0.76 m off the spot
     )
 
@@ -127,6 +161,7 @@ GOALS = {
         3,
         # random goals: a spot 4-9 m away in any direction, any heading
         lambda rng: _polar(rng, 4.0, 9.0, np.pi) + [float(rng.uniform(-180.0, 180.0))],
+        park_goal_objective,
     )
 }
 

@@ -1,0 +1,486 @@
+"""Goal-conditioned policies (beyond the paper): controllers that act at once.
+
+A ``Policy`` maps (state, goal, time to go) to a control. It is trained by backpropagation
+through closed-loop emulator rollouts (``emulator.rollout_feedback``) over random goals of a
+task family and starts around the family's start, minimizing the family's own objective (the
+paper's gradient through the emulator, amortized over goals instead of spent on each), and is
+then run closed loop on the teacher one super step at a time, with no optimization at run time.
+
+What the network sees, for any model: the current state in the model's own frame, encoded as
+the emulator encodes it (``teacher.features``); the goal's final state (``Task.target``) in
+that same frame minus the current local state, angles compared by their wrapped difference
+(so for the truck: where the spot is as the truck sees it, how far it has to turn); and the
+time left to the task's final time. The output is squashed into the control bounds.
+
+Saved like an emulator: a directory with ``policy.json`` (everything but the weights),
+``weights.npz`` (plain arrays) and the emulator it was trained through (``emulator/``), written
+atomically; ``load_policy`` reads it back with the same checks as ``load``.
+
+>>> import neuroanimator as na
+>>> emu = na.load("pendulum")
+>>> res = na.control.train_policy(emu, "reach", na.control.PolicyConfig(iterations=2000))
+>>> task = na.control.goal_task("pendulum", "reach", "60,-30,20")
+>>> verdict = na.control.run_policy(res.policy, task).verdict   # on the teacher
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..emulator.emulator import Emulator
+from ..emulator.io import (
+    _check_member,
+    _load_mlp,
+    _mlp_arrays,
+    _read_weights,
+    library_versions,
+    load,
+    save,
+    write_directory,
+)
+from ..emulator.networks import MLP
+from ..emulator.rollout import fold, rollout_feedback
+from ..emulator.transforms import Normalizer
+from ..errors import ConfigError, EmulatorError
+from ..models.base import AbstractTeacher
+from .objectives import wrapped_difference
+from .synthesize import Verdict, _bounds, judge, squash
+from .tasks import Task, get_task
+from .tasks.core import GoalFamily, _goal_families
+
+FORMAT = "neuroanimator-policy-1"
+
+#: progress_fn(iterations done, iterations total, info)
+ProgressFn = Callable[[int, int, str], None]
+
+
+class Policy(eqx.Module):
+    """(state (S,), goal state (S,), time to go (s)) -> control (U,), within the bounds."""
+
+    net: MLP
+    in_norm: Normalizer
+    teacher: AbstractTeacher = eqx.field(static=True)
+    task: str = eqx.field(static=True)
+    metadata_json: str = eqx.field(static=True, default="{}")
+
+    @property
+    def metadata(self) -> dict:
+        return json.loads(self.metadata_json)
+
+    def inputs(self, s, target, tau):
+        """The network's input (before normalization): the local state's features, the goal
+        in the local frame minus the local state, the time to go."""
+        sp = self.teacher.spec
+        xs, _, _ = self.teacher.to_local(
+            s, jnp.zeros(sp.ncontrol, s.dtype), jnp.zeros(sp.nforce, s.dtype)
+        )
+        g = self.teacher.to_local_next(s, target)
+        d = wrapped_difference(g, xs, tuple(sp.angle_state))
+        return jnp.concatenate([self.teacher.features(xs), d, jnp.reshape(tau, (1,))])
+
+    def __call__(self, s, target, tau):
+        mid, half = _bounds(self.teacher)
+        y = self.net(self.in_norm(self.inputs(s, target, tau)))
+        return squash(y, mid - half, mid + half)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Settings of ``train_policy``.
+
+    Attributes:
+        hidden, activation: the policy network (an MLP, as the emulator's).
+        batch: goals (each with its start) per optimizer step.
+        iterations: most optimizer steps; ``seconds``: most wall-clock seconds (None: no
+            limit). Training also stops by itself when the validation objective has not
+            improved for ``patience`` checks (one every ``check_every`` steps); the best
+            checked policy is kept.
+        learning_rate: Adam's, decayed by cosine to a tenth over ``iterations``.
+        clip: global gradient-norm clip (long rollouts have occasional large gradients).
+        goals: size of the pool of random goals drawn from the family's range.
+        start_noise: standard deviation of the perturbation of the starts, as a fraction of
+            each state component's typical spread (robustness to where the teacher really is).
+        hold: seconds before the final time over which the objective is averaged (as if
+            the task ended at each of those super steps): reach the goal and stay there.
+        seed: seed of the goals, the starts' noise and the initial weights.
+    """
+
+    hidden: tuple[int, ...] = (128, 128)
+    activation: str = "tanh"
+    batch: int = 128
+    iterations: int = 3000
+    seconds: float | None = None
+    learning_rate: float = 1e-3
+    clip: float = 1.0
+    goals: int = 2048
+    start_noise: float = 0.02
+    check_every: int = 100
+    patience: int = 8
+    hold: float = 0.5
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.batch < 1 or self.iterations < 1 or self.goals < 1 or self.check_every < 1:
+            raise ConfigError("batch, iterations, goals and check_every must be at least 1")
+        if self.learning_rate <= 0 or self.clip <= 0 or self.start_noise < 0 or self.hold < 0:
+            raise ConfigError("learning_rate and clip must be positive, start_noise and hold >= 0")
+        if self.seconds is not None and not self.seconds > 0:
+            raise ConfigError("seconds must be positive")
+        if any(h < 1 for h in self.hidden) or self.patience < 1:
+            raise ConfigError("hidden widths and patience must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyTrainResult:
+    """Outcome of ``train_policy``: the policy (the best validated), its validation objective
+    on the emulator per check, wall-clock seconds, iterations and why it stopped."""
+
+    policy: Policy
+    history: tuple[dict, ...]
+    seconds: float
+    iterations: int
+    stopped_because: str
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyRun:
+    """The policy played on the teacher for one task: the verdict and wall-clock seconds (no
+    optimization: one policy evaluation and one teacher super step per step)."""
+
+    verdict: Verdict
+    wall_s: float
+
+
+def _family(model: str, task_name: str | None) -> tuple[Task, GoalFamily]:
+    task = get_task(model, task_name)
+    family = _goal_families(model).get(task.name)
+    if family is None or family.sample is None or family.objective is None:
+        raise ConfigError(f"task {task.name!r} of {model!r} has no goal family to train on")
+    return task, family
+
+
+@dataclasses.dataclass(frozen=True)
+class _Goals:
+    """A pool of goals of one family: values (N, count), final states (N, S), horizons (N,)."""
+
+    values: np.ndarray
+    targets: np.ndarray
+    horizons: np.ndarray
+    start: np.ndarray
+
+
+#: training goals come from their own seed stream, (this, seed): never the goals that
+#: ``random_goals(model, name, n, seed)`` draws for benchmarks with any integer seed
+GOAL_STREAM = 0x706F6C
+
+
+def _goal_pool(model: str, task: Task, family: GoalFamily, n: int, seed: int) -> _Goals:
+    rng = np.random.default_rng((GOAL_STREAM, seed))
+    values, targets, horizons = [], [], []
+    for _ in range(n):
+        v = family.sample(rng)
+        t = family.build(v, None)
+        if t.target is None or t.start != task.start:
+            raise ConfigError(f"{model} {task.name}: goals need a target and one start")
+        values.append(v)
+        targets.append(t.target)
+        horizons.append(t.horizon)
+    return _Goals(
+        np.asarray(values, np.float32),
+        np.asarray(targets, np.float32),
+        np.asarray(horizons, np.int32),
+        task.start_state().astype(np.float32),
+    )
+
+
+def _policy_loss(emulator: Emulator, family: GoalFamily, steps: int, hold: int):
+    """loss(policy, s0 (B, S), goal values (B, count), targets (B, S), horizons (B,)) -> the
+    mean task objective of the closed-loop emulated rollouts, each cut at its own horizon
+    (states after it are held at the final one, controls after it are zero), averaged over
+    the last ``hold`` + 1 cut-off times before the horizon: the policy learns to reach the
+    goal and stay there, not to pass through it at one instant (which the teacher, slightly
+    different from the emulator, would miss)."""
+    dt = emulator.spec.dt_super
+
+    def cut(values, states, u, h):
+        k = jnp.minimum(jnp.arange(steps + 1), h)
+        u = jnp.where((jnp.arange(steps) < h)[:, None], u, 0.0)
+        return family.objective(values, steps)(states[k], u)
+
+    def one(policy, s0, values, target, horizon):
+        ctrl = lambda s, t: policy(s, target, (horizon - t) * dt)  # noqa: E731
+        states, u = rollout_feedback(emulator, s0, ctrl, steps)
+        ends = jnp.maximum(horizon - jnp.arange(hold + 1), 1)
+        return jnp.mean(jax.vmap(cut, in_axes=(None, None, None, 0))(values, states, u, ends))
+
+    def loss(policy, s0, values, targets, horizons):
+        per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))(policy, s0, values, targets, horizons)
+        return jnp.mean(per)
+
+    return loss
+
+
+def train_policy(
+    emulator: Emulator,
+    task: str | None = None,
+    config: PolicyConfig | None = None,
+    *,
+    progress_fn: ProgressFn | None = None,
+    command: str | None = None,
+) -> PolicyTrainResult:
+    """Train a goal-conditioned policy for the goal family of ``task`` (the model's default
+    task when None) by backpropagation through closed-loop rollouts of ``emulator``.
+
+    Args:
+        config: settings (default ``PolicyConfig()``).
+        progress_fn: ``progress_fn(iterations done, total, info)``.
+        command: the command line that trains it, recorded in the metadata.
+    """
+    config = config or PolicyConfig()
+    config.validate()
+    teacher = emulator.teacher
+    base, family = _family(teacher.spec.name, task)
+    t_start = time.perf_counter()
+    pool = _goal_pool(teacher.spec.name, base, family, config.goals, config.seed)
+    val = _goal_pool(teacher.spec.name, base, family, 64, config.seed + 1)
+    steps = int(max(pool.horizons.max(), val.horizons.max()))
+    rng = np.random.default_rng(config.seed)
+    key = jax.random.key(config.seed)
+    spread = _state_spread(teacher, rng)
+
+    def network(n_in: int) -> MLP:
+        return MLP(
+            n_in, teacher.spec.ncontrol, config.hidden, config.activation, skip=False, key=key
+        )
+
+    draft = Policy(network(1), Normalizer(jnp.zeros(1), jnp.ones(1)), teacher, base.name)
+    norm = _input_normalizer(draft, pool, steps, emulator.spec.dt_super, spread, rng)
+    policy = Policy(network(int(norm.mean.shape[0])), norm, teacher, base.name)
+
+    emu = fold(emulator)
+    loss = _policy_loss(emu, family, steps, round(config.hold / emulator.spec.dt_super))
+    sched = optax.cosine_decay_schedule(config.learning_rate, config.iterations, alpha=0.1)
+    opt = optax.chain(optax.clip_by_global_norm(config.clip), optax.adam(sched))
+    params, static = eqx.partition(policy, eqx.is_inexact_array)
+    opt_state = opt.init(params)
+
+    @jax.jit
+    def update(params, opt_state, s0, values, targets, horizons):
+        def f(p):
+            return loss(eqx.combine(p, static), s0, values, targets, horizons)
+
+        v, g = jax.value_and_grad(f)(params)
+        upd, opt_state = opt.update(g, opt_state, params)
+        return optax.apply_updates(params, upd), opt_state, v
+
+    @jax.jit
+    def validate(params):
+        s0 = jnp.broadcast_to(jnp.asarray(val.start), (len(val.values), len(val.start)))
+        return loss(eqx.combine(params, static), s0, val.values, val.targets, val.horizons)
+
+    history: list[dict] = []
+    best, best_params, since, stopped = np.inf, params, 0, "iterations"
+    it, v = 0, jnp.nan
+
+    def check() -> bool:
+        """Validate ``params``; keep the best; True when training should stop."""
+        nonlocal best, best_params, since, stopped
+        vl = float(validate(params))
+        history.append(
+            {
+                "iteration": it,
+                "train_objective": float(v),
+                "validation_objective": vl,
+                "seconds": time.perf_counter() - t_start,
+            }
+        )
+        if not np.isfinite(vl):
+            stopped = "non-finite objective"
+            return True
+        if vl < best:
+            best, best_params, since = vl, params, 0
+        else:
+            since += 1
+        if since >= config.patience:
+            stopped = "validation objective stopped improving"
+            return True
+        return False
+
+    while it < config.iterations:
+        idx = rng.integers(0, len(pool.values), config.batch)
+        noise = rng.standard_normal((config.batch, len(pool.start))).astype(np.float32)
+        s0 = pool.start + config.start_noise * spread * noise
+        params, opt_state, v = update(
+            params, opt_state, s0, pool.values[idx], pool.targets[idx], pool.horizons[idx]
+        )
+        it += 1
+        out_of_time = config.seconds is not None and time.perf_counter() - t_start > config.seconds
+        if (it % config.check_every == 0 or it == config.iterations or out_of_time) and check():
+            break
+        if progress_fn is not None:
+            last = history[-1]["validation_objective"] if history else None
+            progress_fn(it, config.iterations, "" if last is None else f"objective {last:.4g}")
+        if out_of_time:
+            stopped = "time budget"
+            break
+    seconds = time.perf_counter() - t_start
+    if not np.isfinite(best):
+        raise ConfigError(f"policy training for {base.name} diverged (non-finite objective)")
+    metadata = {
+        "model": teacher.spec.name,
+        "task": base.name,
+        "config": {**dataclasses.asdict(config), "hidden": list(config.hidden)},
+        "steps": steps,
+        "iterations": it,
+        "seconds": seconds,
+        "stopped_because": stopped,
+        "best_validation_objective": best,
+        "history": history,
+        "goal_seed": [GOAL_STREAM, config.seed],
+        "validation_goal_seed": [GOAL_STREAM, config.seed + 1],
+        "emulator": emulator.metadata.get("command") or emulator.spec.name,
+        **({"command": command} if command else {}),
+    }
+    trained = eqx.combine(best_params, static)
+    trained = dataclasses.replace(trained, metadata_json=json.dumps(metadata))
+    return PolicyTrainResult(trained, tuple(history), seconds, it, stopped)
+
+
+def _state_spread(teacher: AbstractTeacher, rng: np.random.Generator) -> np.ndarray:
+    """Each state component's spread over typical-use starts (1 where it does not vary)."""
+    s = teacher.sample_states(rng, 512)
+    sd = np.std(s, axis=0)
+    return np.where(sd > 1e-6, sd, 1.0).astype(np.float32)
+
+
+def _input_normalizer(draft: Policy, pool: _Goals, steps: int, dt: float, spread, rng):
+    """Input statistics over states the policy will meet: the teacher simulated from around
+    the family's start under typical-use controls, at random times, paired with random goals
+    of the pool and random times to go."""
+    teacher = draft.teacher
+    n = min(256, len(pool.values))
+    s0 = np.broadcast_to(pool.start, (n, len(pool.start))) + 0.02 * spread * rng.standard_normal(
+        (n, len(pool.start))
+    )
+    u = teacher.sample_controls(rng, n, steps)
+    traj = teacher.simulate(s0, u)  # (n, T+1, S)
+    pick = rng.integers(0, steps + 1, n)
+    s = jnp.asarray(traj[np.arange(n), pick], jnp.float32)
+    tau = jnp.asarray(rng.uniform(0, steps * dt, n), jnp.float32)
+    x = jax.vmap(draft.inputs)(s, jnp.asarray(pool.targets[:n]), tau)
+    return Normalizer.fit(np.asarray(x))
+
+
+def run_policy(policy: Policy, task: Task, *, progress_fn=None) -> PolicyRun:
+    """Play ``policy`` on the teacher for ``task`` (a task of the policy's family, e.g.
+    ``goal_task(model, name, goal)``): one policy evaluation and one teacher super step at a
+    time, from the task's start, for its horizon; judged by the task's success test."""
+    teacher = policy.teacher
+    if task.model != teacher.spec.name:
+        raise ConfigError(f"the policy is for {teacher.spec.name!r}, the task for {task.model!r}")
+    if task.target is None:
+        raise ConfigError(f"task {task.name!r} has no goal state for the policy")
+    t0 = time.perf_counter()
+    act = jax.jit(policy.__call__)
+    target = jnp.asarray(task.target, jnp.float32)
+    dt, T = teacher.spec.dt_super, task.horizon
+    s = task.start_state()
+    states, controls = [s], []
+    for t in range(T):
+        u = np.asarray(act(jnp.asarray(s, jnp.float32), target, (T - t) * dt), np.float64)
+        s = teacher.simulate(s[None], u[None, None])[0, -1]
+        states.append(s)
+        controls.append(u)
+        if progress_fn is not None:
+            progress_fn(t + 1, T)
+    verdict = judge(teacher, task, np.asarray(states), np.asarray(controls))
+    return PolicyRun(verdict, time.perf_counter() - t0)
+
+
+# ---- storage ---------------------------------------------------------------------------------
+def save_policy(policy: Policy, emulator: Emulator, path: str | os.PathLike) -> Path:
+    """Write ``policy`` and the ``emulator`` it was trained through to directory ``path``,
+    atomically (replacing what was there)."""
+    meta = {
+        "format": FORMAT,
+        "model": policy.teacher.spec.name,
+        "task": policy.task,
+        "network": {
+            "n_in": int(policy.net.weights[0].shape[1]),
+            "n_out": int(policy.net.weights[-1].shape[0]),
+            "hidden": list(policy.net.hidden),
+            "activation": policy.net.activation,
+        },
+        "normalizer": policy.in_norm.to_json(),
+        "training": policy.metadata,
+        "versions": library_versions(),
+    }
+
+    def fill(tmp: Path) -> None:
+        save(emulator, tmp / "emulator")
+        np.savez(tmp / "weights.npz", **_mlp_arrays(policy.net))
+        (tmp / "policy.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+    return write_directory(path, fill)
+
+
+def load_policy(path: str | os.PathLike) -> tuple[Policy, Emulator]:
+    """Read a policy directory written by ``save_policy``: (policy, its emulator).
+
+    Raises:
+        EmulatorError: a missing, corrupt or inconsistent directory (one line).
+    """
+    p = Path(path)
+    if not (p / "policy.json").is_file() and not (p / "policy.json").is_symlink():
+        raise EmulatorError(f"{p}: not a policy directory (no policy.json)")
+    for name in ("policy.json", "weights.npz"):
+        _check_member(p, name)
+    try:
+        meta = json.loads((p / "policy.json").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise EmulatorError(f"{p}/policy.json is corrupt: {e}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise EmulatorError(f"{p}/policy.json is not a {FORMAT} file")
+    emulator = load(p / "emulator")
+    try:
+        if meta["model"] != emulator.spec.name:
+            raise EmulatorError(
+                f"{p}: a policy for {meta['model']!r} with a {emulator.spec.name!r} emulator"
+            )
+        netm = meta["network"]
+        arrays = _read_weights(p / "weights.npz")
+        net = _load_mlp(
+            p, arrays, "", netm["n_in"], netm["n_out"], netm["hidden"], netm["activation"], False
+        )
+        norm = Normalizer.from_json(meta["normalizer"])
+        task = str(meta["task"])
+    except EmulatorError:
+        raise
+    except FileNotFoundError:
+        raise EmulatorError(f"{p}: missing weights.npz") from None
+    except (KeyError, TypeError, ValueError, AttributeError, OSError) as e:
+        raise EmulatorError(f"{p}: corrupt policy ({type(e).__name__}: {e})") from None
+    bad = [k for k, a in arrays.items() if a.dtype.kind == "f" and not np.isfinite(a).all()]
+    if bad or not (np.isfinite(norm.mean).all() and np.isfinite(norm.std).all()):
+        raise EmulatorError(f"{p}: non-finite policy weights or normalizer")
+    if norm.mean.shape != (netm["n_in"],) or norm.std.shape != (netm["n_in"],):
+        raise EmulatorError(f"{p}/policy.json: normalizer sizes do not match the network")
+    _family(emulator.spec.name, task)
+    policy = Policy(net, norm, emulator.teacher, task, json.dumps(meta.get("training", {})))
+    x = policy.inputs(*(jnp.zeros(emulator.spec.nstate),) * 2, 0.0)
+    if x.shape != (netm["n_in"],):
+        raise EmulatorError(
+            f"{p}: the policy takes {netm['n_in']} inputs, this model gives {x.shape[0]}"
+        )
+    return policy, emulator

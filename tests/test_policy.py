@@ -1,0 +1,218 @@
+"""Goals as traced parameters, goal-conditioned policies and goal schedules: the families'
+traceable objectives against the tasks they build, the closed-loop rollout against the open
+one, policy training, storage and its refusals, MPC following a changing goal, and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_cli import cli
+
+import neuroanimator as na
+from neuroanimator.control.tasks import goal_schedule, random_goals
+from neuroanimator.control.tasks.core import _goal_families
+from neuroanimator.emulator import rollout_feedback, rollout_jax
+from neuroanimator.errors import ConfigError, EmulatorError
+
+FAMILIES = [("pendulum", "reach"), ("truck", "park"), ("lander", "land"), ("dolphin", "swim")]
+
+
+@pytest.mark.parametrize(("model", "name"), FAMILIES)
+def test_traced_family_objective_is_the_tasks_own(model, name):
+    """One compiled function of the goal values gives every goal's task objective."""
+    teacher = na.models.make(model)
+    family = _goal_families(model)[name]
+    rng = np.random.default_rng(5)
+    T = 40
+    s = jnp.asarray(teacher.sample_states(rng, T + 1), jnp.float32)
+    u = jnp.asarray(teacher.sample_controls(rng, 1, T)[0], jnp.float32)
+    f = jax.jit(lambda g: family.objective(g, T)(s, u))
+    for goal in random_goals(model, name, 3, seed=11):
+        task = family.build(goal, T * teacher.spec.dt_super)
+        assert task.horizon == T
+        want = float(task.objective(s, u))
+        assert float(f(jnp.asarray(goal, jnp.float32))) == pytest.approx(want, rel=2e-5)
+
+
+def test_feedback_rollout_is_the_open_rollout_of_its_controls():
+    emu = na.load("truck")
+    rng = np.random.default_rng(0)
+    s0 = jnp.asarray(emu.teacher.sample_states(rng, 1)[0], jnp.float32)
+    u = jnp.asarray(emu.teacher.sample_controls(rng, 1, 12)[0], jnp.float32)
+    states, used = rollout_feedback(emu, s0, lambda s, t: u[t], 12)
+    want = rollout_jax(emu, s0, u, jnp.zeros((12, emu.spec.nforce)))
+    np.testing.assert_allclose(np.asarray(used), np.asarray(u))
+    np.testing.assert_allclose(np.asarray(states), np.asarray(want), rtol=1e-6, atol=1e-6)
+
+
+def _tiny(iterations=60, **kw):
+    return na.control.PolicyConfig(
+        hidden=(32,),
+        batch=16,
+        goals=64,
+        iterations=iterations,
+        check_every=20,
+        learning_rate=1e-2,
+        **kw,
+    )
+
+
+@pytest.fixture(scope="module")
+def trained():
+    emu = na.load("pendulum")
+    return emu, na.control.train_policy(emu, "reach", _tiny(), command="test")
+
+
+def test_policy_training_lowers_the_objective_and_records_itself(trained):
+    emu, res = trained
+    h = res.history
+    assert [r["iteration"] for r in h] == [20, 40, 60] and res.iterations == 60
+    assert h[-1]["validation_objective"] < 0.7 * h[0]["validation_objective"]
+    md = res.policy.metadata
+    assert md["command"] == "test" and md["task"] == "reach" and md["steps"] == 60
+    best = min(r["validation_objective"] for r in h)
+    assert md["best_validation_objective"] == pytest.approx(best)
+
+
+def test_policy_plays_on_the_teacher_within_bounds(trained):
+    emu, res = trained
+    task = na.control.goal_task("pendulum", "reach", "30,-20,10")
+    run = na.control.run_policy(res.policy, task)
+    v = run.verdict
+    assert v.states.shape == (task.horizon + 1, 6) and v.controls.shape == (task.horizon, 3)
+    assert np.all(np.abs(v.controls) <= 1.0)
+    # the teacher's trajectory under the controls is the one judged
+    again = emu.teacher.simulate(task.start_state()[None], v.controls[None])[0]
+    np.testing.assert_allclose(again, v.states, atol=1e-9)
+    with pytest.raises(ConfigError):
+        na.control.run_policy(res.policy, na.control.get_task("truck"))
+
+
+def test_policy_saves_loads_and_refuses_bad_directories(trained, tmp_path):
+    emu, res = trained
+    path = na.control.save_policy(res.policy, emu, tmp_path / "pol")
+    pol, emu2 = na.control.load_policy(path)
+    s = jnp.asarray([0.3, -0.2, 0.1, 0.5, 0.0, -0.4], jnp.float32)
+    target = jnp.asarray([1.0, 0.5, -0.5, 0, 0, 0], jnp.float32)
+    np.testing.assert_allclose(
+        np.asarray(pol(s, target, 1.2)), np.asarray(res.policy(s, target, 1.2))
+    )
+    assert pol.metadata == res.policy.metadata and emu2.spec.name == "pendulum"
+    with pytest.raises(EmulatorError, match="not a policy directory"):
+        na.control.load_policy(tmp_path)
+    w = dict(np.load(path / "weights.npz"))
+    w["w0"][0, 0] = np.nan
+    np.savez(path / "weights.npz", **w)
+    with pytest.raises(EmulatorError, match="non-finite"):
+        na.control.load_policy(path)
+    (path / "policy.json").write_text("{")
+    with pytest.raises(EmulatorError, match="corrupt"):
+        na.control.load_policy(path)
+
+
+def test_policy_training_refuses_families_without_goals():
+    with pytest.raises(ConfigError, match="no goal family"):
+        na.control.train_policy(na.load("pendulum"), "swing-up", _tiny())
+    with pytest.raises(ConfigError):
+        na.control.train_policy(na.load("pendulum"), "reach", _tiny(iterations=0))
+
+
+# ---- goal schedules ---------------------------------------------------------------------------
+def test_goal_schedule_checks_its_entries():
+    sch = goal_schedule("pendulum", "reach", [(0.0, "30,0,0"), (1.0, [-30.0, 20.0, 0.0])])
+    assert sch.steps == (0, 20) and sch.goal_at(0) == (30.0, 0.0, 0.0)
+    assert sch.goal_at(19) == (30.0, 0.0, 0.0) and sch.goal_at(20) == (-30.0, 20.0, 0.0)
+    # long enough for the last goal from when it is set: 1 s + its own 3 s
+    assert sch.task.horizon == 80 and sch.task.target[:2] == pytest.approx(np.radians([-30, 20]))
+    for bad in (
+        [(0.5, "30,0,0")],  # not from 0
+        [(0.0, "30,0,0"), (0.0, "10,0,0")],  # not increasing
+        [(0.0, "30,0")],  # two values for three
+        [],
+    ):
+        with pytest.raises(ConfigError):
+            goal_schedule("pendulum", "reach", bad)
+    with pytest.raises(ConfigError, match="after the horizon"):
+        goal_schedule("pendulum", "reach", [(0.0, "30,0,0"), (2.0, "10,0,0")], seconds=1.0)
+
+
+def test_mpc_follows_a_goal_that_changes():
+    """Aiming at one pose, then told another after 1 s: the teacher ends in the second."""
+    emu = na.load("pendulum")
+    sch = goal_schedule("pendulum", "reach", [(0.0, "60,-30,0"), (1.0, "-40,30,20")])
+    sol = na.control.solve(emu, sch.task, key=jax.random.key(0), schedule=sch)  # the CLI's
+    assert sol.method == "gradient-mpc" and sol.verdict.success, sol.verdict.errors
+    assert sol.figures["replans"] == 16  # every 5 of 80 super steps, the switch at 20 among them
+    # until the switch it is the run that keeps the first goal for the same 4 s, after it not
+    one = goal_schedule("pendulum", "reach", [(0.0, "60,-30,0")], seconds=4.0)
+    kept = na.control.solve(emu, one.task, key=jax.random.key(0), schedule=one)
+    np.testing.assert_allclose(sol.verdict.states[:21], kept.verdict.states[:21], atol=1e-6)
+    assert np.abs(sol.verdict.states[30] - kept.verdict.states[30]).max() > 0.1
+    first = na.control.goal_task("pendulum", "reach", "60,-30,0")
+    cfg = na.control.MPCConfig()
+    with pytest.raises(ConfigError):
+        na.control.mpc(
+            emu, na.control.get_task("pendulum", "reach"), cfg, key=jax.random.key(0), schedule=sch
+        )
+
+
+# ---- the CLI ----------------------------------------------------------------------------------
+def test_cli_trains_and_plays_a_policy(tmp_path):
+    r = cli(
+        "train-policy",
+        "pendulum",
+        "--task",
+        "reach",
+        "--out",
+        "pol",
+        "--iterations",
+        20,
+        "--hidden",
+        "16",
+        "--batch",
+        8,
+        "--check",
+        1,
+        "--json",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert (
+        res["iterations"] == 20
+        and len(res["checks"]) == 1
+        and (tmp_path / "pol" / "emulator").is_dir()
+    )
+    r = cli("control", "pendulum", "--policy", "pol", "--goal", "20,10,0", "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert (
+        out["method"] == "policy" and out["goal"] == "20,10,0" and isinstance(out["success"], bool)
+    )
+    for args, words in (
+        (("control", "truck", "--policy", "pol"), "not 'truck'"),
+        (("control", "pendulum", "--policy", "."), "not a policy directory"),
+        (("control", "pendulum", "--policy", "pol", "--refine", 1), "own emulator"),
+        (("train-policy", "pendulum", "--task", "swing-up", "--out", "p2"), "no goal family"),
+    ):
+        r = cli(*args, cwd=tmp_path)
+        assert r.returncode == 1 and words in r.stderr, r.stderr
+        assert r.stderr.strip().count("\n") == 0, r.stderr
+    assert not (tmp_path / "p2").exists()
+
+
+def test_cli_goal_schedule_refusals(tmp_path):
+    (tmp_path / "bad.json").write_text('{"t": 0}')
+    (tmp_path / "late.json").write_text(json.dumps([{"t": 1, "goal": [0, 0, 0]}]))
+    for args, words in (
+        (("--goal-schedule", "bad.json"), "JSON list"),
+        (("--goal-schedule", "missing.json"), "no goal schedule file"),
+        (("--goal-schedule", "late.json"), "start at 0"),
+        (("--goal-schedule", "late.json", "--goal", "1,2,3"), "replaces --goal"),
+    ):
+        r = cli("control", "pendulum", "--task", "reach", *args, cwd=tmp_path)
+        assert r.returncode == 1 and words in r.stderr, r.stderr
