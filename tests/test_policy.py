@@ -152,12 +152,8 @@ def test_mpc_follows_a_goal_that_changes():
     kept = na.control.solve(emu, one.task, key=jax.random.key(0), schedule=one)
     np.testing.assert_allclose(sol.verdict.states[:21], kept.verdict.states[:21], atol=1e-6)
     assert np.abs(sol.verdict.states[30] - kept.verdict.states[30]).max() > 0.1
-    first = na.control.goal_task("pendulum", "reach", "60,-30,0")
-    cfg = na.control.MPCConfig()
-    with pytest.raises(ConfigError):
-        na.control.mpc(
-            emu, na.control.get_task("pendulum", "reach"), cfg, key=jax.random.key(0), schedule=sch
-        )
+    with pytest.raises(ConfigError, match="schedule's own"):  # not the schedule's task
+        na.control.mpc(emu, one.task, key=jax.random.key(0), schedule=sch)
 
 
 # ---- the CLI ----------------------------------------------------------------------------------
