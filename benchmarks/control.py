@@ -23,12 +23,15 @@ baselines get the same budget on every task.
     .venv/bin/python benchmarks/control.py --models truck lander --budget-s 60
     .venv/bin/python benchmarks/control.py --models lander --emulator lander=runs/lander-a
     .venv/bin/python benchmarks/control.py --random-goals 10      # goal families, seeded
+    .venv/bin/python benchmarks/control.py --random-goals 8 --models pendulum \
+        --policy pendulum=runs/policies/pendulum-reach              # + a trained policy
 
 With ``--random-goals N`` each model's goal family (``control.tasks.GoalFamily``: truck
 ``park``, lander ``land``, dolphin ``swim``, pendulum ``reach``) is run on N goals drawn from
 its documented random range (``--goal-seed``), each by the task's own method (MPC where the task
 is closed loop), judged on the teacher; the report gives the success rate and the median time
-to success.
+to success. ``--policy MODEL=DIR`` also plays a goal-conditioned policy (``neuroanimator
+train-policy``) on the same goals, with its training time beside, and per goal served.
 """
 
 from __future__ import annotations
@@ -153,29 +156,59 @@ def _summary(runs: list[dict]) -> dict:
 GOAL_TASKS = {"pendulum": "reach", "truck": "park", "lander": "land", "dolphin": "swim"}
 
 
+def policy_run(policy, task) -> dict:
+    """A goal-conditioned policy played on the teacher (no optimization at run time)."""
+    res = na.control.run_policy(policy, task)
+    return {**_outcome(res)}
+
+
 def random_goal_report(args) -> dict:
     from neuroanimator.control.tasks import goal_task, random_goals
 
     paths = dict(e.split("=", 1) for e in args.emulator)
+    policies = dict(e.split("=", 1) for e in args.policy)
     report: dict = {"goals_per_family": args.random_goals, "goal_seed": args.goal_seed}
     for model in args.models or list(GOAL_TASKS):
-        emu = na.load(paths.get(model, model))
         name = GOAL_TASKS[model]
-        runs = []
-        for k, goal in enumerate(random_goals(model, name, args.random_goals, args.goal_seed)):
-            task = goal_task(model, name, goal)
-            fn = gradient_mpc if task.closed_loop else gradient_open
-            out = {"goal": [_r(g) for g in goal], **fn(emu, task, k, args.iterations)}
-            print(f"{model}/{name} goal {k}: {out}", file=sys.stderr)
-            runs.append(out)
-        ok = [r for r in runs if r["success"]]
-        times = [r["time_to_success_s"] for r in ok]
-        report[f"{model}/{name}"] = {
-            "method": "gradient-mpc" if task.closed_loop else "gradient-open-loop",
-            "success_rate": len(ok) / len(runs),
-            "median_time_to_success_s": _r(float(np.median(times))) if times else None,
-            "runs": runs,
-        }
+        goals = random_goals(model, name, args.random_goals, args.goal_seed)
+        methods = {}
+        if not args.policy_only:
+            emu = na.load(paths.get(model, model))
+            methods["task"] = lambda task, k, emu=emu: (
+                gradient_mpc if task.closed_loop else gradient_open
+            )(emu, task, k, args.iterations)
+        if model in policies:
+            pol, _ = na.control.load_policy(policies[model])
+            if pol.task != name:
+                raise SystemExit(f"{policies[model]} is a policy for {pol.task!r}, not {name!r}")
+            methods["policy"] = lambda task, k, pol=pol: policy_run(pol, task)
+        for method, fn in methods.items():
+            runs = []
+            for k, goal in enumerate(goals):
+                task = goal_task(model, name, goal)
+                out = {"goal": [_r(g) for g in goal], **fn(task, k)}
+                print(f"{model}/{name} {method} goal {k}: {out}", file=sys.stderr)
+                runs.append(out)
+            ok = [r for r in runs if r["success"]]
+            times = [r["time_to_success_s"] for r in ok]
+            label = (
+                ("gradient-mpc" if task.closed_loop else "gradient-open-loop")
+                if method == "task"
+                else "policy"
+            )
+            row = {
+                "method": label,
+                "success_rate": len(ok) / len(runs),
+                "median_time_to_success_s": _r(float(np.median(times))) if times else None,
+                "runs": runs,
+            }
+            if method == "policy":
+                trained = pol.metadata
+                row["policy"] = policies[model]
+                row["training_s"] = _r(trained["seconds"])
+                row["training_s_per_goal"] = _r(trained["seconds"] / len(runs))
+                row["training_command"] = trained.get("command")
+            report[f"{model}/{name}" + ("" if method == "task" else " (policy)")] = row
     print(json.dumps(report, indent=1))
     return report
 
@@ -198,6 +231,16 @@ def main(argv: list[str] | None = None) -> dict:
     )
     ap.add_argument("--random-goals", type=int, default=0, metavar="N")
     ap.add_argument("--goal-seed", type=int, default=0)
+    ap.add_argument(
+        "--policy",
+        nargs="*",
+        default=[],
+        metavar="MODEL=DIR",
+        help="with --random-goals: also play the goal-conditioned policy in DIR on the goals",
+    )
+    ap.add_argument(
+        "--policy-only", action="store_true", help="with --policy: skip the task's own method"
+    )
     args = ap.parse_args(argv)
     if args.random_goals:
         return random_goal_report(args)

@@ -63,7 +63,8 @@ def test_objective_terms_compose_and_wrap_angles():
 
 def test_gradient_through_emulator_matches_finite_differences(emu, teacher):
     task = _custom_task(teacher, "fd", [0.6, 0.0, -0.9], horizon=6)
-    loss = jax.jit(_loss_fn(emu, task))
+    plan_loss = _loss_fn(emu, lambda goal: task.objective)
+    loss = jax.jit(lambda p, s0, t0, u_past, f: plan_loss(p, s0, t0, u_past, f, None))
     s0, u_past, f = jnp.zeros(6), jnp.zeros((6, 3)), jnp.zeros((6, 6))
     p = 0.5 * jax.random.normal(jax.random.key(3), (6, 3))
     g = np.asarray(jax.grad(loss)(p, s0, 0, u_past, f))

@@ -212,3 +212,29 @@ def test_cli_goal_schedule_refusals(tmp_path):
     ):
         r = cli("control", "pendulum", "--task", "reach", *args, cwd=tmp_path)
         assert r.returncode == 1 and words in r.stderr, r.stderr
+
+
+def test_plans_toward_goals_of_one_family_share_one_compilation():
+    """Two parking spots with the same horizon: the second plan compiles nothing, and each
+    plan is the one its own task's objective gives."""
+    from neuroanimator.control.synthesize import _plan_run
+
+    emu = na.load("truck")
+    a = na.control.goal_task("truck", "park", "-6,3,-60")
+    b = na.control.goal_task("truck", "park", "-5,-3.5,45")
+    assert a.horizon == b.horizon and a.goal == (-6.0, 3.0, -60.0)
+    cfg = na.control.SynthConfig(iterations=20, chunk=10, restarts=2)
+    before = _plan_run._cache_size()
+    ra = na.control.synthesize(emu, a, cfg, key=jax.random.key(0))
+    mid = _plan_run._cache_size()
+    rb = na.control.synthesize(emu, b, cfg, key=jax.random.key(0))
+    assert mid == before + 1 and _plan_run._cache_size() == mid
+    # the traced objective is the task's own: the same plan as the task's objective would give
+    import dataclasses
+
+    plain = na.control.synthesize(
+        emu, dataclasses.replace(b, goal=None), cfg, key=jax.random.key(0)
+    )
+    # (up to float32 rounding of the goal's constants, grown over 20 Adam steps)
+    np.testing.assert_allclose(rb.controls, plain.controls, atol=5e-3)
+    assert np.abs(ra.controls - rb.controls).max() > 0.05

@@ -26,7 +26,7 @@ from ..emulator.rollout import fold, rollout_jax
 from ..errors import ConfigError
 from ..models.base import AbstractTeacher
 from .tasks import Task
-from .tasks.core import GoalFamily
+from .tasks.core import GoalFamily, goal_family
 
 ProgressFn = Callable[[int, int], None]
 
@@ -137,20 +137,18 @@ def unsquash(u, low, high, margin: float = 1e-3):
 
 
 # ---- the planner ----------------------------------------------------------------------------
-def _loss_fn(emulator: Emulator, task: Task, family=None):
-    """``loss(p (T, U), s0 (S,), t0, u_past (T, U), f (T, F), goal)``: the task objective of
-    the emulated trajectory under ``squash(p)``, with the steps before ``t0`` already executed
-    (controls ``u_past``, state held at s0: ``rollout_jax(..., t0=t0)``). With a goal
-    ``family`` the objective is ``family.objective(goal, T)`` of the (traced) goal values, so
-    one compilation serves every goal; else ``task.objective`` (``goal`` unused)."""
+def _loss_fn(emulator: Emulator, objective_of: Callable):
+    """``loss(p (T, U), s0 (S,), t0, u_past (T, U), f (T, F), goal)``: the objective
+    ``objective_of(goal)`` of the emulated trajectory under ``squash(p)``, with the steps
+    before ``t0`` already executed (controls ``u_past``, state held at s0:
+    ``rollout_jax(..., t0=t0)``)."""
     mid, half = _bounds(emulator.teacher)
     lo, hi = mid - half, mid + half
 
     def loss(p, s0, t0, u_past, f, goal):
         u = squash(p, lo, hi)
         u = jnp.where((jnp.arange(u.shape[0]) < t0)[:, None], u_past, u)
-        objective = task.objective if family is None else family.objective(goal, task.horizon)
-        return objective(rollout_jax(emulator, s0, u, f, t0=t0), u)
+        return objective_of(goal)(rollout_jax(emulator, s0, u, f, t0=t0), u)
 
     return loss
 
@@ -177,12 +175,18 @@ def _plan_init(p, *, config: SynthConfig):
     return p, jax.vmap(opt.init)(p), p, jnp.full(p.shape[:1], jnp.inf, jnp.float32)
 
 
-@functools.partial(jax.jit, static_argnames=("task", "config", "family"))
+@functools.partial(jax.jit, static_argnames=("task", "config", "family", "horizon"))
 def _plan_run(
-    emulator: Emulator, state, s0, t0, u_past, goal, *, task: Task, config: SynthConfig, family
+    emulator: Emulator, state, s0, t0, u_past, goal, *, task, config: SynthConfig, family, horizon
 ):
+    """``config.chunk`` optimizer steps of every restart. The objective is ``task``'s, or with
+    a goal ``family`` (``task`` None) ``family.objective(goal, horizon)`` of the traced goal
+    values: one compilation serves every goal of the family at that horizon."""
     opt = _optimizer(config)
-    loss = _loss_fn(fold(emulator), task, family)
+    if family is None:
+        loss = _loss_fn(fold(emulator), lambda goal: task.objective)
+    else:
+        loss = _loss_fn(fold(emulator), lambda goal: family.objective(goal, horizon))
     grad = jax.value_and_grad(loss)
     F = emulator.teacher.spec.nforce
 
@@ -225,22 +229,25 @@ class Planner:
         return _plan_init(p, config=_solver_settings(self.config))
 
     def run(self, state, s0, t0, u_past, goal=None):
-        """With a ``family``, ``goal`` (its values) sets the objective: changing it compiles
+        """``goal``: the values of the family's goal to plan toward (default ``task.goal``);
+        with a family (``family``, or the one ``task`` was made from), changing it compiles
         nothing."""
         settings = _solver_settings(self.config)
-        if (self.family is None) != (goal is None):
+        family = self.family or goal_family(self.task)
+        goal = self.task.goal if goal is None else goal
+        if (family is None) != (goal is None):
             raise ConfigError("a planner with a goal family takes a goal, and only then")
-        goal = jnp.zeros(0) if goal is None else jnp.asarray(goal, jnp.float32)
         return _plan_run(
             self.emulator,
             state,
             s0,
             t0,
             u_past,
-            goal,
-            task=self.task,
+            jnp.zeros(0) if goal is None else jnp.asarray(goal, jnp.float32),
+            task=self.task if family is None else None,
             config=settings,
-            family=self.family,
+            family=family,
+            horizon=self.task.horizon,
         )
 
 

@@ -63,6 +63,9 @@ class Task:
         closed_loop: the method that solves the task by default: True for receding-horizon
             control (MPC, re-planning from the teacher's state), False for one open-loop plan
             (where feedback is not needed, open loop is the faster of the two).
+        goal: the goal values of a task made from its family's goal (``goal_task``), else
+            None; planners then trace the objective as ``family.objective(goal, horizon)``,
+            so that plans toward other goals of the same horizon compile nothing.
     """
 
     name: str
@@ -75,6 +78,7 @@ class Task:
     target: tuple[float, ...] | None = None
     nominal: tuple[float, ...] | None = None
     closed_loop: bool = False
+    goal: tuple[float, ...] | None = None
 
     def start_state(self) -> np.ndarray:
         return np.asarray(self.start, dtype=np.float64)
@@ -99,6 +103,7 @@ class Task:
             "target": None if self.target is None else list(self.target),
             "nominal": None if self.nominal is None else list(self.nominal),
             "closed_loop": self.closed_loop,
+            **({"goal": list(self.goal)} if self.goal is not None else {}),
             "description": self.description,
             "objective_terms": [[n, w] for n, w, _ in self.objective.terms],
         }
@@ -268,7 +273,15 @@ def goal_task(
     values = _goal_values(model, task.name, family, goal)
     if seconds is not None and not seconds > 0:
         raise ConfigError(f"--seconds must be positive, got {seconds}")
-    return family.build(values, seconds)
+    return dataclasses.replace(family.build(values, seconds), goal=tuple(values))
+
+
+def goal_family(task: Task) -> GoalFamily | None:
+    """The goal family a task was made from (``task.goal`` set), else None."""
+    if task.goal is None:
+        return None
+    family = _goal_families(task.model).get(task.name)
+    return family if family is not None and family.objective is not None else None
 
 
 def _goal_values(model: str, name: str, family: GoalFamily, goal) -> list[float]:
@@ -343,7 +356,7 @@ def goal_schedule(
     steps = tuple(round(t / dt) for t in times)
     if any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
         raise ConfigError(f"goal schedule times must be at least one super step ({dt:g} s) apart")
-    final = family.build(goals[-1], seconds)
+    final = dataclasses.replace(family.build(goals[-1], seconds), goal=tuple(goals[-1]))
     if steps[-1] >= final.horizon:
         raise ConfigError(f"the last goal is set at {times[-1]:g} s, after the horizon")
     return GoalSchedule(family, steps, tuple(tuple(g) for g in goals), final)
