@@ -23,6 +23,7 @@ baselines get the same budget on every task.
     .venv/bin/python benchmarks/control.py --models truck lander --budget-s 60
     .venv/bin/python benchmarks/control.py --models lander --emulator lander=runs/lander-a
     .venv/bin/python benchmarks/control.py --random-goals 10      # goal families, seeded
+    .venv/bin/python benchmarks/control.py --random-schedules 8   # goals that change
     .venv/bin/python benchmarks/control.py --random-goals 8 --models pendulum \
         --policy pendulum=runs/policies/pendulum-reach              # + a trained policy
 
@@ -31,7 +32,10 @@ With ``--random-goals N`` each model's goal family (``control.tasks.GoalFamily``
 its documented random range (``--goal-seed``), each by the task's own method (MPC where the task
 is closed loop), judged on the teacher; the report gives the success rate and the median time
 to success. ``--policy MODEL=DIR`` also plays a goal-conditioned policy (``neuroanimator
-train-policy``) on the same goals, with its training time beside, and per goal served.
+train-policy``) on the same goals, with its training time beside, and per goal served. With
+``--random-schedules N`` MPC follows N schedules per family: a random goal, replaced by another
+at a random time in the first third of the first one's horizon, judged at the end (the wall
+time includes the compilation: one per schedule horizon).
 """
 
 from __future__ import annotations
@@ -213,6 +217,42 @@ def random_goal_report(args) -> dict:
     return report
 
 
+def random_schedule_report(args) -> dict:
+    """MPC after goals that change: per family, N schedules of two random goals, the second
+    set at a random time in the first third of the first goal's horizon; judged on the teacher
+    toward the second goal at the end."""
+    from neuroanimator.control.tasks import goal_schedule, goal_task, random_goals
+
+    paths = dict(e.split("=", 1) for e in args.emulator)
+    n = args.random_schedules
+    report: dict = {"schedules_per_family": n, "goal_seed": args.goal_seed}
+    for model in args.models or list(GOAL_TASKS):
+        emu = na.load(paths.get(model, model))
+        name = GOAL_TASKS[model]
+        goals = random_goals(model, name, 2 * n, args.goal_seed)
+        rng = np.random.default_rng(args.goal_seed)
+        runs = []
+        for k in range(n):
+            first = goal_task(model, name, goals[2 * k])
+            dt = emu.spec.dt_super
+            switch = dt * round(rng.uniform(0.1, 1 / 3) * first.horizon)
+            sch = goal_schedule(model, name, [(0.0, goals[2 * k]), (switch, goals[2 * k + 1])])
+            sol = na.control.solve(emu, sch.task, key=jax.random.key(k), schedule=sch)
+            out = {**sch.to_dict(), **_outcome(sol), "replans": sol.figures["replans"]}
+            print(f"{model}/{name} schedule {k}: {out}", file=sys.stderr)
+            runs.append(out)
+        ok = [r for r in runs if r["success"]]
+        times = [r["time_to_success_s"] for r in ok]
+        report[f"{model}/{name}"] = {
+            "method": "gradient-mpc",
+            "success_rate": len(ok) / len(runs),
+            "median_time_to_success_s": _r(float(np.median(times))) if times else None,
+            "runs": runs,
+        }
+    print(json.dumps(report, indent=1))
+    return report
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--models", nargs="*", default=None, help="default: every shipped emulator")
@@ -241,9 +281,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument(
         "--policy-only", action="store_true", help="with --policy: skip the task's own method"
     )
+    ap.add_argument("--random-schedules", type=int, default=0, metavar="N")
     args = ap.parse_args(argv)
     if args.random_goals:
         return random_goal_report(args)
+    if args.random_schedules:
+        return random_schedule_report(args)
     if args.seeds < 1 or args.baseline_seeds < 1:
         ap.error("--seeds and --baseline-seeds must be at least 1")
     paths = dict(e.split("=", 1) for e in args.emulator)

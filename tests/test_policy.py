@@ -238,3 +238,17 @@ def test_plans_toward_goals_of_one_family_share_one_compilation():
     # (up to float32 rounding of the goal's constants, grown over 20 Adam steps)
     np.testing.assert_allclose(rb.controls, plain.controls, atol=5e-3)
     assert np.abs(ra.controls - rb.controls).max() > 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("model", "name"), FAMILIES[2:])
+def test_free_body_and_dolphin_policies_train_and_play(model, name):  # ~15 s each
+    emu = na.load(model)
+    cfg = na.control.PolicyConfig(hidden=(16,), batch=4, goals=8, iterations=4, check_every=2)
+    res = na.control.train_policy(emu, name, cfg)
+    assert len(res.history) == 2 and np.isfinite(res.history[-1]["validation_objective"])
+    task = na.control.goal_task(model, name, random_goals(model, name, 1, 3)[0])
+    run = na.control.run_policy(res.policy, task)
+    assert run.verdict.states.shape == (task.horizon + 1, emu.spec.nstate)
+    lo, hi = emu.spec.control_low, emu.spec.control_high
+    assert np.all(run.verdict.controls >= lo) and np.all(run.verdict.controls <= hi)

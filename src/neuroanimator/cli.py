@@ -874,6 +874,9 @@ def train_policy(
     ] = None,
     batch: Annotated[int, typer.Option(help="Random goals per optimizer step.")] = 128,
     hidden: Annotated[str, typer.Option(help="Hidden widths, comma separated.")] = "128,128",
+    patience: Annotated[
+        int, typer.Option(help="Stop after this many checks (every 100 steps) without gain.")
+    ] = 8,
     seed: Annotated[int, typer.Option(help="Seed of the training goals and weights.")] = 0,
     check: Annotated[
         int, typer.Option(help="Random held-out goals the policy is then played on the teacher.")
@@ -902,6 +905,7 @@ def train_policy(
         batch=batch,
         iterations=iterations,
         seconds=None if minutes is None else 60.0 * minutes,
+        patience=patience,
         seed=seed,
     )
     with _progress(as_json) as prog:

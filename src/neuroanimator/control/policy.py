@@ -26,6 +26,7 @@ atomically; ``load_policy`` reads it back with the same checks as ``load``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -382,6 +383,12 @@ def _input_normalizer(draft: Policy, pool: _Goals, steps: int, dt: float, spread
     return Normalizer.fit(np.asarray(x))
 
 
+@eqx.filter_jit
+def _act(policy: Policy, s, target, tau):
+    """One policy evaluation, compiled once per policy structure (the weights are traced)."""
+    return policy(s, target, tau)
+
+
 def run_policy(policy: Policy, task: Task, *, progress_fn=None) -> PolicyRun:
     """Play ``policy`` on the teacher for ``task`` (a task of the policy's family, e.g.
     ``goal_task(model, name, goal)``): one policy evaluation and one teacher super step at a
@@ -392,7 +399,7 @@ def run_policy(policy: Policy, task: Task, *, progress_fn=None) -> PolicyRun:
     if task.target is None:
         raise ConfigError(f"task {task.name!r} has no goal state for the policy")
     t0 = time.perf_counter()
-    act = jax.jit(policy.__call__)
+    act = functools.partial(_act, policy)
     target = jnp.asarray(task.target, jnp.float32)
     dt, T = teacher.spec.dt_super, task.horizon
     s = task.start_state()

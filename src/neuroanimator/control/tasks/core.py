@@ -319,9 +319,10 @@ class GoalSchedule:
         dt = make(self.task.model).spec.dt_super
         return {
             "goals": [
-                {"t": s * dt, "goal": list(g)} for s, g in zip(self.steps, self.goals, strict=True)
+                {"t": round(s * dt, 9), "goal": list(g)}
+                for s, g in zip(self.steps, self.goals, strict=True)
             ],
-            "seconds": self.task.horizon * dt,
+            "seconds": round(self.task.horizon * dt, 9),
         }
 
 
