@@ -161,9 +161,14 @@ GOAL_TASKS = {"pendulum": "reach", "truck": "park", "lander": "land", "dolphin":
 
 
 def policy_run(policy, task) -> dict:
-    """A goal-conditioned policy played on the teacher (no optimization at run time)."""
+    """A goal-conditioned policy played on the teacher (no optimization at run time), after
+    an untimed warm-up run of the same task (compiling the policy and the verdict's objective
+    for this horizon), as MPC's time excludes its compilation."""
+    t0 = time.perf_counter()
+    na.control.run_policy(policy, task)
+    warm_s = _r(time.perf_counter() - t0)
     res = na.control.run_policy(policy, task)
-    return {**_outcome(res)}
+    return {**_outcome(res), "warmup_run_s": warm_s}
 
 
 def random_goal_report(args) -> dict:

@@ -518,8 +518,13 @@ def export(
     if seconds <= 0:
         raise ConfigError("--seconds must be positive")
     emu = na.load(emulator)
-    path = export_onnx(emu, out_path, source=emulator)
-    res = {"out": str(path), "bytes": path.stat().st_size, **check_export(emu, path, seconds)}
+    with _progress(as_json) as prog:
+        bar = _lazy_bar(prog, f"{emu.spec.name}: export")
+        bar(0, 2, "converting (jax2onnx)")
+        path = export_onnx(emu, out_path, source=emulator)
+        bar(1, 2, "checking in onnxruntime against JAX")
+        res = {"out": str(path), "bytes": path.stat().st_size, **check_export(emu, path, seconds)}
+        bar(2, 2, "")
     if as_json:
         _emit(res)
     else:
