@@ -186,6 +186,11 @@ def random_goal_report(args) -> dict:
             methods["task"] = lambda task, k, emu=emu: (
                 gradient_mpc if task.closed_loop else gradient_open
             )(emu, task, k, args.iterations)
+        for b in args.goal_baselines:
+            teacher = na.models.make(model)
+            methods[b] = lambda task, k, b=b, teacher=teacher: baseline(
+                b, teacher, task, k, args.budget_s
+            )
         if model in policies:
             pol, _ = na.control.load_policy(policies[model])
             if pol.task != name:
@@ -203,7 +208,7 @@ def random_goal_report(args) -> dict:
             label = (
                 ("gradient-mpc" if task.closed_loop else "gradient-open-loop")
                 if method == "task"
-                else "policy"
+                else method
             )
             row = {
                 "method": label,
@@ -217,7 +222,7 @@ def random_goal_report(args) -> dict:
                 row["training_s"] = _r(trained["seconds"])
                 row["training_s_per_goal"] = _r(trained["seconds"] / len(runs))
                 row["training_command"] = trained.get("command")
-            report[f"{model}/{name}" + ("" if method == "task" else " (policy)")] = row
+            report[f"{model}/{name}" + ("" if method == "task" else f" ({method})")] = row
     print(json.dumps(report, indent=1))
     return report
 
@@ -284,7 +289,16 @@ def main(argv: list[str] | None = None) -> dict:
         help="with --random-goals: also play the goal-conditioned policy in DIR on the goals",
     )
     ap.add_argument(
-        "--policy-only", action="store_true", help="with --policy: skip the task's own method"
+        "--policy-only",
+        action="store_true",
+        help="with --policy or --goal-baselines: skip the task's own method",
+    )
+    ap.add_argument(
+        "--goal-baselines",
+        nargs="*",
+        default=[],
+        choices=list(BASELINES),
+        help="with --random-goals: also these searches on the teacher, --budget-s each goal",
     )
     ap.add_argument("--random-schedules", type=int, default=0, metavar="N")
     args = ap.parse_args(argv)

@@ -97,7 +97,8 @@ def mpc(
         progress_fn: ``progress_fn(super steps executed, horizon)``.
         schedule: goals that change while it runs (``tasks.goal_schedule``): each re-plan
             aims at the goal in force then (one compilation for all of them), a goal change
-            triggers a re-plan at once, and ``task`` must be ``schedule.task`` (the last
+            triggers a re-plan at once with the first plan's iterations (warm-started from
+            the plan for the previous goal), and ``task`` must be ``schedule.task`` (the last
             goal's, over the whole horizon, whose success test judges the end).
     """
     config = config or MPCConfig()
@@ -122,10 +123,13 @@ def mpc(
     t, replans, e_evals, chunks = 0, 0, 0, max(1, -(-pc.iterations // pc.chunk))
     history: list[float] = []
     history_s: list[float] = []
+    first_chunks = chunks
     while t < T:
         s0 = jnp.asarray(s, jnp.float32)
         past = jnp.asarray(executed, jnp.float32)
         goal = goal_at(t)
+        if t in switches:  # a new goal: as many iterations as the first plan
+            chunks = first_chunks
         for _ in range(chunks):
             state = planner.run(state, s0, t, past, goal)
         e_evals += chunks * pc.chunk * pc.restarts
