@@ -35,7 +35,9 @@ def test_onnx_rollout_matches_jax(exported, model):
     # one super step: the export's own rounding, before the dynamics amplify it
     assert res["one_step_point_error"] < 2e-4
     # over 2 s: within what float32 rounding alone makes of the same chain in JAX (folded vs
-    # unfolded), or 1e-4 of the length where that floor is lower still
+    # unfolded, or a one-ulp change of the starts, grown over the rollout), or 1e-4 of the
+    # length where that floor is lower still
+    assert res["float32_floor"] == max(res["float32_unfolded"], res["float32_one_ulp"])
     assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
     assert res["median_point_error"] <= max(1e-4, res["float32_floor"])
 

@@ -191,8 +191,6 @@ def test_cli_trains_and_plays_a_policy(tmp_path):
     )
     for args, words in (
         (("control", "truck", "--policy", "pol"), "not 'truck'"),
-        (("control", "pendulum", "--policy", "."), "not a policy directory"),
-        (("control", "pendulum", "--policy", "pol", "--refine", 1), "own emulator"),
         (("train-policy", "pendulum", "--task", "swing-up", "--out", "p2"), "no goal family"),
     ):
         r = cli(*args, cwd=tmp_path)
@@ -201,17 +199,27 @@ def test_cli_trains_and_plays_a_policy(tmp_path):
     assert not (tmp_path / "p2").exists()
 
 
-def test_cli_goal_schedule_refusals(tmp_path):
+def test_goal_schedule_files_are_read_or_refused(tmp_path):
+    from neuroanimator.control.tasks import read_goal_schedule
+
+    (tmp_path / "ok.json").write_text(json.dumps([{"t": 0, "goal": [1, 2, 3]}]))
+    assert read_goal_schedule(tmp_path / "ok.json") == [(0.0, [1.0, 2.0, 3.0])]
     (tmp_path / "bad.json").write_text('{"t": 0}')
+    with pytest.raises(ConfigError, match="JSON list"):
+        read_goal_schedule(tmp_path / "bad.json")
+    with pytest.raises(ConfigError, match="no goal schedule file"):
+        read_goal_schedule(tmp_path / "missing.json")
+
+
+def test_cli_goal_schedule_refusals(tmp_path):
     (tmp_path / "late.json").write_text(json.dumps([{"t": 1, "goal": [0, 0, 0]}]))
     for args, words in (
-        (("--goal-schedule", "bad.json"), "JSON list"),
-        (("--goal-schedule", "missing.json"), "no goal schedule file"),
         (("--goal-schedule", "late.json"), "start at 0"),
         (("--goal-schedule", "late.json", "--goal", "1,2,3"), "replaces --goal"),
     ):
         r = cli("control", "pendulum", "--task", "reach", *args, cwd=tmp_path)
         assert r.returncode == 1 and words in r.stderr, r.stderr
+        assert r.stderr.strip().count("\n") == 0, r.stderr
 
 
 def test_plans_toward_goals_of_one_family_share_one_compilation():

@@ -531,7 +531,7 @@ def export(
         out.print(
             f"wrote {path} ({res['bytes'] / 1e3:.0f} kB); onnxruntime vs JAX over "
             f"{seconds:g} s: key points within {res['max_point_error']:.1e} of the model's "
-            f"length (JAX's own float32 paths differ by {res['float32_floor']:.1e})"
+            f"length (JAX's own float32 rounding grows to {res['float32_floor']:.1e})"
         )
 
 

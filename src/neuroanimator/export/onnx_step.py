@@ -181,9 +181,14 @@ def check_export(
     Returns ``one_step_point_error`` (the largest key-point distance after the first super
     step, as a fraction of the model's length: the export's own rounding, before any
     dynamics amplify it), ``max_point_error`` / ``median_point_error`` (over rollouts, of the
-    largest key-point distance over time) and ``float32_floor``:
-    the same figure between JAX's own two float32 evaluations of the chain (folded, as every
-    rollout runs, and unfolded), the rounding noise that any float32 runtime sits within.
+    largest key-point distance over time) and ``float32_floor``: the rounding noise that any
+    float32 runtime sits within, the larger of two JAX-only figures of the same kind: between
+    its two float32 evaluations of the chain (folded, as every rollout runs, and unfolded;
+    ``float32_unfolded``) and what a one-ulp change of the starts grows into over the rollout
+    (``float32_one_ulp``). In a chaotic rollout any rounding difference grows, by an amount
+    that depends on where it enters, so one such sample alone can understate it (the first
+    alone was 6.7× below onnxruntime's difference in the pendulum's worst rollout on an AVX2
+    machine, the second 2.9×).
     """
     from ..emulator.rollout import batch_rollout, host_inputs
 
@@ -199,8 +204,13 @@ def check_export(
     ref = emulator.rollout(s0, u, f)
     got = OnnxStep(path).rollout(s0, u, f).astype(np.float64)
     unfolded = np.asarray(jax.jit(batch_rollout)(emulator, s0, u, f), np.float64)
+    nudged = emulator.rollout(np.nextafter(s0, np.float32(np.inf)).astype(np.float32), u, f)
     err = _point_error(t, ref, got)
     first = _point_error(t, ref[:, :2], got[:, :2])
+    floors = {
+        "float32_unfolded": float(np.max(_point_error(t, ref, unfolded))),
+        "float32_one_ulp": float(np.max(_point_error(t, ref, nudged))),
+    }
     return {
         "seconds": T * t.spec.dt_super,
         "rollouts": batch,
@@ -208,5 +218,6 @@ def check_export(
         "one_step_point_error": float(np.max(first)),
         "max_point_error": float(np.max(err)),
         "median_point_error": float(np.median(err)),
-        "float32_floor": float(np.max(_point_error(t, ref, unfolded))),
+        "float32_floor": max(floors.values()),
+        **floors,
     }
