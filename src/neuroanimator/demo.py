@@ -51,7 +51,7 @@ def run_demo(
     video_size: tuple[int, int] = (400, 400),
     viewer: bool = True,
     control: bool = True,
-    baseline_s: float = 5.0,
+    baseline_s: float = 4.0,
 ) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
