@@ -186,7 +186,8 @@ def _control(
     mpc = sol.method == "gradient-mpc"
     curves = [
         {
-            "label": sol.method + (": predicted at each re-plan" if mpc else ": best restart"),
+            "label": sol.method,
+            "curve": "predicted at each re-plan" if mpc else "best restart",
             "t": sol.figures.get("history_s", []),
             "objective": sol.figures.get("history", []),
             "on": "emulator",
@@ -211,7 +212,8 @@ def _control(
         t, obj = zip(*base.trace, strict=True) if base.trace else ((), ())
         curves.append(
             {
-                "label": f"{method}: best so far",
+                "label": method,
+                "curve": "best so far",
                 "t": list(t),
                 "objective": list(obj),
                 "on": "teacher",

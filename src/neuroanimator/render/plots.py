@@ -196,8 +196,9 @@ def plot_control_objective(curves: list[dict], path: str | os.PathLike, *, title
 
     Args:
         curves: per method {"label", "t" (s), "objective", "on" ("teacher" or
-            "emulator": which model the objective was measured on), and optionally "final":
-            (t, teacher objective, success) — the verdict, drawn as a star (filled: success)}.
+            "emulator": which model the objective was measured on), and optionally "curve"
+            (what the curve's points are, e.g. "best so far") and "final": (t, teacher
+            objective, success) — the verdict, drawn as a star (filled: success)}.
     """
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for k, c in enumerate(curves):
@@ -212,7 +213,8 @@ def plot_control_objective(curves: list[dict], path: str | os.PathLike, *, title
                 "o",
                 ms=3.5,
                 color=color,
-                label=f"{c['label']} (on the {on}; {len(c['t'])} point{'s' * (len(c['t']) != 1)})",
+                label=f"{c['label']}{': ' + c['curve'] if c.get('curve') else ''} (on the {on}; "
+                f"{len(c['t'])} point{'s' * (len(c['t']) != 1)})",
             )
         if c.get("final") is not None:
             t, obj, ok = c["final"]
