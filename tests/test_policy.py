@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_cli import cli
+from test_cli import cli, ok_json
 
 import neuroanimator as na
 from neuroanimator.control.tasks import goal_schedule, random_goals
@@ -158,34 +158,34 @@ def test_mpc_follows_a_goal_that_changes():
 
 # ---- the CLI ----------------------------------------------------------------------------------
 def test_cli_trains_and_plays_a_policy(tmp_path):
-    r = cli(
-        "train-policy",
-        "pendulum",
-        "--task",
-        "reach",
-        "--out",
-        "pol",
-        "--iterations",
-        20,
-        "--hidden",
-        "16",
-        "--batch",
-        8,
-        "--check",
-        1,
-        "--json",
-        cwd=tmp_path,
+    res = ok_json(
+        cli(
+            "train-policy",
+            "pendulum",
+            "--task",
+            "reach",
+            "--out",
+            "pol",
+            "--iterations",
+            20,
+            "--hidden",
+            "16",
+            "--batch",
+            8,
+            "--check",
+            1,
+            "--json",
+            cwd=tmp_path,
+        )
     )
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout)
     assert (
         res["iterations"] == 20
         and len(res["checks"]) == 1
         and (tmp_path / "pol" / "emulator").is_dir()
     )
-    r = cli("control", "pendulum", "--policy", "pol", "--goal", "20,10,0", "--json", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    out = json.loads(r.stdout)
+    out = ok_json(
+        cli("control", "pendulum", "--policy", "pol", "--goal", "20,10,0", "--json", cwd=tmp_path)
+    )
     assert (
         out["method"] == "policy" and out["goal"] == "20,10,0" and isinstance(out["success"], bool)
     )

@@ -55,6 +55,16 @@ def _lazy_bar(prog: Progress, description: str):
     return update
 
 
+def _widths(hidden: str) -> tuple[int, ...]:
+    """``--hidden`` ("128,128") as layer widths; anything else is a one-line error."""
+    from neuroanimator.errors import ConfigError
+
+    try:
+        return tuple(int(h) for h in hidden.split(",") if h.strip())
+    except ValueError:
+        raise ConfigError(f"--hidden must be comma-separated integers, got {hidden!r}") from None
+
+
 def _command_line() -> str:
     """This invocation as a shell command (recorded in what it writes, to reproduce it)."""
     return "neuroanimator " + " ".join(shlex.quote(a) for a in sys.argv[1:])
@@ -197,13 +207,9 @@ def train(
     from neuroanimator.data import load_dataset
     from neuroanimator.emulator import TrainConfig, save
     from neuroanimator.emulator import train as fit
-    from neuroanimator.errors import ConfigError
 
     teacher = na.models.make(model)
-    try:
-        widths = tuple(int(h) for h in hidden.split(",") if h.strip())
-    except ValueError:
-        raise ConfigError(f"--hidden must be comma-separated integers, got {hidden!r}") from None
+    widths = _widths(hidden)
     config = TrainConfig(
         hidden=widths,
         activation=activation,
@@ -894,10 +900,7 @@ def train_policy(
     from neuroanimator.errors import ConfigError
     from neuroanimator.evaluate import HELD_OUT_SEED
 
-    try:
-        widths = tuple(int(h) for h in hidden.split(","))
-    except ValueError:
-        raise ConfigError(f"--hidden takes comma-separated widths, got {hidden!r}") from None
+    widths = _widths(hidden)
     if minutes is not None and not minutes > 0:
         raise ConfigError("--minutes must be positive")
     if check < 0:
@@ -994,10 +997,7 @@ def fit(
 
     if not model.lower().endswith((".xml", ".mjb")):
         raise ConfigError(f"fit takes an MJCF file (.xml), got {model!r}")
-    try:
-        widths = tuple(int(h) for h in hidden.split(",") if h.strip())
-    except ValueError:
-        raise ConfigError(f"--hidden must be comma-separated integers, got {hidden!r}") from None
+    widths = _widths(hidden)
     config = FitConfig(
         minutes=minutes,
         fps=fps,

@@ -41,6 +41,7 @@ import optax
 
 from ..emulator.emulator import Emulator
 from ..emulator.io import (
+    _check_finite,
     _check_member,
     _load_mlp,
     _mlp_arrays,
@@ -478,11 +479,9 @@ def load_policy(path: str | os.PathLike) -> tuple[Policy, Emulator]:
         raise EmulatorError(f"{p}: missing weights.npz") from None
     except (KeyError, TypeError, ValueError, AttributeError, OSError) as e:
         raise EmulatorError(f"{p}: corrupt policy ({type(e).__name__}: {e})") from None
-    bad = [k for k, a in arrays.items() if a.dtype.kind == "f" and not np.isfinite(a).all()]
-    if bad or not (np.isfinite(norm.mean).all() and np.isfinite(norm.std).all()):
-        raise EmulatorError(f"{p}: non-finite policy weights or normalizer")
     if norm.mean.shape != (netm["n_in"],) or norm.std.shape != (netm["n_in"],):
         raise EmulatorError(f"{p}/policy.json: normalizer sizes do not match the network")
+    _check_finite(p, arrays, {"input": norm}, "policy.json")
     _family(emulator.spec.name, task)
     policy = Policy(net, norm, emulator.teacher, task, json.dumps(meta.get("training", {})))
     x = policy.inputs(*(jnp.zeros(emulator.spec.nstate),) * 2, 0.0)

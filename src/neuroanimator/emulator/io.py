@@ -262,17 +262,20 @@ def _read_weights(path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _check_finite(p: Path, arrays: dict, in_norm: Normalizer, out_norm: Normalizer) -> None:
-    """Refuse weights or normalizers that are not finite (or a scale that is not positive):
-    such an emulator would only ever produce NaNs."""
+def _check_finite(
+    p: Path, arrays: dict, normalizers: dict[str, Normalizer], described_in: str = "emulator.json"
+) -> None:
+    """Refuse weights or normalizers ({name: normalizer}, kept in ``described_in``) that are
+    not finite (or a scale that is not positive): such a network would only ever produce
+    NaNs."""
     bad = sorted(k for k, a in arrays.items() if a.dtype.kind == "f" and not np.isfinite(a).all())
     if bad:
         raise EmulatorError(f"{p}/weights.npz: non-finite values in {', '.join(bad)}")
-    for name, nm in (("input", in_norm), ("output", out_norm)):
+    for name, nm in normalizers.items():
         mean, std = np.asarray(nm.mean), np.asarray(nm.std)
         if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
             raise EmulatorError(
-                f"{p}/emulator.json: the {name} normalizer has non-finite or non-positive values"
+                f"{p}/{described_in}: the {name} normalizer has non-finite or non-positive values"
             )
 
 
@@ -376,7 +379,7 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         shapes = (in_norm.mean.shape, in_norm.std.shape, out_norm.mean.shape, out_norm.std.shape)
         if shapes != ((netm["n_in"],),) * 2 + ((netm["n_out"],),) * 2:
             raise EmulatorError(f"{p}/emulator.json: normalizer sizes do not match the network")
-        _check_finite(p, arrays, in_norm, out_norm)
+        _check_finite(p, arrays, {"input": in_norm, "output": out_norm})
     except EmulatorError:
         raise
     except FileNotFoundError:

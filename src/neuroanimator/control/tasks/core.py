@@ -32,12 +32,12 @@ import json
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ...errors import ConfigError
 from ...models import make
+from ...models.base import _xp
 from ..objectives import Objective
 
 #: success(teacher, states (T+1, S), controls (T, U)) -> (success, {error name: value})
@@ -174,7 +174,7 @@ def _tilt_deg(q: np.ndarray) -> float:
 def with_components(base: Sequence[float], values: dict[int, Any]):
     """``base`` (S,) with the components ``values`` {index: value} replaced: numpy where every
     value is, else jax.numpy (values may be traced)."""
-    if all(not isinstance(v, jax.Array) for v in values.values()):
+    if all(_xp(v) is np for v in values.values()):
         out = np.array(base, dtype=np.float64)
         for i, v in values.items():
             out[i] = v

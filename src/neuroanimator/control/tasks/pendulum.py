@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ...models import make
+from ...models.base import _xp
 from ..objectives import Objective
 from ..objectives import control_effort as _effort
 from ..objectives import point_error as _points
@@ -64,7 +63,7 @@ def _pose_objective(target, horizon: int, effort: float = 1e-3) -> Objective:
 def pose_goal_objective(angles_deg, horizon: int) -> Objective:
     """The objective of ``pose_goal_task(angles_deg)`` over ``horizon`` super steps; the angles
     (3,) may be traced."""
-    xp = jnp if isinstance(angles_deg, jax.Array) else np
+    xp = _xp(angles_deg)
     q = xp.radians(xp.asarray(angles_deg))
     return _pose_objective(xp.concatenate([q, xp.zeros(3, q.dtype)]), horizon)
 

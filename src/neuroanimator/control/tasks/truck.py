@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ...errors import ConfigError
 from ...models import make
+from ...models.base import _xp
 from ..objectives import Objective
 from ..objectives import control_effort as _effort
 from ..objectives import heading_error as _heading
@@ -82,7 +81,7 @@ def park_start() -> tuple[float, ...]:
 def _park_target(goal, psi):
     """The parked state: the start moved to ``goal`` (x, y) and turned to ``psi`` (numpy, or
     traced jax)."""
-    xp = jnp if isinstance(psi, jax.Array) or isinstance(goal, jax.Array) else np
+    xp = _xp(psi)
     x, y, qw, qz = state_index("truck", "x", "y", "qw", "qz")
     values = {x: goal[0], y: goal[1], qw: xp.cos(psi / 2), qz: xp.sin(psi / 2)}
     return with_components(park_start(), values)
@@ -103,8 +102,7 @@ def _park_objective(goal, psi, horizon: int) -> Objective:
 def park_goal_objective(values, horizon: int) -> Objective:
     """The objective of the ``park`` goal ``values`` (x, y in m, heading in degrees; may be
     traced) over ``horizon`` super steps."""
-    xp = jnp if isinstance(values, jax.Array) else np
-    return _park_objective(values[:2], xp.radians(values[2]), horizon)
+    return _park_objective(values[:2], _xp(values).radians(values[2]), horizon)
 
 
 def park_task(
