@@ -145,3 +145,25 @@ def test_zoo_steps_and_rollouts(model):
     own = np.max(np.abs(xla - loop), axis=(0, 1))
     for got in (k.rollout(s0, u, f, threads=2), k.rollout(s0[:3], u[:3], f[:3])):
         assert np.all(np.abs(got - loop[: len(got)]) <= 10 * own + 1e-4 * scale)
+
+
+def test_threaded_rollout_leaves_blas_threads_as_they_were():
+    """The batched kernel runs BLAS single-threaded inside its own threads (oversubscribing
+    the cores otherwise) and gives the user's BLAS thread counts back afterwards."""
+    from threadpoolctl import ThreadpoolController
+
+    W = np.random.default_rng(3).normal(size=(40, 9)).astype(np.float32) / 3
+
+    def fn(s, u, f):
+        return s + 0.1 * jnp.tanh(W @ jnp.concatenate([s, u, f]))[:6]
+
+    k = StepKernel(fn, 6, 2, 1)
+    assert k.lanes() is not None
+    before = [(i["filepath"], i["num_threads"]) for i in ThreadpoolController().info()]
+    rng = np.random.default_rng(4)
+    B = 3 * kernel.LANES
+    s, u, f = (rng.normal(size=(B, 4, m)).astype(np.float32) for m in (6, 2, 1))
+    two, one = k.rollout(s[:, 0], u, f, threads=2), k.rollout(s[:, 0], u, f, threads=1)
+    np.testing.assert_array_equal(two, one)
+    after = [(i["filepath"], i["num_threads"]) for i in ThreadpoolController().info()]
+    assert [n for p, n in after if p in dict(before)] == [n for _, n in before]

@@ -49,6 +49,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 #: arrays up to this many elements are scalarized; larger ones live in workspace buffers
 SMALL = 48
@@ -907,6 +908,7 @@ class StepKernel:
         self._lanes_failed = False
         self._pool: ThreadPoolExecutor | None = None
         self._pool_size = 0
+        self._blas: ThreadpoolController | None = None  # made when the threads first run
 
     def _translate(self, lanes: int) -> tuple[str, np.ndarray, np.ndarray]:
         """(source, constants, index constants) of the step for one sample
@@ -978,15 +980,21 @@ class StepKernel:
         if self._pool_size < threads:
             self._pool = ThreadPoolExecutor(threads, thread_name_prefix="na-kernel")
             self._pool_size = threads
+            self._blas = ThreadpoolController()  # the BLAS libraries loaded by now
         cuts = np.minimum(B, unit * np.round(np.linspace(0, B / unit, threads + 1)).astype(int))
         cuts[-1] = B
-        jobs = [
-            self._pool.submit(run, s0[a:b], u[a:b], f[a:b], out[a:b], c, ci)
-            for a, b in zip(cuts[:-1], cuts[1:], strict=True)
-            if b > a
-        ]
-        for j in jobs:
-            j.result()
+        # each of our threads calls BLAS on small blocks: BLAS starting threads of its own
+        # inside them oversubscribes the cores (measured on 2 cores, batch 1024: 0.81 against
+        # 0.48 µs per sample-step for the pendulum, 2.3 against 1.2 for the dolphin), so it
+        # runs single-threaded while ours do, and as the user had it after
+        with self._blas.limit(limits=1, user_api="blas"):
+            jobs = [
+                self._pool.submit(run, s0[a:b], u[a:b], f[a:b], out[a:b], c, ci)
+                for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+                if b > a
+            ]
+            for j in jobs:
+                j.result()
         return out
 
     def step(self, s: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray | None:
