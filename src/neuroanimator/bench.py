@@ -74,7 +74,9 @@ def bench(
 
     Keys: ``speedup_batch1``, ``speedup_batch1024`` (where those batches are measured),
     ``by_batch`` (per batch: teacher and emulator seconds per simulated second, speedup, µs
-    per super step, achieved GFLOP/s and fraction of the peak, backend), ``call_latency_us``
+    per super step, achieved GFLOP/s and fraction of the peak, backend; the emulator is timed
+    over ``steps`` super steps, the teacher over ``teacher_steps``, fewer where one step of
+    the batch costs over a second), ``call_latency_us``
     (one ``compiled.step`` call per super step, batch 1, from Python),
     ``teacher_call_latency_us`` (one ``simulate`` call per super step), ``peak_gflops`` (an
     fp32 2048² matmul in the same run), ``flops_per_step`` (the network's multiply-adds ×2),
@@ -106,9 +108,10 @@ def bench(
         t0 = time.perf_counter()
         teacher.simulate(s0, u[:, :1], f[:, :1])
         k = int(min(steps, max(1, 4.0 // max(time.perf_counter() - t0, 1e-9))))
-        u, f = u[:, :k], f[:, :k]
-        sim_s = k * sp.dt_super
+        # the emulator runs all ``steps`` (a one-step rollout of a large batch would time the
+        # kernel's start-up more than its steps); an expensive teacher runs fewer, ``k``
         es0, eu, ef = (np.ascontiguousarray(a) for a in host_inputs(teacher, s0, u, f))
+        u, f = u[:, :k], f[:, :k]
         compiled.rollout_raw(es0, eu, ef)  # compile
         tt, te = [], []
         t0 = time.perf_counter()
@@ -120,11 +123,12 @@ def bench(
             say(f"batch {B}: repeat {r + 1} of {reps}")
             tt.append(_time(lambda: teacher.simulate(s0, u, f)))  # noqa: B023
             te.append(_time(lambda: compiled.rollout_raw(es0, eu, ef)))  # noqa: B023
-        t_teacher = float(np.median(tt)) / sim_s / B
-        t_emu = float(np.median(te)) / sim_s / B
+        t_teacher = float(np.median(tt)) / (k * sp.dt_super) / B
+        t_emu = float(np.median(te)) / (steps * sp.dt_super) / B
         us_step = t_emu * sp.dt_super * 1e6
         by_batch[str(B)] = {
-            "steps": k,
+            "steps": steps,
+            "teacher_steps": k,
             "backend": compiled.backend_for(B),
             "teacher_s_per_sim_s": t_teacher,
             "emulator_s_per_sim_s": t_emu,
