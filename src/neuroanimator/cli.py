@@ -683,7 +683,13 @@ def control(
     ] = True,
     iterations: Annotated[int, typer.Option(help="Optimizer steps of the (first) plan.")] = 400,
     restarts: Annotated[int, typer.Option(help="Random restarts optimized together.")] = 8,
-    replan_every: Annotated[int, typer.Option(help="Closed loop: super steps per re-plan.")] = 5,
+    replan_every: Annotated[
+        int | None,
+        typer.Option(
+            help="Closed loop: super steps per re-plan (default: the task's own, 2 for "
+            "swing-up and land, else 5)."
+        ),
+    ] = None,
     replan_iterations: Annotated[
         int, typer.Option(help="Closed loop: optimizer steps per re-plan.")
     ] = 100,
@@ -715,7 +721,7 @@ def control(
     from neuroanimator.models.generic import GenericMjcf
     from neuroanimator.render.frames import write_npz_atomic
 
-    if iterations < 1 or restarts < 1 or replan_every < 1 or replan_iterations < 1:
+    if min(iterations, restarts, replan_iterations, replan_every or 1) < 1 or replan_every == 0:
         raise ConfigError("--iterations, --restarts, --replan-every, --replan-iterations >= 1")
     if refine < 0:
         raise ConfigError("--refine must be 0 or more rounds")

@@ -50,7 +50,7 @@ class RefineConfig:
             windows overlapping by half (a task shorter than this is one window).
         plan: settings of the open-loop planner (also the MPC's planner when ``closed_loop``).
         closed_loop: plan with MPC (``mpc``) instead of one open-loop plan.
-        replan_every: MPC's super steps between re-plans.
+        replan_every: MPC's super steps between re-plans (None: the task's own).
         train: fine-tuning settings (``train``'s ``init`` keeps the network and normalizers).
         seed: seed of the jitter, the typical-use samples and the planners' restarts.
     """
@@ -62,7 +62,7 @@ class RefineConfig:
     window: int = 16
     plan: SynthConfig = SynthConfig(iterations=400, chunk=50)
     closed_loop: bool = False
-    replan_every: int = 4
+    replan_every: int | None = None
     train: TrainConfig = TrainConfig(
         learning_rate=1e-4,
         unroll=4,
@@ -166,7 +166,8 @@ def refine(
     while True:
         key, k = jax.random.split(key)
         if config.closed_loop:
-            cfg = MPCConfig(plan=config.plan, replan_every=config.replan_every)
+            every = task.replan_every if config.replan_every is None else config.replan_every
+            cfg = MPCConfig(plan=config.plan, replan_every=every)
             res = mpc(emu, task, cfg, key=k)
             verdict, controls = res.verdict, res.controls
             teacher_evals += res.teacher_evaluations

@@ -73,13 +73,14 @@ def solve(
     *,
     key,
     closed_loop: bool | None = None,
-    replan_every: int = 5,
+    replan_every: int | None = None,
     progress_fn=None,
     schedule=None,
 ) -> Solution:
     """Solve ``task`` through ``emulator`` by gradient descent: MPC where ``closed_loop``
     (default: ``task.closed_loop``), else one open-loop plan; judged on the teacher.
-    ``plan`` defaults to ``plan_for(closed_loop)``, what ``neuroanimator control`` runs.
+    ``plan`` defaults to ``plan_for(closed_loop)``, what ``neuroanimator control`` runs;
+    ``replan_every`` (MPC's super steps between re-plans) to ``task.replan_every``.
     ``progress_fn(done, total)`` reports super steps (MPC) or iterations (open loop). A goal
     ``schedule`` (``tasks.goal_schedule``; ``task`` its own) is followed by MPC."""
     if schedule is not None:
@@ -89,10 +90,11 @@ def solve(
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     plan = plan_for(closed_loop) if plan is None else plan
     if closed_loop:
+        every = task.replan_every if replan_every is None else replan_every
         res = mpc(
             emulator,
             task,
-            MPCConfig(plan=plan, replan_every=replan_every),
+            MPCConfig(plan=plan, replan_every=every),
             key=key,
             progress_fn=progress_fn,
             schedule=schedule,

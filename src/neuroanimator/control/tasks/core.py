@@ -63,6 +63,9 @@ class Task:
         closed_loop: the method that solves the task by default: True for receding-horizon
             control (MPC, re-planning from the teacher's state), False for one open-loop plan
             (where feedback is not needed, open loop is the faster of the two).
+        replan_every: closed loop, the super steps played on the teacher between re-plans by
+            default: fewer where the end is sensitive to the emulator's drift over an open
+            segment (the swing-up ends balanced upright, the lander touches down level).
         goal: the goal values of a task made from its family's goal (``goal_task``), else
             None; planners then trace the objective as ``family.objective(goal, horizon)``,
             so that plans toward other goals of the same horizon compile nothing.
@@ -78,6 +81,7 @@ class Task:
     target: tuple[float, ...] | None = None
     nominal: tuple[float, ...] | None = None
     closed_loop: bool = False
+    replan_every: int = 5
     goal: tuple[float, ...] | None = None
 
     def start_state(self) -> np.ndarray:

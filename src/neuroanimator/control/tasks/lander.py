@@ -170,6 +170,29 @@ def _lander_stoppable(rest_height: float, mu: float, *, accel: float, speed: flo
     return _term("stoppable", fn, mu)
 
 
+def _lander_level(
+    rest_height: float, mu: float, mu_drift: float, *, near: float, width: float
+) -> Objective:
+    """Σ_t σ((near − h_t)/width) · (μ (1 − R_zz(s_t)) + μ_drift (vx_t² + vy_t²)): tilted, or
+    moving sideways, near the ground, every step after the start (h_t = z_t − rest_height).
+    The success test judges the tilt at touch-down, which the final-state and along-the-way
+    tilt terms watch only faintly, and a lander sliding sideways as it lands tips over its
+    feet: without the term default landings touched down at 7-13° against the 15° tolerance
+    (5 seeds) and 4 of 8 random pads failed at 16-21°."""
+    import jax.numpy as jnp
+
+    from ..objectives import near_ground
+
+    def fn(st, u):
+        s = st[1:]
+        tilt = 2.0 * (s[:, QX] ** 2 + s[:, QY] ** 2) / jnp.sum(s[:, QW : QW + 4] ** 2, axis=-1)
+        drift = s[:, VX] ** 2 + s[:, VY] ** 2
+        return jnp.sum(near_ground(s[:, Z] - rest_height, near, width) * (tilt + k * drift))
+
+    k = mu_drift / mu
+    return _term("level", fn, mu)
+
+
 #: reachable pads of ``land`` goals: at most this far (m) horizontally from the start
 LAND_MAX_DISTANCE = 10.0
 
@@ -241,6 +264,7 @@ def _land(pad: tuple[float, float], seconds: float, description: str | None) -> 
         success=land_on_pad(pad),
         nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
         closed_loop=True,  # 10 s of thrust without feedback drifts: open loop never lands
+        replan_every=2,  # every 5: touched down tilted 15.6° (tolerance 15°), seed 0
         description=description
         or (
             f"from 10 m up at (2, -1.5) m, drifting, land on a pad at ({pad[0]:g}, "
@@ -277,6 +301,7 @@ def land_objective(pad, horizon: int | None = None) -> Objective:
         + _touchdown(Z, VZ, REST_HEIGHT, 2.0, safe_speed=0.5, near=0.8, width=0.25)
         + _lander_braking(REST_HEIGHT, dt, 2.0, safe_speed=0.5, near=0.8, width=0.25)
         + _lander_stoppable(REST_HEIGHT, 5.0, accel=1.2, speed=0.5)
+        + _lander_level(REST_HEIGHT, 10.0, 2.0, near=0.8, width=0.25)
         + _effort(0.02, (0.01, 1.0, 1.0, 1.0))  # mostly on the attitude jets
     )
 

@@ -28,6 +28,7 @@ def _pendulum_pose_task(
     description: str,
     effort: float = 1e-3,
     closed_loop: bool = False,
+    replan_every: int = 5,
 ) -> Task:
     teacher = make("pendulum")
     tgt = np.asarray(target, dtype=np.float64)
@@ -45,6 +46,7 @@ def _pendulum_pose_task(
         description=description,
         target=tuple(float(x) for x in tgt),
         closed_loop=closed_loop,
+        replan_every=replan_every,
     )
 
 
@@ -108,6 +110,9 @@ def tasks() -> list[Task]:
             f"link tip within {PENDULUM_TIP_TOL * 100:g} cm of upright and every joint slower "
             f"than {PENDULUM_MAX_SPEED:g} rad/s",
             closed_loop=True,  # open loop ends 0.47 m off: the swing needs feedback
+            # balancing upright at the end: re-planning every 5 super steps ended too fast
+            # (1.13-1.19 rad/s) for 1 to 2 seeds of 5 (2 of 5 at 3), every 2 for none
+            replan_every=2,
         ),
         _pendulum_pose_task(
             "reach",
