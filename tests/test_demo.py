@@ -24,7 +24,14 @@ PNG = b"\x89PNG\r\n\x1a\n"
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     res = run_demo(
-        out, n_trajectories=8, repeats=1, seconds=0.5, fps=10, video_size=(64, 64), baseline_s=1.0
+        out,
+        n_trajectories=8,
+        repeats=1,
+        seconds=0.5,
+        fps=10,
+        video_size=(64, 64),
+        baseline_s=1.0,
+        control_iterations=40,  # a cheap plan: the page is under test here, not the control
     )
     return out, res
 

@@ -52,6 +52,7 @@ def run_demo(
     viewer: bool = True,
     control: bool = True,
     baseline_s: float = 4.0,
+    control_iterations: int | None = None,
 ) -> dict:
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
@@ -61,7 +62,9 @@ def run_demo(
     emulator by its own method (``control.solve``, seed 0), judged on the teacher, and a clip of
     the teacher under those controls with the goal drawn, and, with ``baseline_s`` > 0, the
     search baselines (CMA-ES, simulated annealing) on the teacher for that long together,
-    their objectives plotted against time beside the gradient method's; with ``viewer``,
+    their objectives plotted against time beside the gradient method's (``control_iterations``:
+    optimizer steps of the first plan, a quarter of them per MPC re-plan; None: what
+    ``neuroanimator control`` runs); with ``viewer``,
     screenshots of the live viewer (``neuroanimator view``) in headless Chromium where it is
     installed; and
     ``out_dir/index.html`` showing it all, a summary table first.
@@ -125,7 +128,9 @@ def run_demo(
         )
         spd = bench(emu, repeats=repeats)
         ctl = (
-            _control(emu, out_dir, name, fps, video_size, video, baseline_s, console)
+            _control(
+                emu, out_dir, name, fps, video_size, video, baseline_s, console, control_iterations
+            )
             if control
             else None
         )
@@ -170,18 +175,30 @@ CONTROL_CLIP_FPS = 20.0
 
 
 def _control(
-    emu, out_dir: Path, name: str, fps: float, size, video: bool, baseline_s: float, console
+    emu,
+    out_dir: Path,
+    name: str,
+    fps: float,
+    size,
+    video: bool,
+    baseline_s: float,
+    console,
+    iterations: int | None = None,
 ) -> dict:
     """The model's default task solved through the emulator, judged on the teacher; its clip
     (the teacher under the controls, the goal in green); the search baselines on the teacher,
     ``baseline_s`` seconds shared between them, and the objective of each against time."""
     import jax
 
-    from .control import BASELINES, BaselineConfig, get_task, solve
+    from .control import BASELINES, BaselineConfig, get_task, plan_for, solve
     from .render.plots import plot_control_objective
 
     task = get_task(emu.spec.name)
-    sol = solve(emu, task, key=jax.random.key(0))
+    plan = None
+    if iterations is not None:
+        n = max(1, iterations)
+        plan = plan_for(task.closed_loop, iterations=n, replan_iterations=max(1, n // 4))
+    sol = solve(emu, task, plan, key=jax.random.key(0))
     res = {"task": task.name, "description": task.description, **sol.summary(), "seed": 0}
     mpc = sol.method == "gradient-mpc"
     curves = [
