@@ -147,6 +147,20 @@ def test_mpc_replans_from_the_teachers_state(emu):
     assert np.all(np.abs(res.controls) <= 1.0)
 
 
+def test_solve_replans_at_the_tasks_interval_unless_told(emu):
+    """MPC re-plans every ``task.replan_every`` super steps by default (swing-up and land
+    declare 2), and every ``replan_every`` when given."""
+    assert na.control.get_task("pendulum", "swing-up").replan_every == 2
+    assert na.control.get_task("lander", "land").replan_every == 2
+    assert na.control.get_task("truck", "park").replan_every == 5
+    task = dataclasses.replace(na.control.get_task("pendulum", "reach"), horizon=6, replan_every=2)
+    plan = na.control.SynthConfig(iterations=4, chunk=2, restarts=2)
+    key = jax.random.key(0)
+    own = na.control.solve(emu, task, plan, key=key, closed_loop=True)
+    told = na.control.solve(emu, task, plan, key=key, closed_loop=True, replan_every=3)
+    assert (own.figures["replans"], told.figures["replans"]) == (3, 2)
+
+
 def test_baselines_stop_at_success_or_budget(teacher):
     task = na.control.get_task("pendulum", "reach")
     sa = na.control.annealing(teacher, task, na.control.BaselineConfig(max_evaluations=30))
@@ -250,6 +264,29 @@ def test_park_success_on_the_teacher(truck):
     good = na.control.validate(truck, task, _hand_parking())
     assert good.success, good.errors
     assert good.objective < still.objective / 50
+
+
+def test_land_objective_weighs_tilt_and_drift_near_the_ground_only():
+    from neuroanimator.control.tasks.lander import QW, QX, VY, Z, land_objective
+    from neuroanimator.models.lander import REST_HEIGHT
+
+    level = land_objective((0.0, 0.0)).parts
+    T = 8
+    s = np.zeros((T + 1, 13), np.float32)
+    s[:, QW] = 1.0
+    u = jnp.zeros((T, 4))
+
+    def cost(z, tilt_deg=0.0, vy=0.0):
+        st = s.copy()
+        st[:, Z] = REST_HEIGHT + z
+        st[:, QW], st[:, QX] = np.cos(np.radians(tilt_deg) / 2), np.sin(np.radians(tilt_deg) / 2)
+        st[:, VY] = vy
+        return float(level(jnp.asarray(st), u)["level"])
+
+    assert cost(0.1) == pytest.approx(0.0, abs=1e-9)
+    assert cost(0.1, tilt_deg=15) > 100 * cost(3.0, tilt_deg=15) > 0  # near the ground, not above
+    assert cost(0.1, vy=0.7) > 100 * cost(3.0, vy=0.7) > 0
+    assert cost(0.1, tilt_deg=15) > cost(0.1, tilt_deg=5)
 
 
 def test_lander_touchdown_detector(lander):
