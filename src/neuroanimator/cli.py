@@ -721,7 +721,10 @@ def control(
     from neuroanimator.models.generic import GenericMjcf
     from neuroanimator.render.frames import write_npz_atomic
 
-    if min(iterations, restarts, replan_iterations, replan_every or 1) < 1 or replan_every == 0:
+    counts = [iterations, restarts, replan_iterations]
+    if replan_every is not None:
+        counts.append(replan_every)
+    if min(counts) < 1:
         raise ConfigError("--iterations, --restarts, --replan-every, --replan-iterations >= 1")
     if refine < 0:
         raise ConfigError("--refine must be 0 or more rounds")

@@ -183,13 +183,14 @@ def _lander_level(
 
     from ..objectives import near_ground
 
+    k = mu_drift / mu
+
     def fn(st, u):
         s = st[1:]
         tilt = 2.0 * (s[:, QX] ** 2 + s[:, QY] ** 2) / jnp.sum(s[:, QW : QW + 4] ** 2, axis=-1)
         drift = s[:, VX] ** 2 + s[:, VY] ** 2
         return jnp.sum(near_ground(s[:, Z] - rest_height, near, width) * (tilt + k * drift))
 
-    k = mu_drift / mu
     return _term("level", fn, mu)
 
 

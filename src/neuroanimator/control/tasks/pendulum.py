@@ -111,7 +111,7 @@ def tasks() -> list[Task]:
             f"than {PENDULUM_MAX_SPEED:g} rad/s",
             closed_loop=True,  # open loop ends 0.47 m off: the swing needs feedback
             # balancing upright at the end: re-planning every 5 super steps ended too fast
-            # (1.13-1.19 rad/s) for 1 to 2 seeds of 5 (2 of 5 at 3), every 2 for none
+            # (1.13 rad/s) for 1 seed of 3, every 3 for 2 of 5 (1.14-1.19), every 2 for none
             replan_every=2,
         ),
         _pendulum_pose_task(
