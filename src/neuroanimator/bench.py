@@ -116,12 +116,16 @@ def bench(
         tt, te = [], []
         t0 = time.perf_counter()
         teacher.simulate(s0, u, f)
+        first = time.perf_counter() - t0
         # an expensive teacher gets fewer repeats (each call is a long measurement already)
-        reps = repeats if time.perf_counter() - t0 < 2.0 else min(repeats, 3)
+        reps = repeats if first < 2.0 else min(repeats, 3)
         total -= repeats - reps
         for r in range(reps):
             say(f"batch {B}: repeat {r + 1} of {reps}")
-            tt.append(_time(lambda: teacher.simulate(s0, u, f)))  # noqa: B023
+            if r == 0 and first > 1.0:  # a call over a second is its own measurement (_time)
+                tt.append(first)
+            else:
+                tt.append(_time(lambda: teacher.simulate(s0, u, f)))  # noqa: B023
             te.append(_time(lambda: compiled.rollout_raw(es0, eu, ef)))  # noqa: B023
         t_teacher = float(np.median(tt)) / (k * sp.dt_super) / B
         t_emu = float(np.median(te)) / (steps * sp.dt_super) / B
