@@ -154,13 +154,18 @@ def heading_error(quat: int, target_heading: float, mu: float = 1.0) -> Objectiv
     return term("heading", fn, mu)
 
 
+def tilt(q):
+    """1 − R[2, 2] of quaternions q (..., 4) (w, x, y, z; any norm): 1 − cos of the angle
+    between the body z axis and the vertical."""
+    return 2 * (q[..., 1] ** 2 + q[..., 2] ** 2) / jnp.sum(q * q, axis=-1)
+
+
 def tilt_error(quat: int, mu: float = 1.0, *, along_the_way: bool = False) -> Objective:
-    """μ (1 − R[2, 2]): 1 − cos of the angle between the body z axis and the vertical (final
-    state, or summed over every step with ``along_the_way``)."""
+    """μ (1 − R[2, 2]) (``tilt``), of the final state, or summed over every step with
+    ``along_the_way``."""
 
     def fn(st, u):
-        q = _pick(st, along_the_way)[..., quat : quat + 4]
-        return jnp.sum(2 * (q[..., 1] ** 2 + q[..., 2] ** 2) / jnp.sum(q * q, axis=-1))
+        return jnp.sum(tilt(_pick(st, along_the_way)[..., quat : quat + 4]))
 
     return term("tilt", fn, mu)
 

@@ -181,15 +181,15 @@ def _lander_level(
     (5 seeds) and 4 of 8 random pads failed at 16-21°."""
     import jax.numpy as jnp
 
-    from ..objectives import near_ground
+    from ..objectives import near_ground, tilt
 
     k = mu_drift / mu
 
     def fn(st, u):
         s = st[1:]
-        tilt = 2.0 * (s[:, QX] ** 2 + s[:, QY] ** 2) / jnp.sum(s[:, QW : QW + 4] ** 2, axis=-1)
         drift = s[:, VX] ** 2 + s[:, VY] ** 2
-        return jnp.sum(near_ground(s[:, Z] - rest_height, near, width) * (tilt + k * drift))
+        low = near_ground(s[:, Z] - rest_height, near, width)
+        return jnp.sum(low * (tilt(s[:, QW : QW + 4]) + k * drift))
 
     return _term("level", fn, mu)
 
