@@ -78,10 +78,14 @@ def test_policy_training_lowers_the_objective_and_records_itself(trained):
     assert md["best_validation_objective"] == pytest.approx(best)
 
 
-def test_policy_plays_on_the_teacher_within_bounds(trained):
+def test_policy_plays_on_the_teacher_within_bounds(trained, caplog):
     emu, res = trained
     task = na.control.goal_task("pendulum", "reach", "30,-20,10")
-    run = na.control.run_policy(res.policy, task)
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        run = na.control.run_policy(res.policy, task)
+    # the policy compiles once for the play, not once per step (its time-to-go is traced)
+    compiles = [r for r in caplog.records if r.getMessage().startswith("Compiling jit(_act)")]
+    assert len(compiles) <= 1, len(compiles)
     v = run.verdict
     assert v.states.shape == (task.horizon + 1, 6) and v.controls.shape == (task.horizon, 3)
     assert np.all(np.abs(v.controls) <= 1.0)

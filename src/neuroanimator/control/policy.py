@@ -386,7 +386,9 @@ def _input_normalizer(draft: Policy, pool: _Goals, steps: int, dt: float, spread
 
 @eqx.filter_jit
 def _act(policy: Policy, s, target, tau):
-    """One policy evaluation, compiled once per policy structure (the weights are traced)."""
+    """One policy evaluation, compiled once per policy structure (the weights are traced).
+    ``tau`` must be an array: filter_jit takes a Python float as static, and compiles anew for
+    each value (a 60-step play compiled 60 times: 14 s instead of 0.1 s, measured)."""
     return policy(s, target, tau)
 
 
@@ -406,7 +408,8 @@ def run_policy(policy: Policy, task: Task, *, progress_fn=None) -> PolicyRun:
     s = task.start_state()
     states, controls = [s], []
     for t in range(T):
-        u = np.asarray(act(jnp.asarray(s, jnp.float32), target, (T - t) * dt), np.float64)
+        tau = jnp.asarray((T - t) * dt, jnp.float32)  # traced, not static (see _act)
+        u = np.asarray(act(jnp.asarray(s, jnp.float32), target, tau), np.float64)
         s = teacher.simulate(s[None], u[None, None])[0, -1]
         states.append(s)
         controls.append(u)
