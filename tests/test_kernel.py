@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -167,3 +170,32 @@ def test_threaded_rollout_leaves_blas_threads_as_they_were():
     np.testing.assert_array_equal(two, one)
     after = [(i["filepath"], i["num_threads"]) for i in ThreadpoolController().info()]
     assert [n for p, n in after if p in dict(before)] == [n for _, n in before]
+    # with WIDE_LANES samples or more for each thread the wider pass runs (here a full one
+    # and a partial one per thread), with the narrow pass's results
+    B = 2 * kernel.WIDE_LANES + 2 * 37
+    s, u, f = (rng.normal(size=(B, 4, m)).astype(np.float32) for m in (6, 2, 1))
+    wide, narrow = k.rollout(s[:, 0], u, f, threads=2), k.rollout(s[:, 0], u, f, threads=3)
+    assert k.lanes(kernel.WIDE_LANES) is not None
+    np.testing.assert_allclose(wide, narrow, rtol=1e-6, atol=1e-6)
+
+
+def test_the_first_threaded_rollout_of_a_process_holds_the_blas_it_calls():
+    """numba's np.dot is scipy's BLAS, loaded only when a kernel first runs: the kernel's
+    threads must hold that library to one thread even in a fresh process (a controller made
+    before it loaded knew nothing to hold, and the first kernel ran 1.8x slower)."""
+    code = """if True:
+        import jax.numpy as jnp, numpy as np
+        from threadpoolctl import ThreadpoolController
+        from neuroanimator.emulator.kernel import LANES, StepKernel
+        W = np.linspace(-1, 1, 40 * 9, dtype=np.float32).reshape(40, 9)
+        k = StepKernel(lambda s, u, f: s + jnp.tanh(W @ jnp.concatenate([s, u, f]))[:6], 6, 2, 1)
+        z = [np.zeros((3 * LANES, *m), np.float32) for m in ((6,), (2, 2), (2, 1))]
+        k.rollout(*z, threads=2)
+        seen = {i["filepath"] for i in ThreadpoolController().select(user_api="blas").info()}
+        held = {i["filepath"] for i in k._blas.select(user_api="blas").info()}
+        print(sorted(seen - held))
+    """
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
+    assert res.stdout.strip() == "[]", res.stdout + res.stderr

@@ -11,9 +11,9 @@ serves every handle; nothing else is cached.
 Two backends run the same folded chain. The host kernel (``kernel.StepKernel``: numba code
 translated from the traced folded step, compiled for this CPU on first use and cached on disk)
 serves ``step`` and small batches, where XLA's per-op and per-call dispatch would dominate,
-and, with its batched form (32 samples per pass, on every core), large batches too where it
-measures faster. XLA (``_rollout_xla``, ``_step_xla``) is the fallback and serves large batches
-where it wins. ``backend="auto"`` (the default) uses the kernel for batches up to
+and, with its batched form (32 or 128 samples per pass, on every core), large batches too
+where it measures faster. XLA (``_rollout_xla``, ``_step_xla``) is the fallback and serves
+large batches where it wins. ``backend="auto"`` (the default) uses the kernel for batches up to
 ``kernel_max_batch`` when numba is present, ``NEUROANIMATOR_KERNEL`` is not ``xla`` and the
 step translates (else it warns once and stays on XLA), and above that whichever backend ran
 faster on the first rollout of that batch size; ``"xla"`` and ``"kernel"`` force one.

@@ -24,7 +24,8 @@ keeps a workspace row per value and a column per sample: scalar statements run i
 the samples that vectorize across them, and the layers are matrix products (``np.dot``, i.e.
 BLAS) of the weights with a (k, LANES) block, so each weight is read once per pass instead of
 once per sample — on this project's 2-core machine that took the pendulum's batch-1024 step
-from 19 % to 40–45 % of the machine's matmul peak.
+from 19 % to 40–45 % of the machine's matmul peak. Large batches run a wider pass
+(``WIDE_LANES``), translated from the same jaxpr.
 
 numba compiles the generated source with LLVM for the host CPU, so the ISA (AVX-512, AVX2) is
 picked at run time; the source is written to a cache directory and numba's cache keeps the
@@ -60,10 +61,14 @@ SMALL_DOT = 64
 #: multiply-adds and with a constant up to LANE_DOT_C, with at most LANE_DOT_K terms per sum,
 #: are scalarized (more statements cost compile time: numba's grows faster than linearly)
 SMALL_DOT_LANES, LANE_DOT_C, LANE_DOT_K = 64, 256, 32
-#: samples per pass of the batched kernel (a larger pass makes OpenBLAS start its own
-#: threads inside ours, measured 2x slower at 64 on 2 cores), and the batch from which it runs
+#: samples per pass of the batched kernel, the batch from which it runs, and the wider pass
+#: it makes where every thread has that many samples or more (BLAS then multiplies each
+#: layer's weights into a (k, 128) block instead of (k, 32): measured on 2 cores at batch 1024,
+#: 10-15 % less time per sample-step for the pendulum and the lander, ~5 % for the dolphin;
+#: a narrow batch keeps the narrow pass, since a pass computes all its lanes)
 LANES = 32
 LANE_MIN = 8
+WIDE_LANES = 128
 _REF = re.compile(r"^([wc])\[(\d+)\]$")
 
 
@@ -877,6 +882,16 @@ def _load(source: str):
     return mod
 
 
+def _blas_controller() -> ThreadpoolController:
+    """A thread-pool controller that sees the BLAS the kernels call: numba's ``np.dot`` is
+    scipy's BLAS, loaded only when a kernel first runs, and a controller made before that
+    does not know it (it then held nothing to one thread: measured 1.8x slower per
+    sample-step for the first kernel of a process)."""
+    import scipy.linalg.cython_blas  # noqa: F401  (loads the library numba's np.dot calls)
+
+    return ThreadpoolController()
+
+
 class StepKernel:
     """A compiled host function of one step ``fn(s (S,), u (U,), f (F,)) -> s' (S,)``.
 
@@ -904,8 +919,7 @@ class StepKernel:
         self._bounds = (-np.inf, np.inf) if control_bounds is None else control_bounds
         self.source, self.c, self.ci = self._translate(0)
         self._mod = _load(self.source)
-        self._lanes: tuple | None = None  # (module, c, ci), translated on the first batch
-        self._lanes_failed = False
+        self._lanes: dict[int, tuple | None] = {}  # width -> (module, c, ci) or None
         self._pool: ThreadPoolExecutor | None = None
         self._pool_size = 0
         self._blas: ThreadpoolController | None = None  # made when the threads first run
@@ -950,28 +964,30 @@ class StepKernel:
         ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
         return source, c, ci
 
-    def lanes(self) -> tuple | None:
-        """The batched kernel (module, constants, index constants): ``LANES`` samples per
+    def lanes(self, width: int = LANES) -> tuple | None:
+        """The batched kernel (module, constants, index constants): ``width`` samples per
         pass, translated and compiled on first use; None where the step does not translate
         in lane mode (batches then run sample by sample)."""
-        if self._lanes is None and not self._lanes_failed:
+        if width not in self._lanes:
             try:
-                source, c, ci = self._translate(LANES)
-                self._lanes = (_load(source), c, ci)
+                source, c, ci = self._translate(width)
+                self._lanes[width] = (_load(source), c, ci)
             except Unsupported:
-                self._lanes_failed = True
-        return self._lanes
+                self._lanes[width] = None
+        return self._lanes[width]
 
     def rollout(self, s0: np.ndarray, u: np.ndarray, f: np.ndarray, threads: int = 1) -> np.ndarray:
-        """(B, T+1, S) float32. Batches of ``LANE_MIN`` or more run ``LANES`` samples per pass
-        (the weights are read once per pass, and the elementwise work vectorizes across
-        samples); with ``threads`` > 1 the batch is split into that many contiguous chunks
-        run at once (the compiled code releases the GIL)."""
+        """(B, T+1, S) float32. Batches of ``LANE_MIN`` or more run ``LANES`` samples per pass,
+        or ``WIDE_LANES`` where each thread has that many (the weights are read once per pass,
+        and the elementwise work vectorizes across samples); with ``threads`` > 1 the batch
+        is split into that many contiguous chunks run at once (the compiled code releases the
+        GIL)."""
         B = s0.shape[0]
         out = np.empty((B, u.shape[1] + 1, self.shapes[0]), np.float32)
         run, c, ci, unit = self._mod.rollout, self.c, self.ci, 1
-        if B >= LANE_MIN and (lk := self.lanes()) is not None:
-            (mod, c, ci), unit = lk, LANES
+        width = WIDE_LANES if B >= WIDE_LANES * max(1, int(threads)) else LANES
+        if B >= LANE_MIN and (lk := self.lanes(width)) is not None:
+            (mod, c, ci), unit = lk, width
             run = mod.rollout
         threads = max(1, min(int(threads), -(-B // unit)))
         if threads == 1:
@@ -980,7 +996,7 @@ class StepKernel:
         if self._pool_size < threads:
             self._pool = ThreadPoolExecutor(threads, thread_name_prefix="na-kernel")
             self._pool_size = threads
-            self._blas = ThreadpoolController()  # the BLAS libraries loaded by now
+            self._blas = _blas_controller()
         cuts = np.minimum(B, unit * np.round(np.linspace(0, B / unit, threads + 1)).astype(int))
         cuts[-1] = B
         # each of our threads calls BLAS on small blocks: BLAS starting threads of its own
