@@ -417,9 +417,32 @@ def test_load_missing_weights(saved):
 def test_load_wrong_shaped_weights(saved):
     with np.load(saved / "weights.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
+    good = dict(arrays)
     arrays["w0"] = np.concatenate([arrays["w0"], arrays["w0"][:, :1]], axis=1)
     np.savez(saved / "weights.npz", **arrays)
-    with pytest.raises(na.EmulatorError):
+    with pytest.raises(na.EmulatorError, match="array of shape"):
+        na.load(saved)
+    if "skip" in good:
+        np.savez(saved / "weights.npz", **{**good, "skip": good["skip"][:, :-1]})
+        with pytest.raises(na.EmulatorError, match="skip weights of shape"):
+            na.load(saved)
+
+
+def test_load_refuses_a_network_the_encoding_does_not_feed(saved):
+    """Weights and description agree with each other but not with the teacher's encoding."""
+    with np.load(saved / "weights.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads((saved / "emulator.json").read_text())
+    n_in = meta["network"]["n_in"] + 1
+    meta["network"]["n_in"] = n_in
+    arrays["w0"] = np.zeros((arrays["w0"].shape[0], n_in), np.float32)
+    if "skip" in arrays:
+        arrays["skip"] = np.zeros((arrays["skip"].shape[0], n_in), np.float32)
+    norm = meta["normalizers"]["input"]
+    norm.update({k: list(norm[k]) + [norm[k][-1]] for k in ("mean", "std")})
+    (saved / "emulator.json").write_text(json.dumps(meta))
+    np.savez(saved / "weights.npz", **arrays)
+    with pytest.raises(na.EmulatorError, match="the model's encoding gives"):
         na.load(saved)
 
 

@@ -22,6 +22,7 @@ import zipfile
 from importlib import resources
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -185,13 +186,21 @@ def _mlp_arrays(net: MLP) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _shapes(cls, *args, **kw):
+    """``cls(*args, **kw, key=...)`` with its arrays as shapes only (``eqx.filter_eval_shape``):
+    the structure a file's arrays are checked against and filled into."""
+    return eqx.filter_eval_shape(cls, *args, **kw, key=jax.random.key(0))
+
+
 def _load_mlp(
     p: Path, arrays: dict, prefix: str, n_in: int, n_out: int, hidden, activation: str, skip
 ) -> MLP:
     """An MLP of the given sizes with the weights ``{prefix}w0``… from ``arrays``, every shape
     checked."""
     nl = len(hidden) + 1
-    net = MLP(n_in, n_out, tuple(hidden), activation, bool(skip), key=jax.random.key(0))
+    # the expected shapes, without drawing the random initial weights (that compiled ~30
+    # small XLA functions, 2 s of every load: measured)
+    net = _shapes(MLP, n_in, n_out, tuple(hidden), activation, bool(skip))
     weights = [jnp.asarray(arrays[f"{prefix}w{i}"], jnp.float32) for i in range(nl)]
     biases = [jnp.asarray(arrays[f"{prefix}b{i}"], jnp.float32) for i in range(nl)]
     for a, b in zip(weights + biases, net.weights + net.biases, strict=True):
@@ -339,13 +348,13 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
                 check_groups(groups, netm["n_in"], netm["n_out"])
             except ConfigError as e:
                 raise EmulatorError(f"{p}/emulator.json: {e}") from None
-            net = Hierarchy(
+            net = _shapes(
+                Hierarchy,
                 groups,
                 netm["n_in"],
                 netm["n_out"],
                 activation=netm["activation"],
                 skip=bool(netm["skip"]),
-                key=jax.random.key(0),
             )
             subs = [
                 _load_mlp(
@@ -407,11 +416,14 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
     emu = Emulator(
         net, in_norm, out_norm, teacher, structure, json.dumps(meta.get("training", {})), delta
     )
-    # the network input must match what this teacher's encoding produces
-    x, _ = emu.inputs(
-        jnp.zeros(teacher.spec.nstate),
-        jnp.zeros(teacher.spec.ncontrol),
-        jnp.zeros(teacher.spec.nforce),
+    # the network input must match what this teacher's encoding produces (its shape, traced
+    # abstractly: evaluated, the encoding compiled each of its ops, a second of every load)
+    x, _ = jax.eval_shape(
+        emu.inputs,
+        *(
+            jax.ShapeDtypeStruct((n,), jnp.float32)
+            for n in (teacher.spec.nstate, teacher.spec.ncontrol, teacher.spec.nforce)
+        ),
     )
     if x.shape != (netm["n_in"],):
         raise EmulatorError(
