@@ -40,13 +40,16 @@ web: $(VIEWER)
 demo: system $(STAMP) $(VIEWER)
 	MUJOCO_GL=egl $(BIN)/neuroanimator demo
 
+# One pytest worker per core (at most 4: each holds a few GiB), a test file per worker, so
+# that a module's fixtures (the demo's run, the viewer's browser) are made once.
+XDIST := -n auto --maxprocesses=4 --dist loadfile
 test: system $(STAMP) $(VIEWER)
-	MUJOCO_GL=egl $(BIN)/python -m pytest -q
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q $(XDIST)
 
 # The same rollout and control tests with the host kernel switched off (the XLA fallback that
 # machines without numba, or with NEUROANIMATOR_KERNEL=xla, run).
 test-fallback: system $(STAMP)
-	NEUROANIMATOR_KERNEL=xla MUJOCO_GL=egl $(BIN)/python -m pytest -q tests/test_emulator.py \
+	NEUROANIMATOR_KERNEL=xla MUJOCO_GL=egl $(BIN)/python -m pytest -q $(XDIST) tests/test_emulator.py \
 	  tests/test_freebody.py tests/test_hierarchy.py tests/test_kernel.py
 
 test-slow: system $(STAMP)

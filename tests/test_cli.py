@@ -147,8 +147,8 @@ def _after(seconds: float, path=None):
 
 
 def test_generate_killed_then_rerun_equals_an_uninterrupted_run(tmp_path):
-    args = ("generate", "pendulum", "--out", "K.h5", "--trajectories", 16384, "--steps", 40)
-    args += ("--chunk", 1024, "--seed", 5)
+    args = ("generate", "pendulum", "--out", "K.h5", "--trajectories", 4096, "--steps", 40)
+    args += ("--chunk", 256, "--seed", 5)
     assert _kill_when(args, tmp_path, _after(1.0, tmp_path / "K.h5.partial"))
     assert not (tmp_path / "K.h5").exists()
     ok_json(cli(*args, "--json", cwd=tmp_path))
