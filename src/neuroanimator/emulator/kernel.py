@@ -63,9 +63,10 @@ SMALL_DOT = 64
 SMALL_DOT_LANES, LANE_DOT_C, LANE_DOT_K = 64, 256, 32
 #: samples per pass of the batched kernel, the batch from which it runs, and the wider pass
 #: it makes where every thread has that many samples or more (BLAS then multiplies each
-#: layer's weights into a (k, 128) block instead of (k, 32): measured on 2 cores at batch 1024,
-#: 10-15 % less time per sample-step for the pendulum and the lander, ~5 % for the dolphin;
-#: a narrow batch keeps the narrow pass, since a pass computes all its lanes)
+#: layer's weights into a (k, 128) block instead of (k, 32): measured by ``bench`` on 2 cores
+#: at batch 1024, 8-16 % less time per sample-step for the pendulum, 3-27 % for the truck,
+#: within the noise for the lander and the dolphin; a narrow batch keeps the narrow pass,
+#: since a pass computes all its lanes)
 LANES = 32
 LANE_MIN = 8
 WIDE_LANES = 128
