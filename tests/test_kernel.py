@@ -170,8 +170,9 @@ def test_threaded_rollout_leaves_blas_threads_as_they_were():
     np.testing.assert_array_equal(two, one)
     after = [(i["filepath"], i["num_threads"]) for i in ThreadpoolController().info()]
     assert [n for p, n in after if p in dict(before)] == [n for _, n in before]
-    # with WIDE_LANES samples or more for each thread the wider pass runs (here a full one
-    # and a partial one per thread), with the narrow pass's results
+    # with WIDE_LANES samples or more for each thread the wider pass runs (here, on 2
+    # threads, a full one and a partial one per thread), with the narrow pass's results (3
+    # threads: fewer than WIDE_LANES samples each, so the narrow pass)
     B = 2 * kernel.WIDE_LANES + 2 * 37
     s, u, f = (rng.normal(size=(B, 4, m)).astype(np.float32) for m in (6, 2, 1))
     wide, narrow = k.rollout(s[:, 0], u, f, threads=2), k.rollout(s[:, 0], u, f, threads=3)
