@@ -95,6 +95,37 @@ def test_samples_shapes_finite_bounded(teacher):
     assert np.std(s0) > 0 and (u.size == 0 or np.std(u) > 0)
 
 
+def test_outside_starts_are_states_beyond_typical_use(teacher):
+    """``sample_states_outside``: finite states of the right shape, deterministic, moving
+    faster (or, for the lander, higher) than typical use, and simulable."""
+    typ = teacher.sample_states(np.random.default_rng(4), 64)
+    a = teacher.sample_states_outside(np.random.default_rng(4), 64)
+    b = teacher.sample_states_outside(np.random.default_rng(4), 64)
+    assert a.shape == typ.shape and np.all(np.isfinite(a))
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, typ)
+    vel = sorted({v for _, v in teacher.velocity_pairs()})
+    vel += [w + k for _, w in teacher.quaternion_pairs() for k in range(3)]
+    if teacher.spec.name == "lander":
+        assert a[:, 2].min() > 30.0  # typical use flies at most 30 m up
+    elif vel:
+        assert np.abs(a[:, vel]).mean() > 1.5 * np.abs(typ[:, vel]).mean()
+    u = teacher.sample_controls(np.random.default_rng(4), 4, 2)
+    assert np.all(np.isfinite(teacher.simulate(a[:4], u)))
+
+
+def test_point_error_numpy_and_jax_agree(teacher):
+    s0, u, f = _inputs(teacher, batch=3, steps=2)
+    s = teacher.simulate(s0, u, f)
+    e = teacher.point_error(s[:, 0], s[:, -1])
+    assert e.shape == (3,) and np.all(e > 0)
+    ej = teacher.point_error(jnp.asarray(s[:, 0]), s[:, -1])
+    np.testing.assert_allclose(np.asarray(ej), e, rtol=1e-4)
+    # the metric: mean key-point distance over the length
+    d = np.linalg.norm(np.asarray(teacher.points(s[:, 0])) - teacher.points(s[:, -1]), axis=-1)
+    np.testing.assert_allclose(e, d.mean(axis=-1) / teacher.spec.length, rtol=1e-12)
+
+
 def test_samples_deterministic(teacher):
     a, b = _inputs(teacher, seed=11), _inputs(teacher, seed=11)
     for x, y in zip(a, b, strict=True):

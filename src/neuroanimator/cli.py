@@ -291,6 +291,65 @@ def train(
         )
 
 
+@app.command()
+def uncertainty(
+    emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
+    data: Annotated[
+        Path,
+        typer.Option("--data", help="Dataset from `generate` with a seed not used in training."),
+    ],
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Emulator directory to write (default: EMULATOR itself)."),
+    ] = None,
+    max_steps: Annotated[int, typer.Option(help="Upper limit on the error model's steps.")] = 6000,
+    members: Annotated[int, typer.Option(help="Noisy copies per rollout.")] = 8,
+    seed: Annotated[int, typer.Option(help="Initialization and sampling seed.")] = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit the emulator's error model and training envelope on held-out teacher data, so that
+    rollouts can predict their own error and warn when they leave what the data covered."""
+    import neuroanimator as na
+    from neuroanimator.data import load_dataset
+    from neuroanimator.emulator import save
+    from neuroanimator.emulator.io import resolve
+    from neuroanimator.emulator.uncertainty import UncertaintyConfig, fit_uncertainty
+    from neuroanimator.errors import DatasetError
+
+    path = resolve(emulator)
+    emu = na.load(path)
+    config = UncertaintyConfig(max_steps=max_steps, members=members, seed=seed)
+    config.validate()
+    ds = load_dataset(data, emu.teacher)
+    train_seed = emu.metadata.get("data_seed")
+    if train_seed is not None and ds.settings.get("seed") == train_seed:
+        raise DatasetError(
+            f"{data} was generated with seed {train_seed}, which made the emulator's training "
+            "data: its residuals would flatter the emulator; generate data with another --seed"
+        )
+    with _progress(as_json) as prog:
+        bar = _lazy_bar(prog, f"{emu.spec.name}: error model")
+        fitted = fit_uncertainty(
+            emu,
+            ds,
+            config,
+            progress_fn=lambda r: bar(
+                min(r["step"], config.max_steps), config.max_steps, f"{r['stage']}"
+            ),
+        )
+    info = {**fitted.metadata["uncertainty"], "command": _command_line(), "data": str(data)}
+    target = path if out_dir is None else out_dir
+    save(fitted.with_metadata(uncertainty=info), target)
+    summary = {"out": str(target), **info}
+    if as_json:
+        _emit(summary)
+    else:
+        out.print(
+            f"saved {target}: error model fitted in {info['seconds']:.0f} s on "
+            f"{info['trajectories']} trajectories (calibration scale {info['scale']:.3g})"
+        )
+
+
 def _fmt_pct(xs: list[float]) -> list[str]:
     return [f"{100 * x:.2f} %" for x in xs]
 
@@ -307,6 +366,14 @@ def evaluate(
             help="Also 5 s and 10 s (32 rollouts), blow-ups, and passive motion coming to rest.",
         ),
     ] = False,
+    with_uncertainty: Annotated[
+        bool,
+        typer.Option(
+            "--uncertainty",
+            help="Also how well the predicted error ranks the real one (ROC AUC), on typical "
+            "starts and on starts outside typical use.",
+        ),
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Accuracy on fresh held-out rollouts: point error against the teacher at 0.25-2 s."""
@@ -320,6 +387,7 @@ def evaluate(
             n_trajectories=trajectories,
             seed=HELD_OUT_SEED if seed is None else seed,
             long_horizons_s=(5.0, 10.0) if long else (),
+            uncertainty=with_uncertainty,
             progress_fn=_lazy_bar(prog, f"{emu.spec.name}: rollouts"),
         )
     if as_json:
@@ -351,6 +419,28 @@ def evaluate(
     if "long" in res:
         blown.append(f"{res['long']['blowup_fraction']:.1%} of the long ones")
     out.print(f"blown up (non-finite or > 10 lengths off): {', '.join(blown)}")
+    if "uncertainty" in res:
+        un = res["uncertainty"]
+        ut = Table(
+            "starts",
+            *(f"AUC {h:g} s" for h in un["horizons_s"]),
+            *(f"real / predicted median {h:g} s" for h in un["horizons_s"]),
+            "left the envelope",
+            title=f"predicted error against real error above {un['threshold']:.0%} of the length",
+        )
+        for name in ("typical", "outside", "all"):
+            r = un[name]
+            ut.add_row(
+                name,
+                *("-" if a is None else f"{a:.3f}" for a in r["auc"]),
+                *(
+                    f"{a:.1%} / {b:.1%}"
+                    for a, b in zip(r["real_median"], r["predicted_median"], strict=True)
+                ),
+                f"{r['left_envelope_fraction']:.0%}",
+            )
+        out.print(ut)
+        out.print(f"outside typical use: {un['outside_starts']}")
     if "passive" in res:
         pv = res["passive"]
         speed, speed_t = pv["final_speed_emulator_median"], pv["final_speed_teacher_median"]
@@ -462,6 +552,17 @@ def emulate(
     fps: Annotated[float, typer.Option(help="Animation frame rate.")] = 30.0,
     method: Annotated[str, typer.Option(help="Interpolation: linear or cubic.")] = "cubic",
     seed: Annotated[int, typer.Option(help="Seed of the sampled start states and inputs.")] = 1,
+    starts: Annotated[
+        str, typer.Option(help="typical (typical use), or outside (starts beyond it).")
+    ] = "typical",
+    with_uncertainty: Annotated[
+        bool,
+        typer.Option(
+            "--uncertainty/--no-uncertainty",
+            help="Predict each rollout's error and warn when it leaves the training envelope "
+            "(emulators with an uncertainty model).",
+        ),
+    ] = True,
     as_json: JsonOpt = False,
 ) -> None:
     """Roll the emulator out from sampled starts and write states, frames and points."""
@@ -475,16 +576,37 @@ def emulate(
         raise ConfigError(f"unknown interpolation {method!r}; choose linear or cubic")
     if fps <= 0 or seconds <= 0 or batch < 1:
         raise ConfigError("--fps and --seconds must be positive, --batch at least 1")
+    if starts not in ("typical", "outside"):
+        raise ConfigError(f"unknown --starts {starts!r}; choose typical or outside")
     emu = na.load(emulator)
     t = emu.teacher
     T = max(1, round(seconds / t.spec.dt_super))
     rng = np.random.default_rng(seed)
+    sample = t.sample_states if starts == "typical" else t.sample_states_outside
     s0, u, f = (
-        t.sample_states(rng, batch),
+        sample(rng, batch),
         t.sample_controls(rng, batch, T),
         t.sample_forces(rng, batch, T),
     )
-    states = emu.rollout(s0, u, f)
+    extra, report = {}, {}
+    if with_uncertainty and emu.uncertainty is not None:
+        r = emu.rollout(s0, u, f, uncertainty=True)
+        states, left = r.states, r.left_envelope()
+        extra = {"predicted_error": r.predicted_error, "envelope": r.envelope}
+        report = {
+            "predicted_error_final_median": float(np.median(r.predicted_error[:, -1])),
+            "left_envelope": int((left >= 0).sum()),
+        }
+        if (left >= 0).any():
+            first = int(left[left >= 0].min())
+            err.print(
+                f"warning: {report['left_envelope']} of {batch} rollouts leave the emulator's "
+                f"training envelope (the first at super step {first}, "
+                f"{first * t.spec.dt_super:.3g} s): expect larger errors there (predicted "
+                f"error at the end: up to {r.predicted_error[:, -1].max():.1%} of the length)"
+            )
+    else:
+        states = emu.rollout(s0, u, f)
     times, frames = na.interpolate(
         states, t.spec.dt_super, fps, method, t.velocity_pairs(), t.quaternion_index()
     )
@@ -496,8 +618,16 @@ def emulate(
         frame_times=times,
         frames=frames,
         points=np.asarray(t.points(frames)),
+        **extra,
     )
-    res = {"out": str(out_path), "super_steps": T, "frames": len(times), "batch": batch}
+    res = {
+        "out": str(out_path),
+        "super_steps": T,
+        "frames": len(times),
+        "batch": batch,
+        "starts": starts,
+        **report,
+    }
     if as_json:
         _emit(res)
     else:

@@ -21,9 +21,9 @@ HORIZONS_S = (0.25, 0.5, 1.0, 2.0)
 
 
 def point_error(teacher: AbstractTeacher, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Mean point distance between states a and b (..., S), as a fraction of the length."""
-    pa, pb = np.asarray(teacher.points(a)), np.asarray(teacher.points(b))
-    return np.linalg.norm(pa - pb, axis=-1).mean(axis=-1) / teacher.spec.length
+    """Mean point distance between states a and b (..., S), as a fraction of the length
+    (``teacher.point_error``)."""
+    return np.asarray(teacher.point_error(np.asarray(a), np.asarray(b)))
 
 
 def check_held_out_seed(emulator: Emulator, seed: int) -> None:
@@ -52,6 +52,8 @@ def evaluate(
     perturbation: float = 1e-6,
     long_horizons_s: tuple[float, ...] = (),
     n_long: int = 32,
+    uncertainty: bool = False,
+    error_threshold: float = 0.1,
     progress_fn=None,
 ) -> dict:
     """Point error of ``emulator`` against ``teacher`` at several horizons (fractions of length).
@@ -64,13 +66,16 @@ def evaluate(
     10 s) also ``long``: the same errors and blow-up fraction over ``n_long`` longer held-out
     rollouts, and ``passive``: from the same starts with zero controls and forces, the final
     key-point speed of emulator and teacher (m/s) and the final point error — whether the
-    model comes to rest where its teacher does. ``progress_fn(done, total, stage)``, if
+    model comes to rest where its teacher does. With ``uncertainty`` (an emulator with an
+    uncertainty model) also ``uncertainty``: how well its predicted error ranks the real one
+    (``uncertainty_report``). ``progress_fn(done, total, stage)``, if
     given, counts the rollouts simulated (teacher, emulator and perturbed teacher alike).
     """
     teacher = emulator.teacher if teacher is None else teacher
     check_held_out_seed(emulator, seed)
     dts = teacher.spec.dt_super
     total = 3 * n_trajectories + (4 * n_long if long_horizons_s else 0)
+    total += 4 * n_trajectories if uncertainty else 0  # outside: teacher, emulator; 2 predictions
     run = _Counted(progress_fn, total)
     steps = [max(1, round(h / dts)) for h in horizons_s]
     s0, u, f = held_out(teacher, n_trajectories, max(steps), seed)
@@ -92,6 +97,10 @@ def evaluate(
         "seed": int(seed),
         "perturbation": perturbation,
     }
+    if uncertainty:
+        res["uncertainty"] = uncertainty_report(
+            emulator, teacher, (s0, u, f, err), seed + 2, error_threshold, run
+        )
     if long_horizons_s:
         ls = [max(1, round(h / dts)) for h in long_horizons_s]
         check_held_out_seed(emulator, seed + 1)
@@ -118,6 +127,68 @@ def evaluate(
     return res
 
 
+def roc_auc(score: np.ndarray, label: np.ndarray) -> float | None:
+    """Area under the ROC curve of ``score`` ranking the True ``label``s first (the
+    Mann-Whitney statistic, ties counted half), or None where a class is empty."""
+    from scipy.stats import rankdata
+
+    label = np.asarray(label, bool)
+    npos, nneg = int(label.sum()), int((~label).sum())
+    if npos == 0 or nneg == 0:
+        return None
+    r = rankdata(np.nan_to_num(score, nan=np.inf))
+    return float((r[label].sum() - npos * (npos + 1) / 2) / (npos * nneg))
+
+
+UNCERTAINTY_HORIZONS_S = (1.0, 2.0)
+
+
+def uncertainty_report(emulator, teacher, typical, seed: int, threshold: float, run) -> dict:
+    """How well the emulator's predicted error (``rollout(..., uncertainty=True)``) tells
+    rollouts whose real error exceeds ``threshold`` lengths from the rest, at 1 s and 2 s:
+    on the held-out typical rollouts ``typical`` = (s0, u, f, their point errors) and on as
+    many from starts outside typical use (``teacher.sample_states_outside``, inputs typical,
+    ``seed``). Per set (``typical``, ``outside``, ``all``): the ROC AUC, the median predicted
+    and real error, and the fraction of rollouts that leave the envelope."""
+    check_held_out_seed(emulator, seed)
+    dts = teacher.spec.dt_super
+    s0, u, f, err = typical
+    rng = np.random.default_rng(seed)
+    n = len(s0)
+    so = teacher.sample_states_outside(rng, n)
+    uo, fo = teacher.sample_controls(rng, n, u.shape[1]), teacher.sample_forces(rng, n, u.shape[1])
+    run.stage = "outside typical use"
+    err_o, _, _ = _rollout_errors(emulator, teacher, so, uo, fo, run)
+    run.stage = "uncertainty"
+
+    def predict(*a):
+        r = emulator.rollout(*a, uncertainty=True, check_finite=False)
+        return r.predicted_error, r.left_envelope()
+
+    sets = {
+        "typical": (err, *run(predict, s0, u, f)),
+        "outside": (err_o, *run(predict, so, uo, fo)),
+    }
+    sets["all"] = tuple(np.concatenate(c) for c in zip(*sets.values(), strict=True))
+    ks = [min(err.shape[1] - 1, max(1, round(h / dts))) for h in UNCERTAINTY_HORIZONS_S]
+    out = {
+        "threshold": threshold,
+        "horizons_s": [float(k * dts) for k in ks],
+        "n_trajectories": n,
+        "seed_outside": int(seed),
+        "outside_starts": " ".join(teacher.sample_states_outside.__doc__.split("\n\n")[0].split()),
+    }
+    for name, (e, pred, left) in sets.items():
+        out[name] = {
+            "auc": [roc_auc(pred[:, k], e[:, k] > threshold) for k in ks],
+            "positive_fraction": [float(np.mean(e[:, k] > threshold)) for k in ks],
+            "real_median": [_quantile(e[:, k], 0.5) for k in ks],
+            "predicted_median": [float(np.median(pred[:, k])) for k in ks],
+            "left_envelope_fraction": float(np.mean(left >= 0)),
+        }
+    return out
+
+
 #: a rollout further than this many model lengths from its teacher has blown up
 BLOWUP_LENGTHS = 10.0
 
@@ -142,17 +213,20 @@ class _Counted:
         self.progress_fn, self.total, self.done, self.stage = progress_fn, total, 0, ""
 
     def __call__(self, fn, s0, u, f):
+        """``fn``'s batched result (an array, or a tuple of arrays) over all of s0, u, f."""
         B = len(s0)
-        if B <= self.CHUNK:
-            out = np.asarray(fn(s0, u, f))
-            self._tick(B)
-            return out
-        parts = []
+        parts, single = [], False
         for i in range(0, B, self.CHUNK):
-            idx = np.minimum(np.arange(i, i + self.CHUNK), B - 1)  # pad with the last row
-            parts.append(np.asarray(fn(s0[idx], u[idx], f[idx]))[: min(self.CHUNK, B - i)])
-            self._tick(len(parts[-1]))
-        return np.concatenate(parts)
+            # a batch of at most CHUNK as it is; else chunks, the last padded with its last row
+            pad = np.minimum(np.arange(i, i + self.CHUNK), B - 1)
+            idx = pad if B > self.CHUNK else slice(None)
+            got = fn(s0[idx], u[idx], f[idx])
+            single = not isinstance(got, tuple)
+            n = min(self.CHUNK, B - i)
+            parts.append(tuple(np.asarray(g)[:n] for g in ((got,) if single else got)))
+            self._tick(n)
+        out = tuple(np.concatenate(c) for c in zip(*parts, strict=True))
+        return out[0] if single else out
 
     def _tick(self, n: int) -> None:
         self.done += n

@@ -23,6 +23,7 @@ from .compiled import CompiledEmulator
 from .networks import MLP, Hierarchy
 from .rollout import rollout
 from .transforms import DeltaOperator, Normalizer, check_structure, make_delta
+from .uncertainty import UncertainRollout, Uncertainty, uncertain_rollout
 
 
 class Emulator(eqx.Module):
@@ -40,6 +41,8 @@ class Emulator(eqx.Module):
     structure: str = eqx.field(static=True)
     metadata_json: str = eqx.field(static=True, default="{}")
     delta: str = eqx.field(static=True, default="plain")
+    #: the fitted error model and training envelope (``uncertainty.fit_uncertainty``), or None
+    uncertainty: Uncertainty | None = None
 
     @property
     def spec(self) -> ModelSpec:
@@ -63,20 +66,47 @@ class Emulator(eqx.Module):
     def delta_op(self) -> DeltaOperator:
         return make_delta(self.delta, self.teacher)
 
-    def step(self, s, u, f):
-        """One super step: s (nstate,), u (ncontrol,), f (nforce,) -> s' (nstate,)."""
+    def local_next(self, s, u, f):
+        """The chain up to T_y⁰: (the next state in the local frame of s, the network input x)."""
         x, xs = self.inputs(s, u, f)
         z = x if self.in_norm is None else self.in_norm(x)
         d = self.net(z)
         if self.out_norm is not None:
             d = self.out_norm.inverse(d)
-        return self.teacher.to_global(s, xs + self.delta_op().apply(xs, d))
+        return xs + self.delta_op().apply(xs, d), x
 
-    def rollout(self, s0, u, f=None, *, check_finite: bool = True) -> np.ndarray:
+    def step(self, s, u, f):
+        """One super step: s (nstate,), u (ncontrol,), f (nforce,) -> s' (nstate,)."""
+        return self.teacher.to_global(s, self.local_next(s, u, f)[0])
+
+    def noisy_step(self, s, u, f, eps):
+        """``step`` with an error drawn from the uncertainty model: eps (nstate,) standard
+        normal scales its one-step error deviation, added to the local next state."""
+        y, x = self.local_next(s, u, f)
+        return self.teacher.to_global(s, y + eps * self.uncertainty.sigma(x))
+
+    def rollout(
+        self,
+        s0,
+        u,
+        f=None,
+        *,
+        check_finite: bool = True,
+        uncertainty: bool = False,
+        members: int = 8,
+        seed: int = 0,
+    ) -> np.ndarray | UncertainRollout:
         """Emulate from s0 (B, S) under u (B, T, U), f (B, T, F) or None -> (B, T+1, S) float64,
         as ``teacher.simulate`` (inputs checked, controls clipped). A rollout that turns
         non-finite raises ModelError naming the super step, unless ``check_finite`` is
-        False (then it is returned as it is)."""
+        False (then it is returned as it is). With ``uncertainty`` (an emulator with a fitted
+        uncertainty model): an ``UncertainRollout`` of the states, the predicted key-point
+        error of every super step and its envelope score, from ``members`` noisy copies whose
+        errors are drawn with ``seed``."""
+        if uncertainty:
+            return uncertain_rollout(
+                self, s0, u, f, members=members, seed=seed, check_finite=check_finite
+            )
         return rollout(self, s0, u, f, check_finite=check_finite)
 
     def compile(self, backend: str = "auto", kernel_max_batch: int = 32) -> CompiledEmulator:

@@ -33,6 +33,7 @@ from ..models.base import AbstractTeacher, ModelError, ModelSpec
 from .emulator import Emulator
 from .networks import MLP, Hierarchy, check_groups
 from .transforms import Normalizer, check_structure, make_delta
+from .uncertainty import Uncertainty
 
 
 def _find_renameat2():
@@ -142,6 +143,12 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         "versions": library_versions(),
     }
 
+    unc = emulator.uncertainty
+    if unc is not None:
+        arrays |= {f"u_{name}": a for name, a in _mlp_arrays(unc.net).items()}
+        arrays |= {f"u_{name}": np.asarray(getattr(unc, name)) for name in _UNCERTAINTY_ARRAYS}
+        meta["uncertainty"] = {"hidden": list(unc.net.hidden), "normalizer": unc.norm.to_json()}
+
     def fill(tmp: Path) -> None:
         record = emulator.teacher.write_files(tmp)
         if record.get("kind") != "registered":
@@ -150,6 +157,39 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         (tmp / "emulator.json").write_text(json.dumps(meta, indent=1) + "\n")
 
     return write_directory(path, fill)
+
+
+#: the uncertainty model's arrays beside its network's, as stored (``u_NAME``)
+_UNCERTAINTY_ARRAYS = ("sigma0", "scale", "whiten", "radius", "center", "half")
+
+
+def _load_uncertainty(p: Path, arrays: dict, desc: dict, n_in: int, nstate: int) -> Uncertainty:
+    """The uncertainty model described by ``desc`` (emulator.json) with its arrays, every
+    shape checked against the emulator's input and state sizes."""
+    net = _load_mlp(p, arrays, "u_", n_in, nstate, desc["hidden"], "tanh", False)
+    want = {
+        "sigma0": (nstate,),
+        "scale": (),
+        "whiten": (n_in, n_in),
+        "radius": (),
+        "center": (n_in,),
+        "half": (n_in,),
+    }
+    got = {k: jnp.asarray(arrays[f"u_{k}"], jnp.float32) for k in _UNCERTAINTY_ARRAYS}
+    for k, shape in want.items():
+        if got[k].shape != shape:
+            raise EmulatorError(
+                f"{p}/weights.npz: uncertainty array {k!r} of shape {got[k].shape}, "
+                f"expected {shape}"
+            )
+    norm = Normalizer.from_json(desc["normalizer"])
+    if norm.mean.shape != (n_in,) or norm.std.shape != (n_in,):
+        raise EmulatorError(f"{p}/emulator.json: the uncertainty normalizer's size is not {n_in}")
+    if not all(float(got[k]) > 0 for k in ("scale", "radius")) or not bool(
+        jnp.all(got["half"] > 0) & jnp.all(got["sigma0"] > 0)
+    ):
+        raise EmulatorError(f"{p}/weights.npz: uncertainty scales must be positive")
+    return Uncertainty(norm=norm, net=net, **got)
 
 
 def write_directory(path: str | os.PathLike, fill) -> Path:
@@ -292,6 +332,15 @@ def zoo_path(name: str) -> Path:
     return Path(str(resources.files("neuroanimator") / "zoo" / name))
 
 
+def resolve(name_or_path: str | os.PathLike) -> Path:
+    """The directory ``load`` reads for a shipped model's name, an emulator directory or the
+    output directory of ``fit`` (checked by ``load``, not here)."""
+    p = Path(name_or_path)
+    if not p.exists() and os.sep not in str(name_or_path) and zoo_path(str(name_or_path)).is_dir():
+        p = zoo_path(str(name_or_path))
+    return emulator_dir(p) or p  # the output of `fit` holds its emulator in a folder
+
+
 def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None) -> Emulator:
     """Load a shipped emulator by model name (``"pendulum"``), an emulator directory or the
     output directory of ``fit``.
@@ -299,10 +348,7 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
     Raises:
         EmulatorError: missing directory, corrupt or inconsistent files.
     """
-    p = Path(name_or_path)
-    if not p.exists() and os.sep not in str(name_or_path) and zoo_path(str(name_or_path)).is_dir():
-        p = zoo_path(str(name_or_path))
-    p = emulator_dir(p) or p  # the output of `fit` holds its emulator in a folder
+    p = resolve(name_or_path)
     if not p.is_dir():
         raise EmulatorError(
             f"no emulator directory or shipped emulator named {str(name_or_path)!r}"
@@ -389,6 +435,12 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
         if shapes != ((netm["n_in"],),) * 2 + ((netm["n_out"],),) * 2:
             raise EmulatorError(f"{p}/emulator.json: normalizer sizes do not match the network")
         _check_finite(p, arrays, {"input": in_norm, "output": out_norm})
+        unc = None
+        if "uncertainty" in meta:
+            unc = _load_uncertainty(
+                p, arrays, meta["uncertainty"], netm["n_in"], teacher.spec.nstate
+            )
+            _check_finite(p, {}, {"uncertainty": unc.norm})
     except EmulatorError:
         raise
     except FileNotFoundError:
@@ -414,7 +466,14 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
     except ValueError as e:
         raise EmulatorError(f"{p}: {e}") from None
     emu = Emulator(
-        net, in_norm, out_norm, teacher, structure, json.dumps(meta.get("training", {})), delta
+        net,
+        in_norm,
+        out_norm,
+        teacher,
+        structure,
+        json.dumps(meta.get("training", {})),
+        delta,
+        unc,
     )
     # the network input must match what this teacher's encoding produces (its shape, traced
     # abstractly: evaluated, the encoding compiled each of its ops, a second of every load)

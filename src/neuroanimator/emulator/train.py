@@ -226,7 +226,8 @@ def train(
     # the loss divides each local component by the spread of its one-step change
     scale = Normalizer.fit(np.asarray(pairs[2])).std
     if init is not None:
-        emu = dataclasses.replace(init, teacher=teacher)
+        # a fitted uncertainty model describes the network before this training: dropped
+        emu = dataclasses.replace(init, teacher=teacher, uncertainty=None)
     else:
         emu = init_emulator(teacher, train_set, config, key=k_init, pairs=pairs)
     params, static = _trainable(emu)

@@ -171,6 +171,17 @@ class AbstractTeacher(abc.ABC):
     def sample_forces(self, rng: np.random.Generator, batch: int, steps: int) -> np.ndarray:
         """(batch, steps, nforce) external-force sequences from the typical-use distribution."""
 
+    def sample_states_outside(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        """(batch, nstate) starts outside typical use, where an emulator is expected to be
+        worse (what its uncertainty estimate is tested on). Default: typical starts moving
+        twice as fast (every velocity of a position and every angular velocity doubled);
+        models override it with what their users would try (the lander far higher up)."""
+        s = self.sample_states(rng, batch)
+        fast = sorted({v for _, v in self.velocity_pairs()})
+        fast += [w + k for _, w in self.quaternion_pairs() for k in range(3)]
+        s[:, fast] *= 2.0
+        return s
+
     # ---- frame operators and encodings (pure, jnp-compatible) -------------------------------
     def to_local(self, s, u, f):
         """T_x⁰: express (s, u, f) in the model's own frame. Identity for fixed models."""
@@ -209,6 +220,13 @@ class AbstractTeacher(abc.ABC):
     @abc.abstractmethod
     def points(self, s):
         """World positions of the model's key points: (..., nstate) -> (..., P, 3)."""
+
+    def point_error(self, a, b):
+        """The error metric of every accuracy figure: the mean distance between the key points
+        of states a and b (..., nstate), as a fraction of the length -> (...). numpy or jnp."""
+        xp = jnp if isinstance(a, jax.Array) or isinstance(b, jax.Array) else np
+        d = xp.asarray(self.points(a)) - xp.asarray(self.points(b))
+        return xp.linalg.norm(d, axis=-1).mean(axis=-1) / self.spec.length
 
     def velocity_pairs(self) -> tuple[tuple[int, int], ...]:
         """(position index, velocity index) pairs of the state, the tangents used by cubic

@@ -120,6 +120,12 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         s[k:] = self._free_states(rng, batch - k)
         return s
 
+    def sample_states_outside(self, rng, batch):
+        """In flight 35-45 m up (typical use flies at most 30 m up)."""
+        s = self._free_states(rng, batch)
+        s[:, 2] = rng.uniform(35.0, 45.0, batch)
+        return s
+
     def _approach_states(self, rng, batch):
         s = np.zeros((batch, 13))
         s[:, 0:2] = rng.uniform(-50, 50, size=(batch, 2))

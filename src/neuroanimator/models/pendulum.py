@@ -68,6 +68,14 @@ class Pendulum(MjcfTeacher):
         s[rest] = rng.normal(scale=0.03, size=(int(rest.sum()), 6))
         return s
 
+    def sample_states_outside(self, rng, batch):
+        """Spinning at twice the typical speed: joint velocities of twice the typical spread,
+        none at rest."""
+        s = np.empty((batch, 6))
+        s[:, :3] = rng.uniform(-np.pi, np.pi, size=(batch, 3))
+        s[:, 3:] = rng.normal(size=(batch, 3)) * 2.0 * np.asarray(self.VEL_STD)
+        return s
+
     def sample_controls(self, rng, batch, steps):
         return held_values(rng, batch, steps, 3, 8)
 
