@@ -75,12 +75,16 @@ zoo-pendulum: $(STAMP)
 	$(BIN)/neuroanimator train pendulum --data runs/pendulum.h5 --out $(ZOO)/pendulum \
 	  --init runs/pendulum-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
 	  --max-seconds 180 --patience 12 --decay-patience 6 --seed 0
+	$(BIN)/neuroanimator generate pendulum --out runs/pendulum-heldout.h5 --trajectories 4096 --steps 40 --seed 3 --chunk 1024
+	$(BIN)/neuroanimator uncertainty $(ZOO)/pendulum --data runs/pendulum-heldout.h5
 
 zoo-truck: $(STAMP)
 	$(BIN)/neuroanimator generate truck --out runs/truck.h5 --trajectories 8192 --steps 24 --seed 1 --chunk 512
 	$(BIN)/neuroanimator train truck --data runs/truck.h5 --out $(ZOO)/truck \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
 	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
+	$(BIN)/neuroanimator generate truck --out runs/truck-heldout.h5 --trajectories 2048 --steps 24 --seed 3 --chunk 512
+	$(BIN)/neuroanimator uncertainty $(ZOO)/truck --data runs/truck-heldout.h5
 
 # The lander: data ~12 min, stage 1 ~8.5 min, stage 2 ~2.5 min, on two cores shared with other
 # runs; both stages stop at --max-epochs. 20 % of the trajectories are landing approaches (see
@@ -96,6 +100,8 @@ zoo-lander: $(STAMP)
 	$(BIN)/neuroanimator train lander --data runs/lander-land.h5 --out $(ZOO)/lander \
 	  --init runs/lander-land-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
 	  --max-epochs 40 --max-seconds 900 --patience 12 --decay-patience 6 --seed 0
+	$(BIN)/neuroanimator generate lander --out runs/lander-heldout.h5 --trajectories 2048 --steps 32 --seed 3 --chunk 1024
+	$(BIN)/neuroanimator uncertainty $(ZOO)/lander --data runs/lander-heldout.h5
 
 # The dolphin: data ~7.5 min, stage 1 ~9.5 min, stage 2 (unrolled 8 super steps, which is what
 # keeps 8 s rollouts from rest stable) ~4.5 min, on two cores shared with another training run;
@@ -111,6 +117,8 @@ zoo-dolphin: $(STAMP)
 	$(BIN)/neuroanimator train dolphin --data runs/dolphin-rest.h5 --out $(ZOO)/dolphin \
 	  --init runs/dolphin-rest --unroll 8 --lr 3e-4 --batch-size 128 --steps-per-epoch 100 \
 	  --max-seconds 420 --patience 8 --decay-patience 3 --seed 0
+	$(BIN)/neuroanimator generate dolphin --out runs/dolphin-heldout.h5 --trajectories 1024 --steps 48 --seed 3 --chunk 256
+	$(BIN)/neuroanimator uncertainty $(ZOO)/dolphin --data runs/dolphin-heldout.h5
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache web/node_modules src/neuroanimator/viewer_app

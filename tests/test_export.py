@@ -66,6 +66,20 @@ def test_onnx_metadata_and_batches(exported, model):
     np.testing.assert_allclose(p5, np.asarray(t.points(s5)), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("model", ZOO)
+def test_onnx_envelope_matches_jax(exported, model):
+    """The shipped emulators carry an uncertainty model: the export's envelope output is the
+    JAX envelope score of the same steps, in and outside typical use."""
+    emu, path = exported[model]
+    t = emu.teacher
+    rng = np.random.default_rng(8)
+    s = np.concatenate([t.sample_states(rng, 3), t.sample_states_outside(rng, 3)])
+    u, f = t.sample_controls(rng, 6, 2), t.sample_forces(rng, 6, 2)
+    r = emu.rollout(s, u, f, uncertainty=True, members=2)
+    got = OnnxStep(path).envelope(s, u[:, 0], f[:, 0])
+    np.testing.assert_allclose(got, r.envelope[:, 0], rtol=1e-4, atol=1e-5)
+
+
 def test_onnx_clips_controls_as_the_host_api(exported):
     emu, path = exported["pendulum"]
     t = emu.teacher

@@ -186,15 +186,45 @@ def test_page_runs_every_model(browser, model, mode):
     page.wait_for_timeout(1200)
     api = page.evaluate(
         "({fps: window.neuroanimator.fps, ms: window.neuroanimator.stepMs, "
-        "errors: window.neuroanimator.errors, t: document.getElementById('simtime').textContent})"
+        "errors: window.neuroanimator.errors, t: document.getElementById('simtime').textContent,"
+        " env: document.getElementById('envelope').textContent})"
     )
     assert problems == [] and api["errors"] == []
+    # the shipped emulators carry an uncertainty model: the page shows where the motion is
+    assert api["env"].split()[0] in ("inside", "outside"), api["env"]
     assert api["fps"] > 5 and 0 < api["ms"] < 100
     assert float(api["t"].split()[0]) > 0.5  # it animates
     if SHOTS is not None:
         SHOTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(SHOTS / f"viewer-{model}-{mode}.png"))
     page.close()
+
+
+@needs_app
+def test_page_warns_outside_the_training_envelope(browser):
+    """The page's envelope score of a step (what its warning shows) is Python's: at most 1 for
+    a typical start, above 1 far outside the data."""
+    emu = na.load("pendulum")
+    t = emu.teacher
+    inside = t.sample_states(np.random.default_rng(3), 1)[0]
+    outside = inside.copy()
+    outside[3:] = 60.0  # rad/s: far beyond typical use's 3-4 rad/s
+    page, problems, _ = _open(browser, "pendulum")
+    u, f = [0.0] * t.spec.ncontrol, [0.0] * t.spec.nforce
+    scores = [
+        page.evaluate(
+            "([s, u, f]) => window.neuroanimator.step(s, u, f).then((o) => o.envelope)",
+            [s.tolist(), u, f],
+        )
+        for s in (inside, outside)
+    ]
+    want = emu.rollout(
+        np.stack([inside, outside]), np.zeros((2, 1, t.spec.ncontrol)), uncertainty=True
+    ).envelope[:, 0]
+    np.testing.assert_allclose(scores, want, rtol=1e-3)
+    assert scores[0] <= 1.0 < scores[1]
+    page.close()
+    assert problems == []
 
 
 @needs_app

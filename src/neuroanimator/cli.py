@@ -337,7 +337,12 @@ def uncertainty(
                 min(r["step"], config.max_steps), config.max_steps, f"{r['stage']}"
             ),
         )
-    info = {**fitted.metadata["uncertainty"], "command": _command_line(), "data": str(data)}
+    info = {
+        **fitted.metadata["uncertainty"],
+        "command": _command_line(),
+        "data": str(data),
+        "data_settings": ds.settings,
+    }
     target = path if out_dir is None else out_dir
     save(fitted.with_metadata(uncertainty=info), target)
     summary = {"out": str(target), **info}

@@ -12,8 +12,11 @@ where it stopped (the same settings), and nothing is written over a different ru
 4. training: a one-step stage, then a fine-tune over unrolled windows, each stopping by
    itself; the better of the two on validation rollouts (a seed used for neither training
    nor the report) is kept as ``DIR/emulator``;
-5. report: held-out accuracy (``evaluate``), speed (``bench``), a side-by-side clip
-   (``DIR/compare.mp4``), written as ``DIR/report.json`` and ``DIR/report.md``.
+5. uncertainty: the emulator's error model and training envelope (``fit_uncertainty``) on
+   fresh teacher data (``DIR/heldout.h5``, an eighth as many trajectories, another seed);
+6. report: held-out accuracy (``evaluate``, with how well the predicted error ranks the real
+   one), speed (``bench``), a side-by-side clip (``DIR/compare.mp4``), written as
+   ``DIR/report.json`` and ``DIR/report.md``.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ from .models.generic import GenericMjcf, MjcfOptions
 
 FIT_FORMAT = "neuroanimator-fit-1"
 VALIDATION_SEED = 1_414_213  # picks the better training stage; never data, never the report
+#: the held-out data of the uncertainty stage: seed + this (never the training data's seed)
+UNCERTAINTY_SEED_OFFSET = 7919
 
 
 @dataclasses.dataclass(frozen=True)
@@ -362,7 +367,41 @@ def fit(
         state.finish("train", trained)
     emu = load(emu_dir)
 
-    # 5. report
+    # 5. uncertainty: an error model and envelope fitted on data the network never saw
+    unc = state.done("uncertainty")
+    if unc is None:
+        from .emulator.uncertainty import UncertaintyConfig, fit_uncertainty
+
+        t0 = time.perf_counter()
+        heldout = out / "heldout.h5"
+        n = max(64, int(data["trajectories"]) // 8 // 64 * 64)
+        generate(
+            teacher,
+            heldout,
+            trajectories=n,
+            steps=config.steps,
+            seed=config.seed + UNCERTAINTY_SEED_OFFSET,
+            chunk=64,
+            force=True,
+            progress_fn=lambda done, total: say("simulating held-out data", done, total),
+        )
+        # about 10 error-model steps per second of the budget, at most the default's 6000
+        ucfg = UncertaintyConfig(max_steps=int(np.clip(10 * budget, 400, 6000)))
+        emu = fit_uncertainty(
+            emu,
+            load_dataset(heldout, teacher),
+            ucfg,
+            progress_fn=lambda r: say("fitting the error model", r["step"], ucfg.max_steps),
+        )
+        save(emu, emu_dir)
+        unc = {
+            **emu.metadata["uncertainty"],
+            "path": "heldout.h5",
+            "seconds": time.perf_counter() - t0,
+        }
+        state.finish("uncertainty", unc)
+
+    # 6. report
     from .bench import bench
     from .evaluate import evaluate
 
@@ -372,6 +411,7 @@ def fit(
             emu,
             n_trajectories=256,
             horizons_s=(0.5, 1.0, 2.0),
+            uncertainty=True,
             progress_fn=lambda done, total, stage: say(f"evaluating: {stage}", done, total),
         )
         state.finish("evaluate", acc)
@@ -440,6 +480,7 @@ def _report(out: Path, teacher: GenericMjcf, data: dict, command: str | None) ->
             "n_trajectories": acc["n_trajectories"],
             "seed": acc["seed"],
         },
+        "uncertainty": {"fit": st["uncertainty"], "evaluation": acc.get("uncertainty")},
         "speed": {
             "speedup_batch1": speed["speedup_batch1"],
             "speedup_batch1024": speed["speedup_batch1024"],
@@ -451,6 +492,34 @@ def _report(out: Path, teacher: GenericMjcf, data: dict, command: str | None) ->
         "emulator": "emulator",
         "held_out_seed": HELD_OUT_SEED,
     }
+
+
+def _uncertainty_lines(u: dict) -> list[str]:
+    fit, ev = u["fit"], u["evaluation"]
+    auc = lambda a: "–" if a is None else f"{a:.2f}"  # noqa: E731
+    hs = " / ".join(f"{h:g} s" for h in ev["horizons_s"])
+    lines = [
+        "## Knowing when it is lost",
+        "",
+        f"Error model and training envelope fitted on {fit['trajectories']} held-out "
+        f"trajectories in {fit['seconds']:.0f} s (calibration scale {fit['scale']:.3g}). How "
+        f"well the predicted error ranks rollouts whose real error exceeds "
+        f"{100 * ev['threshold']:g} % of the length (ROC AUC at {hs}; 0.5 is chance):",
+        "",
+        "| starts | ROC AUC | real / predicted median | left the envelope |",
+        "|---|---|---|---|",
+    ]
+    for name in ("typical", "outside", "all"):
+        e = ev[name]
+        med = ", ".join(
+            f"{100 * a:.1f} / {100 * b:.1f} %"
+            for a, b in zip(e["real_median"], e["predicted_median"], strict=True)
+        )
+        lines.append(
+            f"| {name} | {' / '.join(auc(a) for a in e['auc'])} | {med} | "
+            f"{100 * e['left_envelope_fraction']:.0f} % |"
+        )
+    return lines + ["", f"Outside typical use: {ev['outside_starts']}", ""]
 
 
 def _markdown(r: dict) -> str:
@@ -474,6 +543,7 @@ def _markdown(r: dict) -> str:
         f"{acc['n_trajectories']} rollouts, seed {acc['seed']}; blow-ups "
         f"{100 * acc['blowup_fraction']:.1f} %.",
         "",
+        *_uncertainty_lines(r["uncertainty"]),
         "## Speed",
         "",
         f"- speedup over the teacher: {sp['speedup_batch1']:.1f}× at batch 1, "

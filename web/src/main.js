@@ -33,7 +33,9 @@ class Emulator {
     return new Emulator(session, m);
   }
 
-  // One super step of one sample: state, control, force (arrays) -> {state, points}.
+  // One super step of one sample: state, control, force (arrays) -> {state, points,
+  // envelope}: envelope is the step's training-envelope score (above 1: outside the data the
+  // emulator was checked on), or null where the export has no uncertainty model.
   async step(s, u, f) {
     const feeds = {
       state: new ort.Tensor('float32', Float32Array.from(s), [1, this.S]),
@@ -44,7 +46,11 @@ class Emulator {
     const out = await this.session.run(feeds);
     this.times.push(performance.now() - t0);
     if (this.times.length > 100) this.times.shift();
-    return { state: Array.from(out.next_state.data), points: Array.from(out.points.data) };
+    return {
+      state: Array.from(out.next_state.data),
+      points: Array.from(out.points.data),
+      envelope: out.envelope ? out.envelope.data[0] : null,
+    };
   }
 
   stepMs() {
@@ -370,8 +376,25 @@ async function advance(first = false) {
   }
   sim.next = out.points;
   sim.s = out.state;
+  showEnvelope(out.envelope);
   if (api.mode === 'compare' && sim.k >= M.compare.controls.length) { restart(); return; }
   sim.busy = false;
+}
+
+// The training envelope: a warning while the emulated motion is outside what the emulator's
+// data covered (its error there is larger than measured).
+function showEnvelope(score) {
+  api.envelope = score;
+  const cell = $('envelope');
+  if (score === null) {
+    cell.textContent = '–';
+    cell.className = '';
+    return;
+  }
+  const out = score > 1;
+  cell.textContent = out ? `outside (${score.toFixed(2)})` : `inside (${score.toFixed(2)})`;
+  cell.className = out ? 'warn' : '';
+  cell.title = out ? 'the motion has left what the emulator was trained and checked on: expect larger errors' : '';
 }
 
 const panelRight = () => $('panel').getBoundingClientRect().right + 8;
@@ -534,6 +557,7 @@ api.rollout = async (s0, u, f) => {
   }
   return states;
 };
+api.step = (s, u, f) => emu.step(s, u, f); // one super step: {state, points, envelope}
 api.drawnPoints = () => Array.from(emuDraw.points);
 // where key point i of the emulator is drawn, in CSS pixels of the page
 api.screenOf = (i) => {

@@ -21,6 +21,7 @@ faster on the first rollout of that batch size; ``"xla"`` and ``"kernel"`` force
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import time
@@ -60,14 +61,16 @@ class CompiledEmulator:
             model, on 2 cores).
 
     Attributes:
-        emulator: the emulator as given; folded: ``fold(emulator)``, what runs.
+        emulator: the emulator as given; folded: ``fold(emulator)`` without its uncertainty
+            model (which the step does not use: its arrays would only add to every call's
+            dispatch), what runs.
     """
 
     def __init__(self, emulator: Emulator, backend: str = "auto", kernel_max_batch: int = 32):
         if backend not in ("auto", "kernel", "xla"):
             raise ConfigError(f"unknown backend {backend!r}; choose auto, kernel or xla")
         self.emulator = emulator
-        self.folded = fold(emulator)
+        self.folded = dataclasses.replace(fold(emulator), uncertainty=None)
         self._leaves, self._treedef = jax.tree_util.tree_flatten(self.folded)
         sp = emulator.spec
         self._low = np.asarray(sp.control_low, np.float32)

@@ -7,9 +7,12 @@ dolphin, the features, the network, the Δ operator and the way back to the worl
 from tracing it. The graph takes a batch (dynamic size B):
 
     state (B, S), control (B, U), force (B, F)  ->  next_state (B, S), points (B, P, 3)
+                                                    [, envelope (B,)]
 
 Controls are clipped to the teacher's bounds as the host API clips them; ``points`` are the
-teacher's key points of ``next_state`` (what a viewer draws). The model's metadata
+teacher's key points of ``next_state`` (what a viewer draws); ``envelope``, where the emulator
+has an uncertainty model, is the step's training-envelope score (above 1: the step is outside
+the data the emulator was checked on; a viewer warns). The model's metadata
 (``metadata_props``) holds the spec, the super step, the key points' names, the model's length
 and the emulator's provenance (the command and data seed that trained it) as JSON strings under
 keys prefixed ``neuroanimator.``.
@@ -38,17 +41,28 @@ CHECK_SEED = 2718281  # the check rollouts' seed, never a training or validation
 OUTPUTS = ("next_state", "points")
 
 
+def outputs(emulator: Emulator) -> tuple[str, ...]:
+    """The exported graph's outputs: ``OUTPUTS``, and ``envelope`` with an uncertainty model."""
+    return OUTPUTS + (("envelope",) if emulator.uncertainty is not None else ())
+
+
 def step_function(emulator: Emulator):
-    """The exported function: a batched, clipped super step that also returns key points."""
+    """The exported function: a batched, clipped super step that also returns key points (and
+    the envelope score of the step, with an uncertainty model)."""
     folded = fold(emulator)
     sp = emulator.spec
     low = jnp.asarray(sp.control_low, jnp.float32)
     high = jnp.asarray(sp.control_high, jnp.float32)
     teacher = emulator.teacher
+    unc = emulator.uncertainty
 
     def step(s, u, f):
-        s1 = jax.vmap(folded.step)(s, jnp.clip(u, low, high), f)
-        return s1, jax.vmap(teacher.points)(s1)
+        u = jnp.clip(u, low, high)
+        s1 = jax.vmap(folded.step)(s, u, f)
+        if unc is None:
+            return s1, jax.vmap(teacher.points)(s1)
+        env = jax.vmap(lambda a, b, c: unc.envelope(emulator.inputs(a, b, c)[0]))(s, u, f)
+        return s1, jax.vmap(teacher.points)(s1), env
 
     return step
 
@@ -83,13 +97,14 @@ def to_onnx_model(emulator: Emulator, source: str = ""):
             [("B", sp.nstate), ("B", sp.ncontrol), ("B", sp.nforce)],
             model_name=f"neuroanimator_{sp.name}",
             input_names=list(INPUTS),
-            output_names=list(OUTPUTS),
+            output_names=list(outputs(emulator)),
         )
     model.producer_name = "neuroanimator"
     model.producer_version = __version__
     model.doc_string = (
         f"NeuroAnimator emulator of {sp.name!r}: one super step of {sp.dt_super:g} s "
-        f"({sp.n} simulator steps); inputs state, control, force; outputs next_state, points"
+        f"({sp.n} simulator steps); inputs state, control, force; outputs "
+        + ", ".join(outputs(emulator))
     )
     del model.metadata_props[:]
     for k, v in metadata(emulator, source).items():
@@ -147,14 +162,20 @@ class OnnxStep:
         opts.log_severity_level = 3
         self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
+    @staticmethod
+    def _feed(s, u, f) -> dict:
+        return {k: np.asarray(a, np.float32) for k, a in zip(INPUTS, (s, u, f), strict=True)}
+
     def step(self, s, u, f):
-        feed = {
-            "state": np.asarray(s, np.float32),
-            "control": np.asarray(u, np.float32),
-            "force": np.asarray(f, np.float32),
-        }
-        s1, points = self.session.run(list(OUTPUTS), feed)
+        s1, points = self.session.run(list(OUTPUTS), self._feed(s, u, f))
         return s1, points
+
+    def envelope(self, s, u, f) -> np.ndarray:
+        """(B,) the envelope score of each step (exports of emulators with an uncertainty
+        model only)."""
+        if "envelope" not in {o.name for o in self.session.get_outputs()}:
+            raise ConfigError("this export has no envelope output (no uncertainty model)")
+        return self.session.run(["envelope"], self._feed(s, u, f))[0]
 
     def rollout(self, s0, u, f) -> np.ndarray:
         """s0 (B, S), u (B, T, U), f (B, T, F) -> (B, T+1, S)."""

@@ -172,10 +172,13 @@ class AbstractTeacher(abc.ABC):
         """(batch, steps, nforce) external-force sequences from the typical-use distribution."""
 
     def sample_states_outside(self, rng: np.random.Generator, batch: int) -> np.ndarray:
-        """(batch, nstate) starts outside typical use, where an emulator is expected to be
-        worse (what its uncertainty estimate is tested on). Default: typical starts moving
-        twice as fast (every velocity of a position and every angular velocity doubled);
-        models override it with what their users would try (the lander far higher up)."""
+        """Typical starts moving twice as fast: every velocity of a position and every
+        angular velocity doubled.
+
+        (batch, nstate) starts outside typical use, where an emulator is expected to be worse:
+        what its uncertainty estimate is tested on. Models override this default with what
+        their users would try (the lander far higher up); the first paragraph of the
+        docstring says what it draws (``evaluate`` reports it)."""
         s = self.sample_states(rng, batch)
         fast = sorted({v for _, v in self.velocity_pairs()})
         fast += [w + k for _, w in self.quaternion_pairs() for k in range(3)]
