@@ -271,15 +271,19 @@ def test_fit_resumes_after_an_interruption(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_fit(MJCF / "slider.xml", out, cfg, progress_fn=stop_at_evaluation)
     state = json.loads((out / "fit.json").read_text())
-    assert set(state["stages"]) == {"teacher", "simulator", "data", "train"}
+    assert set(state["stages"]) == {"teacher", "simulator", "data", "train", "uncertainty"}
     weights = (out / "emulator" / "weights.npz").read_bytes()
     data_mtime = (out / "data.h5").stat().st_mtime_ns
     stages.clear()
     report = run_fit(MJCF / "slider.xml", out, cfg, progress_fn=lambda *a: stages.append(a[0]))
-    assert not any(s.startswith(("simulating", "training")) for s in stages)
+    assert not any(s.startswith(("simulating", "training", "fitting")) for s in stages)
     assert (out / "emulator" / "weights.npz").read_bytes() == weights
     assert (out / "data.h5").stat().st_mtime_ns == data_mtime
     assert report["accuracy"]["median"] and (out / "report.md").read_text().startswith("# slider")
+    # the emulator it leaves predicts its own error, and the report says how well
+    assert na.load(out).uncertainty is not None
+    assert report["uncertainty"]["evaluation"]["typical"]["predicted_median"]
+    assert "## Knowing when it is lost" in (out / "report.md").read_text()
     assert json.loads((out / "report.json").read_text())["model"] == "slider"
     assert na.load(out).teacher.record()["sha256"] == state["stages"]["teacher"]["sha256"]
     with pytest.raises(ConfigError, match="other settings"):

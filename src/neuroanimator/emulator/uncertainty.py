@@ -27,6 +27,7 @@ Both are fitted after training, on teacher data the network was not trained on
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -51,9 +52,11 @@ if TYPE_CHECKING:
 #: data the small network may extrapolate anywhere
 LOG_SIGMA_RANGE = (-9.0, 4.0)
 #: ridge added to the normalized inputs' covariance (unit variance per component), and the
-#: smallest half range of a component (in the same units), so that a component the data never
-#: varied does not make the envelope infinitely thin
-RIDGE = 1e-3
+#: smallest half range of a component (in the same units), so that a direction the data hardly
+#: vary in does not make the envelope infinitely thin: with 1e-3 the dolphin's own small
+#: errors across its springs' constraints took 12 % of its typical rollouts out of it, with
+#: 1e-2 none (and still 56 % of those moving twice as fast; measured on 128 of each)
+RIDGE = 1e-2
 MIN_HALF_RANGE = 0.05
 #: the envelope's box is the data's range of each component widened by this fraction on each
 #: side (a normally distributed input exceeds its sample's maximum now and then)
@@ -121,29 +124,34 @@ def _require(emulator: Emulator) -> Uncertainty:
     return emulator.uncertainty
 
 
-def uncertain_rollout_jax(emulator: Emulator, s0, u, f, eps):
-    """One sample: s0 (S,), u (T, U), f (T, F) and standard normal draws eps (K, T, S) ->
-    (nominal states (T+1, S), predicted error (T+1,), envelope (T,)). Pure and jittable."""
+def uncertain_rollout_jax(emulator: Emulator, s0, u, f, *, key, members: int = 8):
+    """One sample: s0 (S,), u (T, U), f (T, F) -> (nominal states (T+1, S), predicted error
+    (T+1,), envelope (T,)), the ``members`` noisy copies' errors drawn from ``key``. Pure and
+    jittable. The nominal rollout is the rollout core's; the copies step with
+    ``Emulator.noisy_step``, their draws made step by step (never a (K, T, S) array)."""
     unc = _require(emulator)
     nominal = rollout_jax(emulator, s0, u, f)
 
-    def member(e):
+    def member(k):
         def body(s, x):
-            s1 = emulator.noisy_step(s, *x)
+            t, ut, ft = x
+            eps = jax.random.normal(jax.random.fold_in(k, t), s.shape, s.dtype)
+            s1 = emulator.noisy_step(s, ut, ft, eps)
             return s1, s1
 
-        _, traj = jax.lax.scan(body, s0, (u, f, e))
+        _, traj = jax.lax.scan(body, s0, (jnp.arange(u.shape[0]), u, f))
         return jnp.concatenate([s0[None], traj], axis=0)
 
-    members = jax.vmap(member)(eps)  # (K, T+1, S)
-    pred = jnp.median(emulator.teacher.point_error(members, nominal[None]), axis=0)
+    copies = jax.vmap(member)(jax.random.split(key, members))  # (K, T+1, S)
+    pred = jnp.median(emulator.teacher.point_error(copies, nominal[None]), axis=0)
     env = jax.vmap(lambda s, a, b: unc.envelope(emulator.inputs(s, a, b)[0]))(nominal[:-1], u, f)
     return nominal, pred, env
 
 
-@jax.jit
-def _uncertain_batch(emulator: Emulator, s0, u, f, eps):
-    return jax.vmap(lambda *a: uncertain_rollout_jax(emulator, *a))(s0, u, f, eps)
+@functools.partial(jax.jit, static_argnames="members")
+def _uncertain_batch(emulator: Emulator, s0, u, f, keys, members: int):
+    one = lambda a, b, c, k: uncertain_rollout_jax(emulator, a, b, c, key=k, members=members)  # noqa: E731
+    return jax.vmap(one)(s0, u, f, keys)
 
 
 def uncertain_rollout(
@@ -155,10 +163,9 @@ def uncertain_rollout(
     if members < 2:
         raise ConfigError(f"members must be at least 2, got {members}")
     s0, u, f = host_inputs(emulator.teacher, s0, u, f)
-    B, T = u.shape[:2]
-    eps = jax.random.normal(jax.random.key(seed), (B, members, T, s0.shape[1]), jnp.float32)
+    keys = jax.random.split(jax.random.key(seed), len(s0))
     states, pred, env = (
-        np.asarray(a, np.float64) for a in _uncertain_batch(emulator, s0, u, f, eps)
+        np.asarray(a, np.float64) for a in _uncertain_batch(emulator, s0, u, f, keys, members)
     )
     if check_finite:
         require_finite(emulator.spec, states)
