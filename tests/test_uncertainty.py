@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_cli import cli, ok_json, one_line_error
+from test_cli import _after, _kill_when, cli, ok_json, one_line_error
 
 import neuroanimator as na
 from neuroanimator.emulator.uncertainty import UncertaintyConfig, _residuals, fit_uncertainty
@@ -155,6 +155,11 @@ def test_cli_fits_warns_and_refuses_training_data(emulator_dir, dataset_path, tm
     refused = cli("uncertainty", "EMU", "--data", dataset_path, cwd=work)
     assert "seed 3" in one_line_error(refused)
     assert (work / "EMU" / "emulator.json").read_text() == before
+    # killed midway (SIGKILL): the emulator in place is the previous one, whole
+    long = ("uncertainty", "EMU", "--data", "H.h5", "--max-steps", 10**6, "--patience", 10**6)
+    assert _kill_when(long, work, _after(6.0))
+    assert (work / "EMU" / "emulator.json").read_text() == before
+    assert na.load(work / "EMU").uncertainty is None
     res = ok_json(
         cli("uncertainty", "EMU", "--data", "H.h5", "--max-steps", 200, "--json", cwd=work)
     )

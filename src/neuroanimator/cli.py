@@ -303,6 +303,9 @@ def uncertainty(
         typer.Option("--out", help="Emulator directory to write (default: EMULATOR itself)."),
     ] = None,
     max_steps: Annotated[int, typer.Option(help="Upper limit on the error model's steps.")] = 6000,
+    patience: Annotated[
+        int, typer.Option(help="Validations (every 200 steps) without improvement to stop.")
+    ] = 5,
     members: Annotated[int, typer.Option(help="Noisy copies per rollout.")] = 8,
     seed: Annotated[int, typer.Option(help="Initialization and sampling seed.")] = 0,
     as_json: JsonOpt = False,
@@ -318,7 +321,7 @@ def uncertainty(
 
     path = resolve(emulator)
     emu = na.load(path)
-    config = UncertaintyConfig(max_steps=max_steps, members=members, seed=seed)
+    config = UncertaintyConfig(max_steps=max_steps, patience=patience, members=members, seed=seed)
     config.validate()
     ds = load_dataset(data, emu.teacher)
     train_seed = emu.metadata.get("data_seed")
