@@ -252,42 +252,49 @@ def test_point_task_goals():
 
 
 # ---- fit -------------------------------------------------------------------------------------
-def test_fit_resumes_after_an_interruption(tmp_path):
-    """A fit stopped after training resumes without redoing data or training, and writes its
-    report; another fit into the same directory is refused."""
+def test_fit_resumes_after_a_kill(tmp_path):
+    """`fit` killed (SIGKILL) once its training stage is recorded: the same fit again resumes
+    without redoing data or training and writes its report; another fit into the same
+    directory is refused."""
+    from test_cli import _kill_when
+
     from neuroanimator.errors import ConfigError
     from neuroanimator.fit import FitConfig
     from neuroanimator.fit import fit as run_fit
 
-    cfg = FitConfig(minutes=0.1, hidden=(8,), steps=4, video=False)
     out = tmp_path / "fit"
-    stages = []
 
-    def stop_at_evaluation(stage, done, total):
-        stages.append(stage)
-        if stage.startswith("evaluating"):
-            raise KeyboardInterrupt
+    def trained() -> bool:
+        try:
+            return "train" in json.loads((out / "fit.json").read_text())["stages"]
+        except (OSError, ValueError, KeyError):
+            return False
 
-    with pytest.raises(KeyboardInterrupt):
-        run_fit(MJCF / "slider.xml", out, cfg, progress_fn=stop_at_evaluation)
+    args = ("fit", MJCF / "slider.xml", "--out", out, "--minutes", 0.1, "--hidden", 8)
+    assert _kill_when((*args, "--no-video"), tmp_path, trained, timeout=240)
     state = json.loads((out / "fit.json").read_text())
-    assert set(state["stages"]) == {"teacher", "simulator", "data", "train", "uncertainty"}
-    weights = (out / "emulator" / "weights.npz").read_bytes()
+    assert {"teacher", "simulator", "data", "train"} <= set(state["stages"])
+    assert "evaluate" not in state["stages"]
+    with np.load(out / "emulator" / "weights.npz") as z:
+        weights = {k: z[k] for k in z.files if not k.startswith("u_")}
     data_mtime = (out / "data.h5").stat().st_mtime_ns
-    stages.clear()
+    stages = []
+    cfg = FitConfig(minutes=0.1, hidden=(8,), video=False)  # what the command line asked
     report = run_fit(MJCF / "slider.xml", out, cfg, progress_fn=lambda *a: stages.append(a[0]))
-    assert not any(s.startswith(("simulating", "training", "fitting")) for s in stages)
-    assert (out / "emulator" / "weights.npz").read_bytes() == weights
+    assert not any(s.startswith(("simulating training", "training")) for s in stages)
+    with np.load(out / "emulator" / "weights.npz") as z:
+        for k, w in weights.items():
+            np.testing.assert_array_equal(z[k], w)
     assert (out / "data.h5").stat().st_mtime_ns == data_mtime
     assert report["accuracy"]["median"] and (out / "report.md").read_text().startswith("# slider")
+    assert json.loads((out / "report.json").read_text())["model"] == "slider"
+    assert na.load(out).teacher.record()["sha256"] == state["stages"]["teacher"]["sha256"]
     # the emulator it leaves predicts its own error, and the report says how well
     assert na.load(out).uncertainty is not None
     assert report["uncertainty"]["evaluation"]["typical"]["predicted_median"]
     assert "## Knowing when it is lost" in (out / "report.md").read_text()
-    assert json.loads((out / "report.json").read_text())["model"] == "slider"
-    assert na.load(out).teacher.record()["sha256"] == state["stages"]["teacher"]["sha256"]
     with pytest.raises(ConfigError, match="other settings"):
-        run_fit(MJCF / "slider.xml", out, FitConfig(minutes=0.2, hidden=(8,), steps=4))
+        run_fit(MJCF / "slider.xml", out, FitConfig(minutes=0.2, hidden=(8,)))
 
 
 def test_tasks_start_where_asked():

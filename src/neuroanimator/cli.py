@@ -610,8 +610,9 @@ def emulate(
             err.print(
                 f"warning: {report['left_envelope']} of {batch} rollouts leave the emulator's "
                 f"training envelope (the first at super step {first}, "
-                f"{first * t.spec.dt_super:.3g} s): expect larger errors there (predicted "
-                f"error at the end: up to {r.predicted_error[:, -1].max():.1%} of the length)"
+                f"{first * t.spec.dt_super:.3g} s): expect larger errors than measured, and "
+                f"than predicted (up to {r.predicted_error[:, -1].max():.1%} of the length at "
+                "the end), from there on"
             )
     else:
         states = emu.rollout(s0, u, f)
