@@ -125,6 +125,25 @@ def test_saved_and_loaded_alike_and_refused_when_corrupt(fitted, heldout, tmp_pa
         na.load(tampered("neg", {"u_scale": np.float32(-1.0)}))
 
 
+@pytest.mark.parametrize(
+    "desc",
+    [
+        "not an object",
+        {"normalizer": {"mean": [0.0], "std": [1.0]}},  # no hidden
+        {"hidden": [10**9, 32], "normalizer": None},  # a huge declared width
+        {"hidden": "32,32", "normalizer": {}},
+        {"hidden": [32, 32], "normalizer": {"mean": [0.0], "std": [1.0]}},  # wrong size
+    ],
+)
+def test_hostile_uncertainty_descriptions_are_refused(fitted, tmp_path, desc):
+    path = na.save(fitted, tmp_path / "E")
+    meta = json.loads((path / "emulator.json").read_text())
+    meta["uncertainty"] = desc
+    (path / "emulator.json").write_text(json.dumps(meta))
+    with pytest.raises(EmulatorError):
+        na.load(path)
+
+
 def test_training_on_drops_a_stale_uncertainty_model(fitted, dataset, pendulum):
     cfg = dataclasses.replace(na.TrainConfig(), max_epochs=1, steps_per_epoch=2, batch_size=8)
     res = na.train(pendulum, dataset, cfg, init=fitted)
