@@ -150,6 +150,14 @@ def test_training_on_drops_a_stale_uncertainty_model(fitted, dataset, pendulum):
     assert res.emulator.uncertainty is None
 
 
+def test_evaluate_refuses_the_seed_of_the_uncertainty_data(fitted):
+    from neuroanimator.errors import NeuroAnimatorError
+
+    assert fitted.metadata["uncertainty"]["data_seed"] == 77
+    with pytest.raises(NeuroAnimatorError, match="seed 77 generated the uncertainty data"):
+        evaluate(fitted, n_trajectories=4, seed=77)
+
+
 def test_evaluate_reports_the_ranking(fitted):
     res = evaluate(fitted, n_trajectories=12, horizons_s=(0.2, 0.4), uncertainty=True)
     un = res["uncertainty"]

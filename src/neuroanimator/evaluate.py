@@ -27,10 +27,16 @@ def point_error(teacher: AbstractTeacher, a: np.ndarray, b: np.ndarray) -> np.nd
 
 
 def check_held_out_seed(emulator: Emulator, seed: int) -> None:
-    """Refuse a "held-out" seed that generated the emulator's training data."""
-    train_seed = emulator.metadata.get("data_seed")
-    if train_seed is not None and int(train_seed) == int(seed):
-        raise NeuroAnimatorError(f"seed {seed} generated the training data: pick another")
+    """Refuse a "held-out" seed that generated the emulator's training data, or the data its
+    uncertainty model was fitted on."""
+    md = emulator.metadata
+    used = {
+        "training": md.get("data_seed"),
+        "uncertainty": md.get("uncertainty", {}).get("data_seed"),
+    }
+    for what, used_seed in used.items():
+        if used_seed is not None and int(used_seed) == int(seed):
+            raise NeuroAnimatorError(f"seed {seed} generated the {what} data: pick another")
 
 
 def held_out(teacher: AbstractTeacher, n: int, steps: int, seed: int):

@@ -68,7 +68,7 @@ OUTLIER = 10.0
 class Uncertainty(eqx.Module):
     """The fitted error model and envelope of one emulator; every method is for one sample.
 
-    norm: normalizes the network input x (the emulator's own input normalizer's statistics);
+    norm: normalizes the network input x (fitted on the uncertainty data, like the envelope);
     net: normalized x -> log(σ/σ0), one per local state component; sigma0 (S,): the data's
     spread of the one-step residuals; scale (): the multi-step calibration; whiten (D, D):
     the inverse Cholesky factor of the normalized inputs' covariance; radius (): the largest
