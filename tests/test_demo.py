@@ -44,6 +44,11 @@ def test_demo_writes_plot_and_figures(demo):
         assert png.is_file() and png.read_bytes()[:8] == PNG
         assert r["speed"]["speedup_batch1"] > 0
         assert len(r["accuracy"]["median"]) == len(r["accuracy"]["horizons_s"])
+        # the shipped emulators predict their own error: the page says how well
+        un = r["accuracy"]["uncertainty"]
+        assert un["n_trajectories"] == 8 and un["typical"]["predicted_median"][0] > 0
+    page = (out / "index.html").read_text()
+    assert page.count("<h3>Knowing when it is lost</h3>") == len(res)
 
 
 class _Links(html.parser.HTMLParser):

@@ -154,10 +154,21 @@ def h5_bytes(tmp_path_factory, pendulum):
 @FUZZ
 @given(frac=st.floats(0.0, 0.999), junk=st.binary(max_size=64))
 def test_truncated_or_junk_datasets(tmp_path, h5_bytes, frac, junk):
+    """A cut or padded file is refused with DatasetError, unless the cut only took unused
+    trailing bytes (found by the fuzzer: 0.1 % off the end, zeros appended): then it must
+    read exactly as the whole file does."""
     p = tmp_path / "d.h5"
     p.write_bytes(h5_bytes[: int(len(h5_bytes) * frac)] + junk)
-    with pytest.raises(na.DatasetError):
-        load_dataset(p)
+    try:
+        got = load_dataset(p)
+    except na.DatasetError:
+        return
+    whole = tmp_path / "whole.h5"
+    whole.write_bytes(h5_bytes)
+    want = load_dataset(whole)
+    for k in ("states", "controls", "forces"):
+        np.testing.assert_array_equal(getattr(got, k), getattr(want, k))
+    assert got.settings == want.settings
 
 
 def test_weights_with_a_nul_in_an_array_header(tmp_path):

@@ -118,7 +118,7 @@ def run_demo(
                 vid = {"error": str(e)}
                 if console is not None:
                     console.print(f"[yellow]no video of {name}:[/] {e}", highlight=False)
-        acc = evaluate(emu, n_trajectories=n_trajectories)
+        acc = evaluate(emu, n_trajectories=n_trajectories, uncertainty=emu.uncertainty is not None)
         err_png = plot_error_vs_horizon(acc, out_dir / f"{name}_error.png")
         hist = training_histories(emu.metadata)
         curves = (
@@ -467,6 +467,42 @@ def _pct(x: float) -> str:
     return f"{100 * x:.3g} %" if np.isfinite(x) else "diverged"
 
 
+def _uncertainty_part(un: dict) -> str:
+    """The emulator's own error prediction against the real error (``evaluate``'s report)."""
+    e = html.escape
+    auc = lambda a: "–" if a is None else f"{a:.2f}"  # noqa: E731
+    hs = un["horizons_s"]
+    rows = []
+    for name in ("typical", "outside", "all"):
+        x = un[name]
+        rows.append(
+            [name]
+            + [auc(a) for a in x["auc"]]
+            + [
+                f"{_pct(a)} / {_pct(b)}"
+                for a, b in zip(x["real_median"], x["predicted_median"], strict=True)
+            ]
+            + [f"{100 * x['left_envelope_fraction']:.0f} %"]
+        )
+    head = (
+        ["starts"]
+        + [f"ROC AUC {h:g} s" for h in hs]
+        + [f"real / predicted median {h:g} s" for h in hs]
+        + ["left the training envelope"]
+    )
+    return (
+        "<h3>Knowing when it is lost</h3>"
+        + _table(head, rows)
+        + f'<p class="note">The emulator predicts its own key-point error from noisy copies of '
+        f"itself (its error model, fitted on teacher data it was not trained on) and scores "
+        f"every step against the envelope of that data. ROC AUC: how well the prediction tells "
+        f"the rollouts whose real error exceeds {100 * un['threshold']:g} % of the length from "
+        f"the rest (0.5 is chance; –: none or all do), on {un['n_trajectories']} held-out "
+        f"typical rollouts and as many starting outside typical use: "
+        f"{e(un['outside_starts'])}</p>"
+    )
+
+
 def _section(name: str, r: dict, base: Path) -> str:
     acc, spd, emu = r["accuracy"], r["speed"], r["emulator"]
     e = html.escape
@@ -545,6 +581,8 @@ def _section(name: str, r: dict, base: Path) -> str:
         f"(seed {acc['seed']}, never used in training). Teacher sensitivity: the teacher from "
         f"an initial state moved by {acc['perturbation']:g} — what no emulator can beat.</p>"
     )
+    if "uncertainty" in acc:
+        parts.append(_uncertainty_part(acc["uncertainty"]))
     figs = [r["error_plot"], r["plot"]] + ([r["training_plot"]] if r.get("training_plot") else [])
     parts.append(
         '<div class="figs">'

@@ -58,11 +58,15 @@ def step_function(emulator: Emulator):
 
     def step(s, u, f):
         u = jnp.clip(u, low, high)
-        s1 = jax.vmap(folded.step)(s, u, f)
         if unc is None:
+            s1 = jax.vmap(folded.step)(s, u, f)
             return s1, jax.vmap(teacher.points)(s1)
-        env = jax.vmap(lambda a, b, c: unc.envelope(emulator.inputs(a, b, c)[0]))(s, u, f)
-        return s1, jax.vmap(teacher.points)(s1), env
+        # the step as ``Emulator.step`` writes it, its network input x kept for the envelope
+        # (recomputing x doubled the truck's exported step: its frame and features are many
+        # small ops)
+        y, x = jax.vmap(folded.local_next)(s, u, f)
+        s1 = jax.vmap(teacher.to_global)(s, y)
+        return s1, jax.vmap(teacher.points)(s1), jax.vmap(unc.envelope)(x)
 
     return step
 
