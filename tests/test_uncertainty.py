@@ -193,28 +193,14 @@ def test_cli_fits_warns_and_refuses_training_data(emulator_dir, dataset_path, tm
     assert res["trajectories"] == 16 and res["data_seed"] == 99 and res["scale"] > 0
     meta = json.loads((work / "EMU" / "emulator.json").read_text())
     assert meta["training"]["uncertainty"]["command"].startswith("neuroanimator uncertainty EMU")
-    res = ok_json(
-        cli(
-            "emulate",
-            "EMU",
-            "--out",
-            "o.npz",
-            "--batch",
-            8,
-            "--seconds",
-            1,
-            "--starts",
-            "outside",
-            "--json",
-            cwd=work,
-        )  # fmt: skip
-    )
+    args = ("emulate", "EMU", "--out", "o.npz", "--batch", 8, "--seconds", 1)
+    r = cli(*args, "--starts", "outside", "--json", cwd=work)
+    res = ok_json(r)
     with np.load(work / "o.npz") as z:
         assert z["predicted_error"].shape == (8, res["super_steps"] + 1)
         assert z["envelope"].shape == (8, res["super_steps"])
         left = int((z["envelope"] > 1).any(axis=1).sum())
     assert res["left_envelope"] == left
-    emu_out = cli("emulate", "EMU", "--out", "o2.npz", "--batch", 8, "--seconds", 1, "--starts",
-                  "outside", cwd=work)  # fmt: skip
-    assert emu_out.returncode == 0
-    assert ("leave the emulator's training envelope" in emu_out.stderr) == (left > 0)
+    assert left > 0  # twice the speed, an envelope of 16 trajectories: some rollouts leave it
+    # the warning goes to stderr, beside the JSON on stdout
+    assert "leave the emulator's training envelope" in r.stderr
