@@ -182,7 +182,7 @@ def uncertainty_report(emulator, teacher, typical, seed: int, threshold: float, 
         "horizons_s": [float(k * dts) for k in ks],
         "n_trajectories": n,
         "seed_outside": int(seed),
-        "outside_starts": " ".join(teacher.sample_states_outside.__doc__.split("\n\n")[0].split()),
+        "outside_starts": teacher.outside_description,
     }
     for name, (e, pred, left) in sets.items():
         out[name] = {

@@ -254,12 +254,11 @@ def fit_uncertainty(
     if data.n_trajectories < 4:
         raise DatasetError("fitting an uncertainty model needs at least 4 trajectories")
     t0 = time.perf_counter()
-    x_all, _ = _residuals(emulator, data)
-    env = _envelope(x_all)
-    norm = env["norm"]
     train_set, val_set = data.split(config.val_fraction, seed=config.seed)
     x, r = _residuals(emulator, train_set)
     xv, rv = _residuals(emulator, val_set)
+    env = _envelope(np.concatenate([x, xv]))  # the envelope of all the data's inputs
+    norm = env["norm"]
     sigma0 = np.sqrt(np.mean(r**2, axis=0)) + 1e-12
     z = jnp.asarray((x - np.asarray(norm.mean)) / np.asarray(norm.std), jnp.float32)
     zv = jnp.asarray((xv - np.asarray(norm.mean)) / np.asarray(norm.std), jnp.float32)
@@ -290,6 +289,12 @@ def fit_uncertainty(
         return net, state
 
     val = eqx.filter_jit(nll)
+
+    def report(stage: str, val_nll: float) -> None:
+        if progress_fn is not None:
+            seconds = time.perf_counter() - t0
+            progress_fn({"stage": stage, "step": step, "val_nll": val_nll, "seconds": seconds})
+
     state = opt.init(eqx.filter(net, eqx.is_array))
     best, best_v, since, step = net, float(val(net, zv, wv)), 0, 0
     while step < config.max_steps and since < config.patience:
@@ -303,15 +308,7 @@ def fit_uncertainty(
             best, best_v, since = net, v, 0
         else:
             since += 1
-        if progress_fn is not None:
-            progress_fn(
-                {
-                    "stage": "error model",
-                    "step": step,
-                    "val_nll": v,
-                    "seconds": time.perf_counter() - t0,
-                }  # fmt: skip
-            )
+        report("error model", v)
     unc = Uncertainty(
         net=best,
         sigma0=jnp.asarray(sigma0, jnp.float32),
@@ -335,15 +332,7 @@ def fit_uncertainty(
         emu = dataclasses.replace(
             emu, uncertainty=dataclasses.replace(unc, scale=jnp.asarray(scale, jnp.float32))
         )
-        if progress_fn is not None:
-            progress_fn(
-                {
-                    "stage": "calibration",
-                    "step": step,
-                    "val_nll": best_v,
-                    "seconds": time.perf_counter() - t0,
-                }  # fmt: skip
-            )
+        report("calibration", best_v)
     return emu.with_metadata(
         uncertainty={
             "trajectories": int(data.n_trajectories),

@@ -57,16 +57,13 @@ def step_function(emulator: Emulator):
     unc = emulator.uncertainty
 
     def step(s, u, f):
-        u = jnp.clip(u, low, high)
-        if unc is None:
-            s1 = jax.vmap(folded.step)(s, u, f)
-            return s1, jax.vmap(teacher.points)(s1)
-        # the step as ``Emulator.step`` writes it, its network input x kept for the envelope
-        # (recomputing x doubled the truck's exported step: its frame and features are many
+        # ``Emulator.step`` as it is written, its network input x kept for the envelope
+        # (recomputed, x doubled the truck's exported step: its frame and features are many
         # small ops)
-        y, x = jax.vmap(folded.local_next)(s, u, f)
+        y, x = jax.vmap(folded.local_next)(s, jnp.clip(u, low, high), f)
         s1 = jax.vmap(teacher.to_global)(s, y)
-        return s1, jax.vmap(teacher.points)(s1), jax.vmap(unc.envelope)(x)
+        out = (s1, jax.vmap(teacher.points)(s1))
+        return out if unc is None else (*out, jax.vmap(unc.envelope)(x))
 
     return step
 

@@ -171,14 +171,17 @@ class AbstractTeacher(abc.ABC):
     def sample_forces(self, rng: np.random.Generator, batch: int, steps: int) -> np.ndarray:
         """(batch, steps, nforce) external-force sequences from the typical-use distribution."""
 
-    def sample_states_outside(self, rng: np.random.Generator, batch: int) -> np.ndarray:
-        """Typical starts moving twice as fast: every velocity of a position and every
-        angular velocity doubled.
+    #: What ``sample_states_outside`` draws, in words (``evaluate`` reports it).
+    outside_description: str = (
+        "Typical starts moving twice as fast: every velocity of a position and every angular "
+        "velocity doubled."
+    )
 
-        (batch, nstate) starts outside typical use, where an emulator is expected to be worse:
-        what its uncertainty estimate is tested on. Models override this default with what
-        their users would try (the lander far higher up); the first paragraph of the
-        docstring says what it draws (``evaluate`` reports it)."""
+    def sample_states_outside(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        """(batch, nstate) starts outside typical use, where an emulator is expected to be
+        worse: what its uncertainty estimate is tested on. Default: typical starts moving
+        twice as fast; models override it (and ``outside_description``) with what their users
+        would try (the lander far higher up)."""
         s = self.sample_states(rng, batch)
         fast = sorted({v for _, v in self.velocity_pairs()})
         fast += [w + k for _, w in self.quaternion_pairs() for k in range(3)]

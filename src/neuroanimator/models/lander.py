@@ -120,8 +120,10 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         s[k:] = self._free_states(rng, batch - k)
         return s
 
+    outside_description = "In flight 35-45 m up (typical use flies at most 30 m up)."
+
     def sample_states_outside(self, rng, batch):
-        """In flight 35-45 m up (typical use flies at most 30 m up)."""
+        """See ``outside_description``."""
         s = self._free_states(rng, batch)
         s[:, 2] = rng.uniform(35.0, 45.0, batch)
         return s

@@ -68,9 +68,13 @@ class Pendulum(MjcfTeacher):
         s[rest] = rng.normal(scale=0.03, size=(int(rest.sum()), 6))
         return s
 
+    outside_description = (
+        "Spinning at twice the typical speed: joint velocities of twice the typical spread, "
+        "none at rest."
+    )
+
     def sample_states_outside(self, rng, batch):
-        """Spinning at twice the typical speed: joint velocities of twice the typical spread,
-        none at rest."""
+        """See ``outside_description``."""
         s = np.empty((batch, 6))
         s[:, :3] = rng.uniform(-np.pi, np.pi, size=(batch, 3))
         s[:, 3:] = rng.normal(size=(batch, 3)) * 2.0 * np.asarray(self.VEL_STD)

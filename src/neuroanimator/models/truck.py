@@ -95,8 +95,10 @@ class Truck(FreeBodyFrame, MjcfTeacher):
     def sample_states(self, rng, batch):
         return self._states(rng, batch)
 
+    outside_description = "Typical starts, but driving at 15 m/s (typical use: -3 to 9 m/s)."
+
     def sample_states_outside(self, rng, batch):
-        """Typical starts, but driving at 15 m/s (typical use: -3 to 9 m/s)."""
+        """See ``outside_description``."""
         return self._states(rng, batch, speed=15.0)
 
     def _states(self, rng, batch, speed: float | None = None):
