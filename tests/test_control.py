@@ -446,6 +446,12 @@ def test_goal_tasks_take_their_goals_and_refuse_bad_ones():
     np.testing.assert_allclose(reach.target, default.target, atol=1e-12)
     assert reach.horizon == default.horizon
     assert na.control.goal_task("dolphin", None, "1,0,0").horizon == 64
+    # a point off the nose's axis gets time to turn, and is re-planned on the teacher's state
+    ahead, side = na.control.get_task("dolphin"), na.control.goal_task("dolphin", None, "0,1.5,0")
+    assert ahead.horizon == 64 and not ahead.closed_loop
+    assert side.horizon == 112 and side.closed_loop  # 8 s + 6 s for the 90° turn
+    half = na.control.goal_task("dolphin", None, [1.5 * np.cos(1.0), 1.5 * np.sin(1.0), 0.0])
+    assert 64 < half.horizon < 112  # 57°: part of the turn's time
     for model, goal, match in [
         ("truck", "30,0,0", "unreachable"),
         ("lander", "40,0", "unreachable"),

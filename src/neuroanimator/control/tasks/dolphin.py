@@ -72,6 +72,26 @@ def reach_com(target: Sequence[float], *, radius: float) -> SuccessFn:
 
 #: reachable points of ``swim`` goals: at most this far (m) from the start's centre of mass
 SWIM_MAX_DISTANCE = 3.0
+#: the longest ``swim`` played open loop (s); longer ones re-plan on the teacher's state (MPC)
+OPEN_LOOP_MAX_S = 8.0
+#: the turn that a ``swim`` of the default length makes without extra time, and the seconds
+#: added for a point straight to the side (a turn of 90°: swimming with the front pair held,
+#: the dolphin turns ~44° in 3 s)
+SWIM_FREE_TURN_DEG, SWIM_TURN_S = 30.0, 6.0
+
+
+def swim_seconds(goal: Sequence[float]) -> float:
+    """The default horizon of ``swim`` to ``goal`` (x, y, z, m, from rest at the origin, nose
+    along +x): 8 s for the default 1.58 m, a farther point proportionally more, and up to
+    ``SWIM_TURN_S`` more for a point off the nose's axis by more than ``SWIM_FREE_TURN_DEG``
+    (all of it at 90° and beyond). Measured on 8 random goals at 1-2 m within ±90° (goal seed
+    0): with 8 s for every direction, the 6 goals 58-89° off the axis failed (the plans ended
+    0.6-1.3 m off); the one at 78°, given 14 s, was reached within 1.3 cm by MPC."""
+    g = np.asarray(goal, dtype=np.float64)
+    dist = float(np.linalg.norm(g))
+    angle = float(np.degrees(np.arccos(np.clip(g[0] / dist, -1.0, 1.0)))) if dist else 0.0
+    turn = np.clip((angle - SWIM_FREE_TURN_DEG) / (90.0 - SWIM_FREE_TURN_DEG), 0.0, 1.0)
+    return max(OPEN_LOOP_MAX_S, 8.0 * dist / np.hypot(1.5, 0.5)) + SWIM_TURN_S * float(turn)
 
 
 def swim_task(
@@ -79,8 +99,9 @@ def swim_task(
     seconds: float | None = None,
     description: str | None = None,
 ) -> Task:
-    """``swim`` to the point ``goal`` (x, y, z, m) from rest at the origin; 8 s for the default
-    1.58 m, a farther point proportionally more."""
+    """``swim`` to the point ``goal`` (x, y, z, m) from rest at the origin, over ``seconds``
+    (default ``swim_seconds(goal)``); closed loop (MPC) when that is longer than
+    ``OPEN_LOOP_MAX_S``."""
     from ...errors import ConfigError
 
     goal = tuple(float(v) for v in goal)
@@ -91,7 +112,7 @@ def swim_task(
             f"{SWIM_MAX_DISTANCE:g} m"
         )
     teacher = make("dolphin")
-    seconds = max(8.0, 8.0 * dist / np.hypot(1.5, 0.5)) if seconds is None else seconds
+    seconds = swim_seconds(goal) if seconds is None else seconds
     T = max(1, round(seconds / teacher.spec.dt_super))  # 64 super steps = 8 s
     start = teacher.rest_state()
     target = start.copy()
@@ -111,6 +132,9 @@ def swim_task(
         ),
         target=tuple(float(x) for x in target),
         nominal=(0.1,) * 6,  # nearly relaxed, where the squashing still has a gradient
+        # an open-loop plan's error on the teacher grows with the time swum and the turns
+        # made: beyond 8 s it re-plans from the teacher's state
+        closed_loop=T * teacher.spec.dt_super > OPEN_LOOP_MAX_S + 1e-9,
     )
 
 
