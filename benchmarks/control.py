@@ -197,19 +197,18 @@ def random_goal_report(args) -> dict:
                 raise SystemExit(f"{policies[model]} is a policy for {pol.task!r}, not {name!r}")
             methods["policy"] = lambda task, k, pol=pol: policy_run(pol, task)
         for method, fn in methods.items():
-            runs = []
+            runs, labels = [], set()
             for k, goal in enumerate(goals):
                 task = goal_task(model, name, goal)
                 out = {"goal": [_r(g) for g in goal], **fn(task, k)}
+                if method == "task":  # a family's goals may differ in method (the dolphin's)
+                    out["method"] = "gradient-mpc" if task.closed_loop else "gradient-open-loop"
                 print(f"{model}/{name} {method} goal {k}: {out}", file=sys.stderr)
                 runs.append(out)
+                labels.add(out.get("method", method))
             ok = [r for r in runs if r["success"]]
             times = [r["time_to_success_s"] for r in ok]
-            label = (
-                ("gradient-mpc" if task.closed_loop else "gradient-open-loop")
-                if method == "task"
-                else method
-            )
+            label = " and ".join(sorted(labels))
             row = {
                 "method": label,
                 "success_rate": len(ok) / len(runs),
