@@ -317,19 +317,15 @@ def uncertainty(
     from neuroanimator.emulator import save
     from neuroanimator.emulator.io import resolve
     from neuroanimator.emulator.uncertainty import UncertaintyConfig, fit_uncertainty
-    from neuroanimator.errors import DatasetError
+    from neuroanimator.evaluate import check_held_out_seed
 
     path = resolve(emulator)
     emu = na.load(path)
     config = UncertaintyConfig(max_steps=max_steps, patience=patience, members=members, seed=seed)
     config.validate()
     ds = load_dataset(data, emu.teacher)
-    train_seed = emu.metadata.get("data_seed")
-    if train_seed is not None and ds.settings.get("seed") == train_seed:
-        raise DatasetError(
-            f"{data} was generated with seed {train_seed}, which made the emulator's training "
-            "data: its residuals would flatter the emulator; generate data with another --seed"
-        )
+    if ds.settings.get("seed") is not None:  # data of the training seed would flatter it
+        check_held_out_seed(emu, ds.settings["seed"], uses=("training",))
     with _progress(as_json) as prog:
         bar = _lazy_bar(prog, f"{emu.spec.name}: error model")
         fitted = fit_uncertainty(
@@ -428,25 +424,16 @@ def evaluate(
         blown.append(f"{res['long']['blowup_fraction']:.1%} of the long ones")
     out.print(f"blown up (non-finite or > 10 lengths off): {', '.join(blown)}")
     if "uncertainty" in res:
+        from neuroanimator.evaluate import uncertainty_table
+
         un = res["uncertainty"]
+        head, rows = uncertainty_table(un)
         ut = Table(
-            "starts",
-            *(f"AUC {h:g} s" for h in un["horizons_s"]),
-            *(f"real / predicted median {h:g} s" for h in un["horizons_s"]),
-            "left the envelope",
+            *head,
             title=f"predicted error against real error above {un['threshold']:.0%} of the length",
         )
-        for name in ("typical", "outside", "all"):
-            r = un[name]
-            ut.add_row(
-                name,
-                *("-" if a is None else f"{a:.3f}" for a in r["auc"]),
-                *(
-                    f"{a:.1%} / {b:.1%}"
-                    for a, b in zip(r["real_median"], r["predicted_median"], strict=True)
-                ),
-                f"{r['left_envelope_fraction']:.0%}",
-            )
+        for row in rows:
+            ut.add_row(*row)
         out.print(ut)
         out.print(f"outside typical use: {un['outside_starts']}")
     if "passive" in res:

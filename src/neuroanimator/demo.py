@@ -14,7 +14,7 @@ import numpy as np
 from .bench import bench
 from .emulator.interpolate import interpolate
 from .emulator.io import library_versions, load, zoo_path
-from .evaluate import HELD_OUT_SEED, evaluate, held_out
+from .evaluate import HELD_OUT_SEED, evaluate, held_out, uncertainty_table
 from .models import names
 from .render.errors import RenderError
 from .render.frames import atomic_output
@@ -470,26 +470,7 @@ def _pct(x: float) -> str:
 def _uncertainty_part(un: dict) -> str:
     """The emulator's own error prediction against the real error (``evaluate``'s report)."""
     e = html.escape
-    auc = lambda a: "–" if a is None else f"{a:.2f}"  # noqa: E731
-    hs = un["horizons_s"]
-    rows = []
-    for name in ("typical", "outside", "all"):
-        x = un[name]
-        rows.append(
-            [name]
-            + [auc(a) for a in x["auc"]]
-            + [
-                f"{_pct(a)} / {_pct(b)}"
-                for a, b in zip(x["real_median"], x["predicted_median"], strict=True)
-            ]
-            + [f"{100 * x['left_envelope_fraction']:.0f} %"]
-        )
-    head = (
-        ["starts"]
-        + [f"ROC AUC {h:g} s" for h in hs]
-        + [f"real / predicted median {h:g} s" for h in hs]
-        + ["left the training envelope"]
-    )
+    head, rows = uncertainty_table(un)
     return (
         "<h3>Knowing when it is lost</h3>"
         + _table(head, rows)

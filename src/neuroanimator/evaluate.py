@@ -26,16 +26,18 @@ def point_error(teacher: AbstractTeacher, a: np.ndarray, b: np.ndarray) -> np.nd
     return np.asarray(teacher.point_error(np.asarray(a), np.asarray(b)))
 
 
-def check_held_out_seed(emulator: Emulator, seed: int) -> None:
+def check_held_out_seed(
+    emulator: Emulator, seed: int, uses: tuple[str, ...] = ("training", "uncertainty")
+) -> None:
     """Refuse a "held-out" seed that generated the emulator's training data, or the data its
-    uncertainty model was fitted on."""
+    uncertainty model was fitted on (``uses``: which of the two to refuse)."""
     md = emulator.metadata
     used = {
         "training": md.get("data_seed"),
         "uncertainty": md.get("uncertainty", {}).get("data_seed"),
     }
-    for what, used_seed in used.items():
-        if used_seed is not None and int(used_seed) == int(seed):
+    for what in uses:
+        if used[what] is not None and int(used[what]) == int(seed):
             raise NeuroAnimatorError(f"seed {seed} generated the {what} data: pick another")
 
 
@@ -193,6 +195,32 @@ def uncertainty_report(emulator, teacher, typical, seed: int, threshold: float, 
             "left_envelope_fraction": float(np.mean(left >= 0)),
         }
     return out
+
+
+def uncertainty_table(un: dict) -> tuple[list[str], list[list[str]]]:
+    """``uncertainty_report``'s figures as a table (header, rows of text), one row per set of
+    starts: what ``evaluate --uncertainty``, the ``fit`` report and the demo page show."""
+    pct = lambda x: f"{100 * x:.1f} %" if np.isfinite(x) else "diverged"  # noqa: E731
+    hs = un["horizons_s"]
+    head = (
+        ["starts"]
+        + [f"ROC AUC {h:g} s" for h in hs]
+        + [f"real / predicted median {h:g} s" for h in hs]
+        + ["left the training envelope"]
+    )
+    rows = []
+    for name in ("typical", "outside", "all"):
+        x = un[name]
+        rows.append(
+            [name]
+            + ["–" if a is None else f"{a:.2f}" for a in x["auc"]]
+            + [
+                f"{pct(a)} / {pct(b)}"
+                for a, b in zip(x["real_median"], x["predicted_median"], strict=True)
+            ]
+            + [f"{100 * x['left_envelope_fraction']:.0f} %"]
+        )
+    return head, rows
 
 
 #: a rollout further than this many model lengths from its teacher has blown up

@@ -495,30 +495,22 @@ def _report(out: Path, teacher: GenericMjcf, data: dict, command: str | None) ->
 
 
 def _uncertainty_lines(u: dict) -> list[str]:
+    from .evaluate import uncertainty_table
+
     fit, ev = u["fit"], u["evaluation"]
-    auc = lambda a: "–" if a is None else f"{a:.2f}"  # noqa: E731
-    hs = " / ".join(f"{h:g} s" for h in ev["horizons_s"])
+    head, rows = uncertainty_table(ev)
     lines = [
         "## Knowing when it is lost",
         "",
         f"Error model and training envelope fitted on {fit['trajectories']} held-out "
         f"trajectories in {fit['seconds']:.0f} s (calibration scale {fit['scale']:.3g}). How "
         f"well the predicted error ranks rollouts whose real error exceeds "
-        f"{100 * ev['threshold']:g} % of the length (ROC AUC at {hs}; 0.5 is chance):",
+        f"{100 * ev['threshold']:g} % of the length (ROC AUC; 0.5 is chance):",
         "",
-        "| starts | ROC AUC | real / predicted median | left the envelope |",
-        "|---|---|---|---|",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
     ]
-    for name in ("typical", "outside", "all"):
-        e = ev[name]
-        med = ", ".join(
-            f"{100 * a:.1f} / {100 * b:.1f} %"
-            for a, b in zip(e["real_median"], e["predicted_median"], strict=True)
-        )
-        lines.append(
-            f"| {name} | {' / '.join(auc(a) for a in e['auc'])} | {med} | "
-            f"{100 * e['left_envelope_fraction']:.0f} % |"
-        )
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
     return lines + ["", f"Outside typical use: {ev['outside_starts']}", ""]
 
 

@@ -260,8 +260,7 @@ def fit_uncertainty(
     env = _envelope(np.concatenate([x, xv]))  # the envelope of all the data's inputs
     norm = env["norm"]
     sigma0 = np.sqrt(np.mean(r**2, axis=0)) + 1e-12
-    z = jnp.asarray((x - np.asarray(norm.mean)) / np.asarray(norm.std), jnp.float32)
-    zv = jnp.asarray((xv - np.asarray(norm.mean)) / np.asarray(norm.std), jnp.float32)
+    z, zv = (jnp.asarray(norm(a), jnp.float32) for a in (x, xv))
     w, wv = (jnp.asarray(a / sigma0, jnp.float32) for a in (r, rv))
     key = jax.random.key(config.seed)
     k_init, k_train = jax.random.split(key)

@@ -99,11 +99,11 @@ class Truck(FreeBodyFrame, MjcfTeacher):
 
     def sample_states_outside(self, rng, batch):
         """See ``outside_description``."""
-        return self._states(rng, batch, speed=15.0)
+        return self._states(rng, batch, fixed_speed=15.0)
 
-    def _states(self, rng, batch, speed: float | None = None):
-        """Typical states; with ``speed``, every one moving at that forward speed (the random
-        draws are the same either way)."""
+    def _states(self, rng, batch, fixed_speed: float | None = None):
+        """Typical states; with ``fixed_speed``, every one moving at that forward speed (the
+        random draws are the same either way)."""
         s = np.zeros((batch, self.spec.nstate))
         psi = rng.uniform(-np.pi, np.pi, batch)
         s[:, 0:2] = rng.uniform(-50, 50, size=(batch, 2))
@@ -111,12 +111,11 @@ class Truck(FreeBodyFrame, MjcfTeacher):
         s[:, 3:7] = random_quat_tilt(rng, psi, 0.004)
         steer = rng.uniform(-0.5, 0.5, batch)
         s[:, 7] = steer
-        fixed = speed
         speed = rng.uniform(-3.0, 9.0, batch)
         slip = rng.normal(scale=0.3, size=batch)
         rest = rng.random(batch) < 0.15
-        if fixed is not None:
-            speed[:], rest[:] = fixed, False
+        if fixed_speed is not None:
+            speed[:], rest[:] = fixed_speed, False
         speed[rest] = 0.0
         slip[rest] = 0.0
         c, sn = np.cos(psi), np.sin(psi)
