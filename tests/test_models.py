@@ -424,3 +424,40 @@ def test_declared_capabilities(teacher):
         assert teacher.spring_body() is not None  # drawn by the spring renderer
     groups = teacher.hierarchy_groups()
     assert groups is None or (isinstance(groups, list) and groups)
+
+
+def test_declared_reflection_is_a_symmetry_of_the_teacher(teacher):
+    """Where a model declares a mirror symmetry, it is one of the teacher itself: the mirror
+    image of a start, controls and pushes simulates to the mirror image of the trajectory; it
+    is an involution and maps the control bounds onto themselves."""
+    r = teacher.reflection()
+    if r is None:
+        return
+    sp = teacher.spec
+    for index, sign, n in (
+        (r.state_index, r.state_sign, sp.nstate),
+        (r.control_index, r.control_sign, sp.ncontrol),
+        (r.force_index, r.force_sign, sp.nforce),
+    ):
+        assert sorted(index) == list(range(n)) and len(sign) == n
+        assert set(sign) <= {-1.0, 1.0}
+    low, high = np.asarray(sp.control_low), np.asarray(sp.control_high)
+    mlow, mhigh = (r.apply(np.zeros(sp.nstate), b, np.zeros(sp.nforce))[1] for b in (low, high))
+    np.testing.assert_array_equal(np.minimum(mlow, mhigh), low)
+    np.testing.assert_array_equal(np.maximum(mlow, mhigh), high)
+    s0, u, f = _inputs(teacher, seed=11, batch=3, steps=8)
+    np.testing.assert_array_equal(
+        np.concatenate(r.apply(*r.apply(s0, u[:, 0], f[:, 0])), axis=-1),
+        np.concatenate([s0, u[:, 0], f[:, 0]], axis=-1),
+    )
+    a = teacher.simulate(s0, u, f)
+    b = teacher.simulate(*r.apply(s0, u, f))
+    mirrored = r.apply(
+        a, np.zeros(a.shape[:2] + (sp.ncontrol,)), np.zeros(a.shape[:2] + (sp.nforce,))
+    )[0]
+    np.testing.assert_allclose(b, mirrored, rtol=0, atol=1e-9 * (1 + np.abs(a).max()))
+
+
+def test_symmetric_models_declare_their_reflection():
+    assert na.models.make("pendulum").reflection() is not None
+    assert na.models.make("dolphin").reflection() is not None

@@ -15,6 +15,7 @@ from conftest import inputs
 import neuroanimator as na
 from neuroanimator.emulator import TrainConfig
 from neuroanimator.emulator.train import init_emulator
+from neuroanimator.errors import ConfigError
 
 
 def one_step_loss(emu, ds) -> float:
@@ -149,3 +150,30 @@ def test_longer_training_beats_holding_still(pendulum, tmp_path):
     ref = pendulum.simulate(s0, u, f)
     hold = float(np.median(point_error(pendulum, ref[:, 0], ref[:, -1])))
     assert ev["median"][0] < 0.3 * hold, (ev["median"][0], hold)
+
+
+def test_mirror_adds_the_mirror_image_of_every_trajectory(pendulum, dataset):
+    r = pendulum.reflection()
+    both = dataset.with_mirror(r)
+    n = dataset.n_trajectories
+    assert both.n_trajectories == 2 * n
+    np.testing.assert_array_equal(both.states[:n], dataset.states)
+    s, u, f = r.apply(dataset.states, dataset.controls, dataset.forces)
+    np.testing.assert_array_equal(both.states[n:], s)
+    np.testing.assert_array_equal(both.controls[n:], u)
+    np.testing.assert_array_equal(both.forces[n:], f)
+    cfg = TrainConfig(hidden=(8,), steps_per_epoch=5, max_epochs=2, batch_size=32)
+    plain = na.train(pendulum, dataset, cfg)
+    mirrored = na.train(pendulum, dataset, dataclasses.replace(cfg, mirror=True))
+    assert all(math.isfinite(h["val_loss"]) for h in mirrored.history)
+    # the validation set holds the images too, so the same network scores differently on it
+    assert mirrored.history[0]["val_loss"] != plain.history[0]["val_loss"]
+
+
+def test_mirror_is_refused_for_a_model_without_a_symmetry(tmp_path):
+    truck = na.models.make("truck")
+    assert truck.reflection() is None
+    path = na.data.generate(truck, tmp_path / "t.h5", trajectories=16, steps=3, seed=0, chunk=16)
+    data = na.data.load_dataset(path, truck)
+    with pytest.raises(ConfigError, match="no mirror symmetry"):
+        na.train(truck, data, TrainConfig(hidden=(8,), mirror=True, max_epochs=1))

@@ -200,6 +200,14 @@ def train(
         str | None,
         typer.Option(help="Continue from this emulator (fine-tune; its network is kept)."),
     ] = None,
+    mirror: Annotated[
+        bool,
+        typer.Option(
+            "--mirror",
+            help="Also train on the mirror image of every trajectory (symmetric models: "
+            "the dolphin).",
+        ),
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Train an emulator; stops by itself when the validation loss stops improving."""
@@ -228,6 +236,7 @@ def train(
         seed=seed,
         network=network,
         latent=latent,
+        mirror=mirror,
     )
     config.validate()
     ds = load_dataset(data, teacher)

@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 
 from ..errors import DatasetError
-from ..models.base import AbstractTeacher, ModelSpec
+from ..models.base import AbstractTeacher, ModelSpec, Reflection
 
 FORMAT = "neuroanimator-dataset-1"
 
@@ -56,6 +56,17 @@ class Dataset:
             self, states=self.states[idx], controls=self.controls[idx], forces=self.forces[idx]
         )
         return pick(np.sort(perm[nval:])), pick(np.sort(perm[:nval]))
+
+    def with_mirror(self, reflection: Reflection) -> Dataset:
+        """These trajectories followed by their mirror images under ``reflection`` (twice as
+        many; the images are trajectories of the same teacher where it is symmetric)."""
+        s, u, f = reflection.apply(self.states, self.controls, self.forces)
+        return dataclasses.replace(
+            self,
+            states=np.concatenate([self.states, s.astype(self.states.dtype)]),
+            controls=np.concatenate([self.controls, u.astype(self.controls.dtype)]),
+            forces=np.concatenate([self.forces, f.astype(self.forces.dtype)]),
+        )
 
 
 def _settings(

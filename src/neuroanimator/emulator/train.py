@@ -57,6 +57,11 @@ class TrainConfig:
         network: "mlp" (one network) or "hierarchy" (a tree of sub-networks from the
             teacher's ``hierarchy_groups``, each with the widths ``hidden``).
         latent: features each hierarchy root emits for its children beside its outputs.
+        mirror: add the mirror image of every training and validation trajectory (the
+            teacher's ``reflection``; refused for a model that declares none), so that a
+            symmetric model's emulator learns both sides of each motion (the dolphin's left
+            and right turns) from the same simulated data. The split into training and
+            validation trajectories is made first, so no image crosses it.
     """
 
     hidden: tuple[int, ...] = (64,)
@@ -78,6 +83,7 @@ class TrainConfig:
     seed: int = 0
     network: str = "mlp"
     latent: int = 16
+    mirror: bool = False
 
     def validate(self) -> None:
         check_structure(self.structure)
@@ -218,6 +224,14 @@ def train(
     key = jax.random.key(config.seed) if key is None else key
     k_init, k_train = jax.random.split(key)
     train_set, val_set = data.split(config.val_fraction, seed=config.seed)
+    if config.mirror:
+        reflection = teacher.reflection()
+        if reflection is None:
+            raise ConfigError(
+                f"the {teacher.spec.name} model declares no mirror symmetry: train it "
+                "without --mirror"
+            )
+        train_set, val_set = train_set.with_mirror(reflection), val_set.with_mirror(reflection)
     if init is not None and init.teacher.spec.name != teacher.spec.name:
         raise DatasetError(
             f"cannot continue a {init.teacher.spec.name!r} emulator on {teacher.spec.name!r}"

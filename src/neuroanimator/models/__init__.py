@@ -14,7 +14,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from .base import AbstractTeacher, ModelError, ModelSpec
+from .base import AbstractTeacher, ModelError, ModelSpec, Reflection
 
 _REGISTRY: dict[str, Callable[[], AbstractTeacher]] = {}
 _CACHE: dict[str, AbstractTeacher] = {}
@@ -127,6 +127,7 @@ __all__ = [
     "AbstractTeacher",
     "ModelError",
     "ModelSpec",
+    "Reflection",
     "emulator_dir",
     "from_record",
     "make",

@@ -85,6 +85,35 @@ class ModelSpec:
 PERTURB_SEED = 1618033  # the signs of ``perturb``'s nudges
 
 
+@dataclasses.dataclass(frozen=True)
+class Reflection:
+    """A mirror symmetry of a teacher's dynamics: with ``M`` the map below, simulating M(s0),
+    M(u), M(f) gives M of the original trajectory (a dolphin turning right is the mirror image
+    of one turning left). Each of state, controls and forces is mapped by taking coordinates
+    in a new order and flipping some signs: ``x' = sign * x[..., index]``. Training uses it to
+    add the mirror image of every trajectory (``TrainConfig.mirror``), so that the emulator
+    learns both sides of a symmetric motion from the same data."""
+
+    state_index: tuple[int, ...]
+    state_sign: tuple[float, ...]
+    control_index: tuple[int, ...]
+    control_sign: tuple[float, ...]
+    force_index: tuple[int, ...]
+    force_sign: tuple[float, ...]
+
+    def apply(self, s, u, f):
+        """Mirror states (..., S), controls (..., U) and forces (..., F) (numpy arrays)."""
+
+        def pick(a, index, sign):
+            return np.asarray(a)[..., list(index)] * np.asarray(sign, dtype=np.float64)
+
+        return (
+            pick(s, self.state_index, self.state_sign),
+            pick(u, self.control_index, self.control_sign),
+            pick(f, self.force_index, self.force_sign),
+        )
+
+
 def _xp(a: Any):
     """The array namespace of ``a``: jax.numpy for jax arrays and tracers, numpy otherwise."""
     return jnp if isinstance(a, jax.Array) else np
@@ -286,6 +315,10 @@ class AbstractTeacher(abc.ABC):
     def simulator(self) -> str:
         """What runs ``simulate``, in words (reported beside every speed figure)."""
         return f"{type(self).__name__}.simulate (Python) on {self.simulator_threads()} thread(s)"
+
+    def reflection(self) -> Reflection | None:
+        """The model's mirror symmetry (``Reflection``), or None where it declares none."""
+        return None
 
     def hierarchy_groups(self, structure: str = "suf", latent: int = 16) -> list[dict] | None:
         """The tree of sub-networks of a hierarchical emulator for this model (see

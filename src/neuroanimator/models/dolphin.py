@@ -20,7 +20,7 @@ import numpy as np
 from jax import lax
 from jax.scipy.linalg import cho_factor, cho_solve
 
-from .base import AbstractTeacher, ModelSpec, _xp
+from .base import AbstractTeacher, ModelError, ModelSpec, Reflection, _xp
 
 #: Node order inside a ring: dorsal (+z), left (+y), ventral (-z), right (-y).
 TOP, LEFT, BOTTOM, RIGHT = 0, 1, 2, 3
@@ -604,6 +604,31 @@ class Dolphin(AbstractTeacher):
     def spring_body(self):
         """The body the spring renderer draws."""
         return self.body
+
+    def reflection(self) -> Reflection:
+        """The mirror image in the world's x-z plane (y -> -y): the body is symmetric left to
+        right, so every node is mapped on its mirror node, the front pair of muscles swap and
+        the other pairs (dorsal/ventral) stay; the push's y component flips."""
+        r = self.body.rest
+        flip = np.array([1.0, -1.0, 1.0])
+        d = np.linalg.norm(r[None, :, :] - (r * flip)[:, None, :], axis=-1)  # (N, N)
+        mate = d.argmin(axis=1)
+        if not np.allclose(d[np.arange(len(r)), mate], 0.0, atol=1e-12):
+            raise ModelError("the dolphin body is not left-right symmetric")
+        N = len(r)
+        pos = (3 * mate[:, None] + np.arange(3)).ravel()
+        index = np.concatenate([pos, 3 * N + pos])
+        sign = np.tile(flip, 2 * N)
+        swap = {MUSCLES.index("front_left"): MUSCLES.index("front_right")}
+        swap.update({b: a for a, b in swap.items()})
+        return Reflection(
+            state_index=tuple(int(i) for i in index),
+            state_sign=tuple(float(g) for g in sign),
+            control_index=tuple(swap.get(k, k) for k in range(len(MUSCLES))),
+            control_sign=(1.0,) * len(MUSCLES),
+            force_index=(0, 1, 2),
+            force_sign=(1.0, -1.0, 1.0),
+        )
 
     def hierarchy_groups(self, structure: str = "suf", latent: int = 16) -> list[dict] | None:
         """The tree of sub-networks for a hierarchical emulator (``emulator.Hierarchy``).

@@ -6,7 +6,7 @@ from importlib import resources
 
 import numpy as np
 
-from .base import ModelSpec, _xp
+from .base import ModelSpec, Reflection, _xp
 from .mjcf import MjcfTeacher, load_mjcf
 from .sampling import held_pushes, held_values
 
@@ -85,6 +85,18 @@ class Pendulum(MjcfTeacher):
 
     def sample_forces(self, rng, batch, steps):
         return held_pushes(rng, batch, steps, 3, 2, self.FORCE_STD, 0.3, 6)
+
+    def reflection(self) -> Reflection:
+        """The mirror image in the vertical y-z plane (x -> -x): every angle, velocity and
+        motor torque changes sign, and so does the x component of every push."""
+        return Reflection(
+            state_index=tuple(range(6)),
+            state_sign=(-1.0,) * 6,
+            control_index=(0, 1, 2),
+            control_sign=(-1.0,) * 3,
+            force_index=tuple(range(6)),
+            force_sign=(-1.0, 1.0) * 3,
+        )
 
     # ---- encodings and points ---------------------------------------------------------------
     def features(self, x):
