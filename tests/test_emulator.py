@@ -599,20 +599,20 @@ def test_non_finite_rollout_names_the_step(pendulum):
 def test_save_over_an_emulator_swaps_it_in_one_step(make_emulator, tmp_path, monkeypatch):
     """Saving over an existing emulator exchanges the directories atomically (Linux); where
     the exchange is not available, two renames, and either way nothing is left behind."""
-    from neuroanimator.emulator import io
+    from neuroanimator import atomic
 
     a, b = make_emulator(), make_emulator(seed=1)
     path = tmp_path / "EMU"
     na.save(a, path)
     calls = []
-    real = io._exchange
-    monkeypatch.setattr(io, "_exchange", lambda x, y: calls.append((x, y)) or real(x, y))
+    real = atomic._exchange
+    monkeypatch.setattr(atomic, "_exchange", lambda x, y: calls.append((x, y)) or real(x, y))
     na.save(b, path)
     assert calls and calls[0][1] == path
     got = na.load(path)
     np.testing.assert_array_equal(np.asarray(got.net.weights[0]), np.asarray(b.net.weights[0]))
     assert [p.name for p in tmp_path.iterdir()] == ["EMU"]
-    monkeypatch.setattr(io, "_RENAMEAT2", None)  # the fallback
+    monkeypatch.setattr(atomic, "_RENAMEAT2", None)  # the fallback
     na.save(a, path)
     np.testing.assert_array_equal(
         np.asarray(na.load(path).net.weights[0]), np.asarray(a.net.weights[0])

@@ -9,7 +9,7 @@ import json
 
 import numpy as np
 import pytest
-from test_cli import cli
+from test_cli import _kill_when, cli
 from test_control import _custom_task
 
 import neuroanimator as na
@@ -106,14 +106,25 @@ def test_refine_rejects_bad_settings(emu):
 
 
 def test_cli_refine_succeeds_without_rounds_when_the_first_plan_does(tmp_path):
-    r = cli(
-        "control", "pendulum", "--task", "reach", "--iterations", 300, "--restarts", 4,
-        "--refine", 2, "--json", "--out", "C", cwd=tmp_path,
-    )  # fmt: skip
+    """...and, killed (SIGKILL) as it starts writing to --out, the same command again leaves
+    one whole result there and nothing else (no temporary of the killed run)."""
+    args = ("control", "pendulum", "--task", "reach", "--iterations", 300, "--restarts", 4)
+    args += ("--refine", 2, "--json", "--out", "C")
+    out = tmp_path / "C"
+    assert _kill_when(args, tmp_path, lambda: out.is_dir() and any(out.iterdir()), timeout=240)
+    for p in out.iterdir():  # whatever the killed run left under its own name is whole
+        if p.name == "controls.npz":
+            np.load(p)["controls"]
+        elif p.name == "task.json":
+            json.loads(p.read_text())
+    r = cli(*args, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["method"] == "gradient-open-loop+refine" and res["success"] is True
     assert res["rounds"] == 0 and len(res["history"]) == 1
-    assert not (tmp_path / "C" / "emulator").exists()  # nothing refined, nothing written
+    # nothing refined, no emulator written; the killed run's temporaries are gone
+    assert sorted(p.name for p in out.iterdir()) == ["controls.npz", "task.json"]
+    saved = json.loads((out / "task.json").read_text())["result"]
+    assert saved["success"] is True and saved["objective"] == res["objective"]
     bad = cli("control", "pendulum", "--refine", -1, cwd=tmp_path)
     assert bad.returncode == 1 and "--refine" in bad.stderr and "Traceback" not in bad.stderr

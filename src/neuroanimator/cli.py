@@ -573,8 +573,8 @@ def emulate(
     import numpy as np
 
     import neuroanimator as na
+    from neuroanimator.atomic import write_npz_atomic
     from neuroanimator.errors import ConfigError
-    from neuroanimator.render.frames import write_npz_atomic
 
     if method not in ("linear", "cubic"):
         raise ConfigError(f"unknown interpolation {method!r}; choose linear or cubic")
@@ -852,9 +852,9 @@ def control(
     import numpy as np
 
     import neuroanimator as na
+    from neuroanimator.atomic import write_npz_atomic, write_text_atomic
     from neuroanimator.errors import ConfigError
     from neuroanimator.models.generic import GenericMjcf
-    from neuroanimator.render.frames import write_npz_atomic
 
     counts = [iterations, restarts, replan_iterations]
     if replan_every is not None:
@@ -975,9 +975,9 @@ def control(
             teacher_states=verdict.states,
             emulator_states=emu_states,
         )
-        tmp = out_dir / ".task.json.tmp"
-        tmp.write_text(json.dumps({**task.to_dict(), "result": result}, indent=1) + "\n")
-        os.replace(tmp, out_dir / "task.json")
+        write_text_atomic(
+            out_dir / "task.json", json.dumps({**task.to_dict(), "result": result}, indent=1) + "\n"
+        )
         result["out"] = str(out_dir)
         if refine and res.rounds:
             from neuroanimator.emulator.io import save

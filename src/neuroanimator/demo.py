@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_output
 from .bench import bench
 from .emulator.interpolate import interpolate
 from .emulator.io import library_versions, load, zoo_path
 from .evaluate import HELD_OUT_SEED, evaluate, held_out, uncertainty_table
 from .models import names
 from .render.errors import RenderError
-from .render.frames import atomic_output
 from .render.plots import plot_error_vs_horizon, plot_point_paths, plot_training_curves
 
 

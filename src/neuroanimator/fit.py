@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import write_text_atomic
 from .errors import ConfigError
 from .evaluate import HELD_OUT_SEED, point_error
 from .models.base import ModelError
@@ -172,9 +173,7 @@ class _State:
 
     def finish(self, stage: str, result) -> None:
         self.data["stages"][stage] = result
-        tmp = self.path.with_name(f".fit.json.tmp-{os.getpid()}")
-        tmp.write_text(json.dumps(self.data, indent=1) + "\n")
-        os.replace(tmp, self.path)
+        write_text_atomic(self.path, json.dumps(self.data, indent=1) + "\n")
 
 
 def fit(

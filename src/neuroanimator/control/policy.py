@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..atomic import write_directory
 from ..emulator.emulator import Emulator
 from ..emulator.io import (
     _check_finite,
@@ -49,7 +50,6 @@ from ..emulator.io import (
     library_versions,
     load,
     save,
-    write_directory,
 )
 from ..emulator.networks import MLP
 from ..emulator.rollout import fold, rollout_feedback

@@ -1,22 +1,16 @@
 """Emulator directories: ``emulator.json`` (everything but the weights) and ``weights.npz``
 (plain arrays, read with ``allow_pickle=False``: loading can never execute code).
 
-Writes are atomic: the directory is assembled under a temporary name beside the target and
-swapped in with one atomic exchange (``renameat2``, Linux), so at every moment the path holds
-either the previous emulator or the new one; elsewhere two renames, so an interrupted save
-leaves the previous emulator intact (under a ``.name.old-PID`` name for that moment).
+Writes are atomic (``neuroanimator.atomic.write_directory``): at every moment the path holds
+either the previous emulator or the new one, and an interrupted save leaves the previous one
+intact.
 """
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import json
 import os
 import platform
-import shutil
-import sys
-import tempfile
 import tokenize
 import zipfile
 from importlib import resources
@@ -27,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..atomic import write_directory
 from ..errors import ConfigError, EmulatorError
 from ..models import emulator_dir, from_record
 from ..models.base import AbstractTeacher, ModelError, ModelSpec
@@ -34,19 +29,6 @@ from .emulator import Emulator
 from .networks import MLP, Hierarchy, check_groups
 from .transforms import Normalizer, check_structure, make_delta
 from .uncertainty import Uncertainty
-
-
-def _find_renameat2():
-    """glibc's ``renameat2`` (Linux, glibc >= 2.28), or None."""
-    if sys.platform != "linux":
-        return None
-    try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).renameat2
-    except (OSError, AttributeError):
-        return None
-
-
-_RENAMEAT2 = _find_renameat2()
 
 FORMAT = "neuroanimator-emulator-1"
 
@@ -67,31 +49,6 @@ def library_versions() -> dict[str, str]:
         "mujoco": mujoco.__version__,
         "numpy": np.__version__,
     }
-
-
-def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths atomically (Linux ``renameat2`` with ``RENAME_EXCHANGE``); False where
-    the system or the file system cannot, and the caller falls back to two renames."""
-    if _RENAMEAT2 is None:
-        return False
-    at_fdcwd, rename_exchange = -100, 2
-    return _RENAMEAT2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
-
-
-def _remove_stale(path: Path) -> None:
-    """Remove what a killed save of ``path`` left beside it (``.name.tmp-PID-*`` and
-    ``.name.old-PID`` of a process that no longer runs)."""
-    for d in path.parent.glob(f".{path.name}.*"):
-        tag = d.name[len(path.name) + 2 :]
-        pid = tag.removeprefix("tmp-").removeprefix("old-").split("-")[0]
-        if not (tag.startswith(("tmp-", "old-")) and pid.isdigit()) or not d.is_dir():
-            continue
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            shutil.rmtree(d, ignore_errors=True)
-        except PermissionError:  # alive, another user's
-            pass
 
 
 def save(emulator: Emulator, path: str | os.PathLike) -> Path:
@@ -190,32 +147,6 @@ def _load_uncertainty(p: Path, arrays: dict, desc: dict, n_in: int, nstate: int)
     ):
         raise EmulatorError(f"{p}/weights.npz: uncertainty scales must be positive")
     return Uncertainty(norm=norm, net=net, **got)
-
-
-def write_directory(path: str | os.PathLike, fill) -> Path:
-    """Write the directory ``path`` atomically: ``fill(tmp)`` writes its files into a fresh
-    directory beside it, which then replaces ``path`` in one step (see the module's note);
-    if ``fill`` raises, ``path`` is left as it was."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale(path)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent))
-    try:
-        os.chmod(tmp, 0o755)
-        fill(tmp)
-        if not path.exists():
-            os.replace(tmp, path)
-        elif _exchange(tmp, path):  # one atomic step: tmp now holds the previous directory
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
-            os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return path
 
 
 def _mlp_arrays(net: MLP) -> dict[str, np.ndarray]:

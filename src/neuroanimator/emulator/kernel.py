@@ -52,6 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from ..atomic import write_text_atomic
+
 #: arrays up to this many elements are scalarized; larger ones live in workspace buffers
 SMALL = 48
 #: dot products up to this many multiply-adds become scalar sums
@@ -873,9 +875,7 @@ def _load(source: str):
         return sys.modules[name]
     path = _cache_dir() / f"{name}.py"
     if not path.exists() or path.read_text() != source:
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(source)
-        os.replace(tmp, path)
+        write_text_atomic(path, source)
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod

@@ -31,10 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import __version__
+from ..atomic import atomic_output
 from ..emulator.emulator import Emulator
 from ..emulator.rollout import fold
 from ..errors import ConfigError
-from ..render.frames import atomic_output
 
 INPUTS = ("state", "control", "force")
 CHECK_SEED = 2718281  # the check rollouts' seed, never a training or validation seed

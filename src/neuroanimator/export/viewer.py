@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_output
 from ..errors import ConfigError
-from ..render.frames import atomic_output
 
 COMPARE_SEED = 3141592  # the compare clips' controls, never a training seed
 COMPARE_SECONDS = 8.0

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import matplotlib
 
-from .frames import atomic_output
+from ..atomic import atomic_output
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402

@@ -23,11 +23,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
+from ..atomic import atomic_output
 from ..emulator.interpolate import interpolate  # noqa: E402
 from ..evaluate import HELD_OUT_SEED, check_held_out_seed, held_out, point_error  # noqa: E402
 from ..models.base import AbstractTeacher  # noqa: E402
 from .errors import RenderError  # noqa: E402
-from .frames import atomic_output
 from .scene import (  # noqa: E402
     Camera,
     Marker,
