@@ -30,12 +30,15 @@ baselines get the same budget on every task.
 With ``--random-goals N`` each model's goal family (``control.tasks.GoalFamily``: truck
 ``park``, lander ``land``, dolphin ``swim``, pendulum ``reach``) is run on N goals drawn from
 its documented random range (``--goal-seed``), each by the task's own method (MPC where the task
-is closed loop), judged on the teacher; the report gives the success rate and the median time
-to success. ``--policy MODEL=DIR`` also plays a goal-conditioned policy (``neuroanimator
-train-policy``) on the same goals, with its training time beside, and per goal served. With
-``--random-schedules N`` MPC follows N schedules per family: a random goal, replaced by another
-at a random time in the first third of the first one's horizon, judged at the end (the wall
-time includes the compilation: one per schedule horizon).
+is closed loop) with the settings ``neuroanimator control MODEL --goal ...`` runs
+(``na.control.solve``'s defaults, not ``GRADIENT``'s: what a user gets), judged on the teacher,
+the time excluding an untimed warm-up run of the same goal that compiles it; the report gives
+the success rate and the median time to success. ``--policy MODEL=DIR`` also plays a
+goal-conditioned policy (``neuroanimator train-policy``) on the same goals, with its training
+time beside, and per goal served. With ``--random-schedules N`` MPC follows N schedules per
+family: a random goal, replaced by another at a random time in the first third of the first
+one's horizon, judged at the end (the wall time includes the compilation: one per schedule
+horizon).
 """
 
 from __future__ import annotations
@@ -171,6 +174,17 @@ def policy_run(policy, task) -> dict:
     return {**_outcome(res), "warmup_run_s": warm_s}
 
 
+def solve_run(emu, task, seed: int) -> dict:
+    """The task's own method as ``neuroanimator control`` runs it (``na.control.solve``), after
+    an untimed warm-up run of the same task that compiles its planner."""
+    t0 = time.perf_counter()
+    na.control.solve(emu, task, key=jax.random.key(seed + 1000))
+    warm_s = _r(time.perf_counter() - t0)
+    res = na.control.solve(emu, task, key=jax.random.key(seed))
+    figures = {k: v for k, v in res.figures.items() if k not in ("history", "history_s")}
+    return {**_outcome(res), "warmup_run_s": warm_s, "method": res.method, **figures}
+
+
 def random_goal_report(args) -> dict:
     from neuroanimator.control.tasks import goal_task, random_goals
 
@@ -183,9 +197,7 @@ def random_goal_report(args) -> dict:
         methods = {}
         if not args.policy_only:
             emu = na.load(paths.get(model, model))
-            methods["task"] = lambda task, k, emu=emu: (
-                gradient_mpc if task.closed_loop else gradient_open
-            )(emu, task, k, args.iterations)
+            methods["task"] = lambda task, k, emu=emu: solve_run(emu, task, k)
         for b in args.goal_baselines:
             teacher = na.models.make(model)
             methods[b] = lambda task, k, b=b, teacher=teacher: baseline(
@@ -201,8 +213,6 @@ def random_goal_report(args) -> dict:
             for k, goal in enumerate(goals):
                 task = goal_task(model, name, goal)
                 out = {"goal": [_r(g) for g in goal], **fn(task, k)}
-                if method == "task":  # a family's goals may differ in method (the dolphin's)
-                    out["method"] = "gradient-mpc" if task.closed_loop else "gradient-open-loop"
                 print(f"{model}/{name} {method} goal {k}: {out}", file=sys.stderr)
                 runs.append(out)
                 labels.add(out.get("method", method))

@@ -1,6 +1,8 @@
 """Gymnasium env steps per second: the emulator's envs against the same envs on the teacher,
 single (one ``step`` call per super step from Python) and vector (``--batch`` envs stepped in
-one call), measured alternately in one process; prints JSON.
+one call), measured alternately in one process, and the emulator's envs again with
+``envelope=True`` (the training-envelope score of every step, for emulators with an
+uncertainty model); prints JSON.
 
     python benchmarks/gym_steps.py                           # every shipped model, batch 1024
     python benchmarks/gym_steps.py pendulum --task swing-up  # with a task's reward and success
@@ -54,6 +56,9 @@ def measure(model: str, task: str | None, goal: str | None, batch: int, repeats:
         "emulator": na.gym.make_vec(emu, batch, task, **kw),
         "teacher": na.gym.make_vec(emu, batch, task, teacher=True, **kw),
     }
+    if emu.uncertainty is not None:  # what reporting the envelope at every step costs
+        envs["emulator+envelope"] = na.gym.make(emu, task, envelope=True, **kw)
+        venvs["emulator+envelope"] = na.gym.make_vec(emu, batch, task, envelope=True, **kw)
     for e in envs.values():  # compile, warm threads
         _single_rate(e, 50, 0)
     for v in venvs.values():
@@ -62,8 +67,9 @@ def measure(model: str, task: str | None, goal: str | None, batch: int, repeats:
     vector = {k: [] for k in venvs}
     for r in range(repeats):
         for k in envs:  # alternating, so that drift hits both sides alike
-            single[k].append(_single_rate(envs[k], 2000 if k == "emulator" else 300, r))
-            vector[k].append(_vector_rate(venvs[k], 20 if k == "emulator" else 3, r))
+            emulated = k != "teacher"
+            single[k].append(_single_rate(envs[k], 2000 if emulated else 300, r))
+            vector[k].append(_vector_rate(venvs[k], 20 if emulated else 3, r))
     med = lambda xs: float(np.median(xs))  # noqa: E731
     res = {
         "model": emu.spec.name,

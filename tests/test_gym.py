@@ -113,3 +113,39 @@ def test_bad_requests_get_clear_errors(emu, generic_emulator_dir):
         na.gym.make(generic_emulator_dir, "pose", goal="nope=1")
     with pytest.raises(ConfigError, match="num_envs"):
         na.gym.make_vec(emu, 0)
+
+
+def test_envelope_is_reported_and_warned_about(emu):
+    """With ``envelope=True`` every step says how far its input is from the data the emulator
+    was checked on: typical starts stay inside, a pendulum spinning with every joint at eight
+    times the typical spread of speeds is outside, and the single env warns once per episode;
+    the scores are the uncertainty model's own."""
+    env = na.gym.make(emu, envelope=True)
+    obs, _ = env.reset(seed=3)
+    obs, _, _, _, info = env.step(np.zeros(3, np.float32))
+    assert 0.0 < info["envelope"] < 1.0 and info["outside_envelope"] is False
+    env.reset(seed=3)
+    fast = obs.copy()
+    fast[3:] = 8.0 * np.asarray(emu.teacher.VEL_STD)
+    env.unwrapped._state = fast
+    with pytest.warns(na.gym.EnvelopeWarning, match="left the emulator's training envelope"):
+        _, _, _, _, info = env.step(np.zeros(3, np.float32))
+    assert info["outside_envelope"] is True and info["envelope"] > 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # only once per episode
+        env.step(np.zeros(3, np.float32))
+    r = emu.rollout(fast[None], np.zeros((1, 1, 3)), uncertainty=True)
+    np.testing.assert_allclose(info["envelope"], r.envelope[0, 0], rtol=1e-5)
+
+    venv = na.gym.make_vec(emu, 4, envelope=True)
+    venv.reset(seed=1)
+    venv._states[0] = fast
+    _, _, _, _, infos = venv.step(np.zeros((4, 3), np.float32))
+    assert infos["envelope"].shape == (4,)
+    assert infos["outside_envelope"][0] and not infos["outside_envelope"][1:].any()
+    assert "envelope" not in na.gym.make(emu).step(np.zeros(3, np.float32))[4]
+
+
+def test_envelope_needs_an_uncertainty_model(make_emulator):
+    with pytest.raises(ConfigError, match="no uncertainty model"):
+        na.gym.make(make_emulator(), envelope=True)

@@ -19,11 +19,17 @@
   ones at their next step (Gymnasium's next-step autoreset); an environment whose emulated
   state turns non-finite is truncated with ``info["nonfinite"]`` set. The single env raises a
   ``ModelError`` instead, as every rollout does.
+- ``envelope=True`` (an emulator with an uncertainty model, ``neuroanimator uncertainty``):
+  every step's ``info["envelope"]`` is the envelope score of its input (above 1: outside the
+  data the emulator was checked on, where its predictions are not to be trusted) and
+  ``info["outside_envelope"]`` whether it is above 1; the single env also warns
+  (``EnvelopeWarning``) the first time an episode leaves the envelope.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any
 
 import gymnasium
@@ -38,11 +44,16 @@ from .control.generic import generic_task
 from .control.tasks import Task, get_task
 from .emulator.emulator import Emulator
 from .emulator.io import load
+from .emulator.uncertainty import envelope_fn
 from .errors import ConfigError
 from .models.base import AbstractTeacher, ModelError
 from .models.generic import GenericMjcf
 
 DEFAULT_SECONDS = 10.0
+
+
+class EnvelopeWarning(UserWarning):
+    """An episode left the emulator's training envelope (``make(..., envelope=True)``)."""
 
 
 def _resolve(
@@ -86,9 +97,10 @@ def _step_reward(task: Task | None):
 
 
 class _Dynamics:
-    """One super step of a batch, on the emulator's compiled handle or on the teacher."""
+    """One super step of a batch, on the emulator's compiled handle or on the teacher, and
+    (``envelope``) the envelope scores of its inputs."""
 
-    def __init__(self, emu: Emulator, on_teacher: bool):
+    def __init__(self, emu: Emulator, on_teacher: bool, envelope: bool = False):
         self.teacher = emu.teacher
         self.on_teacher = on_teacher
         self.compiled = None if on_teacher else emu.compile()
@@ -96,6 +108,15 @@ class _Dynamics:
         self.lo = np.asarray(sp.control_low, np.float32)
         self.hi = np.asarray(sp.control_high, np.float32)
         self.nforce = sp.nforce
+        self._envelope = envelope_fn(emu) if envelope else None
+
+    def envelope(self, s: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """s (B, S), u (B, U) -> (B,) envelope scores of the steps from s under u, or None
+        where the env was made without ``envelope``."""
+        if self._envelope is None:
+            return None
+        f = np.zeros((s.shape[0], self.nforce), np.float32)
+        return np.asarray(self._envelope(np.asarray(s, np.float32), u, f), np.float64)
 
     def one(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One environment: s (S,), u (U,) within bounds -> s' (S,) float64 (may be
@@ -130,9 +151,11 @@ class NeuroAnimatorEnv(gymnasium.Env):
         *,
         teacher: bool = False,
         max_steps: int | None = None,
+        envelope: bool = False,
     ):
         self.emulator, self.task = emulator, task
-        self._dyn = _Dynamics(emulator, teacher)
+        self._dyn = _Dynamics(emulator, teacher, envelope)
+        self._warned = False
         self.observation_space, self.action_space = _spaces(emulator.teacher)
         sp = emulator.spec
         self.max_steps = _max_steps(task, max_steps, sp.dt_super)
@@ -148,6 +171,7 @@ class NeuroAnimatorEnv(gymnasium.Env):
         else:
             self._state = self.emulator.teacher.sample_states(self.np_random, 1)[0]
         self._t = 0
+        self._warned = False
         return self._state.copy(), {}
 
     def step(self, action):
@@ -168,6 +192,18 @@ class NeuroAnimatorEnv(gymnasium.Env):
             reward = float(np.asarray(self._reward(s[None], s1[None], u[None]))[0])
             ok, errors = self.task.success(self.emulator.teacher, np.stack([s, s1]), u[None])
             terminated, info = bool(ok), {"errors": errors}
+        score = self._dyn.envelope(s[None], u[None])
+        if score is not None:
+            info["envelope"], info["outside_envelope"] = float(score[0]), bool(score[0] > 1.0)
+            if info["outside_envelope"] and not self._warned:
+                self._warned = True
+                warnings.warn(
+                    f"{self.emulator.spec.name}: the episode left the emulator's training "
+                    f"envelope at step {self._t} (score {score[0]:.2f}): its states are not to "
+                    "be trusted from here",
+                    EnvelopeWarning,
+                    stacklevel=2,
+                )
         self._state = s1
         truncated = self._t >= self.max_steps and not terminated
         return s1.copy(), reward, terminated, truncated, info
@@ -186,11 +222,12 @@ class NeuroAnimatorVectorEnv(VectorEnv):
         *,
         teacher: bool = False,
         max_steps: int | None = None,
+        envelope: bool = False,
     ):
         if num_envs < 1:
             raise ConfigError(f"num_envs must be at least 1, got {num_envs}")
         self.emulator, self.task, self.num_envs = emulator, task, int(num_envs)
-        self._dyn = _Dynamics(emulator, teacher)
+        self._dyn = _Dynamics(emulator, teacher, envelope)
         self.single_observation_space, self.single_action_space = _spaces(emulator.teacher)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -224,6 +261,7 @@ class NeuroAnimatorVectorEnv(VectorEnv):
         )
         s = self._states
         s1 = self._dyn(s, a)
+        score = self._dyn.envelope(s, a)
         bad = ~np.all(np.isfinite(s1), axis=1)
         s1[bad] = s[bad]
         self._t += 1
@@ -239,11 +277,15 @@ class NeuroAnimatorVectorEnv(VectorEnv):
             k = np.flatnonzero(self._ended)
             s1[k] = self._starts(len(k))
             rewards[k] = 0.0
+            if score is not None:  # no step was taken there: a start
+                score[k] = 0.0
             terminated[k] = truncated[k] = False
             self._t[k] = 0
         self._ended = terminated | truncated
         self._states = s1
         infos = {"nonfinite": bad} if bad.any() else {}
+        if score is not None:
+            infos |= {"envelope": score, "outside_envelope": score > 1.0}
         return s1.copy(), rewards, terminated, truncated, infos
 
 
@@ -262,12 +304,14 @@ def make(
     goal: str | None = None,
     teacher: bool = False,
     max_steps: int | None = None,
+    envelope: bool = False,
 ) -> NeuroAnimatorEnv:
     """A Gymnasium env over ``emulator`` (an Emulator, a shipped model name, an emulator or fit
     directory). ``task``: a Task or a task name (``goal`` for the pose and point tasks of
-    models made from an MJCF file). ``teacher=True``: the same env on the teacher's physics."""
+    models made from an MJCF file). ``teacher=True``: the same env on the teacher's physics.
+    ``envelope=True``: report (and warn) where steps leave the training envelope."""
     emu, t = _resolve(emulator, task, goal)
-    return NeuroAnimatorEnv(emu, t, teacher=teacher, max_steps=max_steps)
+    return NeuroAnimatorEnv(emu, t, teacher=teacher, max_steps=max_steps, envelope=envelope)
 
 
 def make_vec(
@@ -278,7 +322,10 @@ def make_vec(
     goal: str | None = None,
     teacher: bool = False,
     max_steps: int | None = None,
+    envelope: bool = False,
 ) -> NeuroAnimatorVectorEnv:
     """``num_envs`` of ``make``'s environments stepped in one call (Gymnasium VectorEnv)."""
     emu, t = _resolve(emulator, task, goal)
-    return NeuroAnimatorVectorEnv(emu, num_envs, t, teacher=teacher, max_steps=max_steps)
+    return NeuroAnimatorVectorEnv(
+        emu, num_envs, t, teacher=teacher, max_steps=max_steps, envelope=envelope
+    )

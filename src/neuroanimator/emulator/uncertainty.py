@@ -144,8 +144,21 @@ def uncertain_rollout_jax(emulator: Emulator, s0, u, f, *, key, members: int = 8
 
     copies = jax.vmap(member)(jax.random.split(key, members))  # (K, T+1, S)
     pred = jnp.median(emulator.teacher.point_error(copies, nominal[None]), axis=0)
-    env = jax.vmap(lambda s, a, b: unc.envelope(emulator.inputs(s, a, b)[0]))(nominal[:-1], u, f)
+    env = jax.vmap(lambda s, a, b: _score(emulator, unc, s, a, b))(nominal[:-1], u, f)
     return nominal, pred, env
+
+
+def _score(emulator: Emulator, unc: Uncertainty, s, u, f):
+    """The envelope score of one super step's input (s, u, f)."""
+    return unc.envelope(emulator.inputs(s, u, f)[0])
+
+
+def envelope_fn(emulator: Emulator):
+    """A jitted ``(s (B, S), u (B, U), f (B, F)) -> (B,)``: the envelope score of each super
+    step's input (above 1: outside the data the uncertainty model was fitted on), cheap enough
+    to evaluate at every step; refused (``ConfigError``) for an emulator without one."""
+    unc = _require(emulator)
+    return jax.jit(jax.vmap(lambda s, u, f: _score(emulator, unc, s, u, f)))
 
 
 @functools.partial(jax.jit, static_argnames="members")
