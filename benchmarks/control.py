@@ -174,13 +174,15 @@ def policy_run(policy, task) -> dict:
     return {**_outcome(res), "warmup_run_s": warm_s}
 
 
-def solve_run(emu, task, seed: int) -> dict:
-    """The task's own method as ``neuroanimator control`` runs it (``na.control.solve``), after
-    an untimed warm-up run of the same task that compiles its planner."""
+def solve_run(emu, task, seed: int, envelope_weight: float = 0.0) -> dict:
+    """The task's own method as ``neuroanimator control`` runs it (``na.control.solve``, with
+    ``--envelope-weight``), after an untimed warm-up run of the same task that compiles its
+    planner."""
+    plan = na.control.plan_for(task.closed_loop, envelope_weight=envelope_weight)
     t0 = time.perf_counter()
-    na.control.solve(emu, task, key=jax.random.key(seed + 1000))
+    na.control.solve(emu, task, plan, key=jax.random.key(seed + 1000))
     warm_s = _r(time.perf_counter() - t0)
-    res = na.control.solve(emu, task, key=jax.random.key(seed))
+    res = na.control.solve(emu, task, plan, key=jax.random.key(seed))
     figures = {k: v for k, v in res.figures.items() if k not in ("history", "history_s")}
     return {**_outcome(res), "warmup_run_s": warm_s, "method": res.method, **figures}
 
@@ -190,14 +192,18 @@ def random_goal_report(args) -> dict:
 
     paths = dict(e.split("=", 1) for e in args.emulator)
     policies = dict(e.split("=", 1) for e in args.policy)
-    report: dict = {"goals_per_family": args.random_goals, "goal_seed": args.goal_seed}
+    report: dict = {
+        "goals_per_family": args.random_goals,
+        "goal_seed": args.goal_seed,
+        "envelope_weight": args.envelope_weight,
+    }
     for model in args.models or list(GOAL_TASKS):
         name = GOAL_TASKS[model]
         goals = random_goals(model, name, args.random_goals, args.goal_seed)
         methods = {}
         if not args.policy_only:
             emu = na.load(paths.get(model, model))
-            methods["task"] = lambda task, k, emu=emu: solve_run(emu, task, k)
+            methods["task"] = lambda task, k, emu=emu: solve_run(emu, task, k, args.envelope_weight)
         for b in args.goal_baselines:
             teacher = na.models.make(model)
             methods[b] = lambda task, k, b=b, teacher=teacher: baseline(
@@ -290,6 +296,12 @@ def main(argv: list[str] | None = None) -> dict:
     )
     ap.add_argument("--random-goals", type=int, default=0, metavar="N")
     ap.add_argument("--goal-seed", type=int, default=0)
+    ap.add_argument(
+        "--envelope-weight",
+        type=float,
+        default=0.0,
+        help="with --random-goals: the planner's penalty on leaving the training envelope",
+    )
     ap.add_argument(
         "--policy",
         nargs="*",

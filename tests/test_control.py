@@ -76,6 +76,32 @@ def test_gradient_through_emulator_matches_finite_differences(emu, teacher):
         assert fd == pytest.approx(float(g[t, j]), rel=3e-2, abs=2e-3)
 
 
+def test_envelope_penalty_adds_the_steps_outside_the_envelope(emu, teacher):
+    """``envelope_weight``: the planning loss grows by w·Σ max(0, e_t − 1)² over the steps
+    from t0 on (run from s0), e_t the envelope scores ``rollout(uncertainty=True)`` reports;
+    a plan that stays inside costs nothing more."""
+    task = _custom_task(teacher, "env", [0.6, 0.0, -0.9], horizon=12)
+    f = jnp.zeros((12, 6))
+    s0 = np.zeros(6)
+    s0[3:] = 8.0 * np.asarray(teacher.VEL_STD)  # spinning hard: outside the envelope
+    w = 2.5
+    plain = _loss_fn(emu, lambda goal: task.objective)
+    guarded = _loss_fn(emu, lambda goal: task.objective, envelope_weight=w)
+    for start, p in ((s0, 3.0 * jnp.ones((12, 3))), (np.zeros(6), jnp.zeros((12, 3)))):
+        u = np.asarray(jnp.tanh(p))
+        extras = []
+        for t0 in (0, 1):  # from t0 on the plan runs from s0 (the state at t0)
+            env = emu.rollout(start[None], u[None, t0:], uncertainty=True).envelope[0]
+            extras.append(w * np.sum(np.maximum(env - 1.0, 0.0) ** 2))
+            got = [
+                float(fn(p, jnp.asarray(start, jnp.float32), t0, jnp.asarray(u), f, None))
+                for fn in (guarded, plain)
+            ]
+            assert got[0] - got[1] == pytest.approx(extras[-1], rel=1e-3, abs=1e-6)
+        # the spin starts outside, hanging still stays inside
+        assert (min(extras) > 0) == (start is s0) and min(extras) >= 0
+
+
 def test_rollout_from_t0_is_rollout_jax_shifted(emu):
     u = 0.7 * jnp.sin(jnp.arange(24.0).reshape(8, 3))
     f = jnp.zeros((8, 6))

@@ -829,6 +829,13 @@ def control(
         int, typer.Option(help="Closed loop: optimizer steps per re-plan.")
     ] = 100,
     seed: Annotated[int, typer.Option(help="Seed of the random restarts.")] = 0,
+    envelope_weight: Annotated[
+        float,
+        typer.Option(
+            help="Penalize plans whose emulated steps leave the emulator's training envelope "
+            "(weight of Σ max(0, score − 1)²; emulators with an uncertainty model).",
+        ),
+    ] = 0.0,
     refine: Annotated[
         int,
         typer.Option(
@@ -910,6 +917,7 @@ def control(
         restarts=restarts,
         replan_iterations=replan_iterations,
         teacher_checks=teacher_checks,
+        envelope_weight=envelope_weight,
     )
     with _progress(as_json) as prog:
         if policy is not None:

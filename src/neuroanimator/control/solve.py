@@ -54,15 +54,18 @@ def plan_for(
     restarts: int = 8,
     replan_iterations: int = 100,
     teacher_checks: bool = True,
+    envelope_weight: float = 0.0,
 ) -> SynthConfig:
     """The planner's settings for a method: MPC re-plans with ``replan_iterations`` optimizer
     steps (the first plan with ``iterations``); one open-loop plan plays its best restarts on
-    the teacher every 50 iterations and stops at the first success (``teacher_checks``)."""
+    the teacher every 50 iterations and stops at the first success (``teacher_checks``);
+    ``envelope_weight``: ``SynthConfig``'s penalty on leaving the training envelope."""
     return SynthConfig(
         iterations=iterations,
         restarts=restarts,
         chunk=min(replan_iterations if closed_loop else 50, iterations),
         check_on_teacher=teacher_checks and not closed_loop,
+        envelope_weight=envelope_weight,
     )
 
 

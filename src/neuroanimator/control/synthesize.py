@@ -23,6 +23,7 @@ import optax
 
 from ..emulator.emulator import Emulator
 from ..emulator.rollout import fold, rollout_jax
+from ..emulator.uncertainty import step_envelope
 from ..errors import ConfigError
 from ..models.base import AbstractTeacher
 from .tasks import Task
@@ -45,6 +46,11 @@ class SynthConfig:
             ``check_on_teacher``, the current best controls are played on the teacher.
         check_on_teacher: stop at the first chunk whose best controls succeed on the teacher
             (costs ``restarts`` teacher evaluations per chunk).
+        envelope_weight: where above 0 (and the emulator has an uncertainty model), the
+            planning loss adds ``envelope_weight · Σ_t max(0, e_t − 1)²`` over the emulated
+            super steps, e_t the training-envelope score of step t's input: plans are kept
+            where the emulator was trained and checked, instead of exploiting its errors
+            outside (a plan that looks good on the emulator and fails on the teacher).
     """
 
     iterations: int = 400
@@ -54,6 +60,7 @@ class SynthConfig:
     optimizer: str = "adam"
     chunk: int = 50
     check_on_teacher: bool = False
+    envelope_weight: float = 0.0
 
     def validate(self) -> None:
         if self.iterations < 1 or self.restarts < 1 or self.chunk < 1:
@@ -62,6 +69,8 @@ class SynthConfig:
             raise ConfigError(f"unknown optimizer {self.optimizer!r}; choose adam or momentum")
         if not self.learning_rate > 0:
             raise ConfigError("learning_rate must be positive")
+        if not self.envelope_weight >= 0:
+            raise ConfigError("envelope_weight must be 0 or more")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,18 +146,27 @@ def unsquash(u, low, high, margin: float = 1e-3):
 
 
 # ---- the planner ----------------------------------------------------------------------------
-def _loss_fn(emulator: Emulator, objective_of: Callable):
+def _loss_fn(emulator: Emulator, objective_of: Callable, envelope_weight: float = 0.0):
     """``loss(p (T, U), s0 (S,), t0, u_past (T, U), f (T, F), goal)``: the objective
     ``objective_of(goal)`` of the emulated trajectory under ``squash(p)``, with the steps
     before ``t0`` already executed (controls ``u_past``, state held at s0:
-    ``rollout_jax(..., t0=t0)``)."""
+    ``rollout_jax(..., t0=t0)``), plus the envelope penalty of ``SynthConfig.envelope_weight``
+    over the steps from ``t0`` on (none where the emulator has no uncertainty model)."""
     mid, half = _bounds(emulator.teacher)
     lo, hi = mid - half, mid + half
+    penalize = envelope_weight > 0 and emulator.uncertainty is not None
 
     def loss(p, s0, t0, u_past, f, goal):
         u = squash(p, lo, hi)
-        u = jnp.where((jnp.arange(u.shape[0]) < t0)[:, None], u_past, u)
-        return objective_of(goal)(rollout_jax(emulator, s0, u, f, t0=t0), u)
+        steps = jnp.arange(u.shape[0])
+        u = jnp.where((steps < t0)[:, None], u_past, u)
+        states = rollout_jax(emulator, s0, u, f, t0=t0)
+        value = objective_of(goal)(states, u)
+        if penalize:
+            score = jax.vmap(lambda s, a, b: step_envelope(emulator, s, a, b))(states[:-1], u, f)
+            out = jnp.where(steps >= t0, jnp.maximum(score - 1.0, 0.0), 0.0)
+            value = value + envelope_weight * jnp.sum(out**2)
+        return value
 
     return loss
 
@@ -163,7 +181,10 @@ def _solver_settings(config: SynthConfig) -> SynthConfig:
     """The settings the compiled planner depends on (the others left at their defaults), so
     that runs differing only in iterations, restarts or checks share one compilation."""
     return SynthConfig(
-        learning_rate=config.learning_rate, optimizer=config.optimizer, chunk=config.chunk
+        learning_rate=config.learning_rate,
+        optimizer=config.optimizer,
+        chunk=config.chunk,
+        envelope_weight=config.envelope_weight,
     )
 
 
@@ -183,10 +204,11 @@ def _plan_run(
     a goal ``family`` (``task`` None) ``family.objective(goal, horizon)`` of the traced goal
     values: one compilation serves every goal of the family at that horizon."""
     opt = _optimizer(config)
+    w = config.envelope_weight
     if family is None:
-        loss = _loss_fn(fold(emulator), lambda goal: task.objective)
+        loss = _loss_fn(fold(emulator), lambda goal: task.objective, w)
     else:
-        loss = _loss_fn(fold(emulator), lambda goal: family.objective(goal, horizon))
+        loss = _loss_fn(fold(emulator), lambda goal: family.objective(goal, horizon), w)
     grad = jax.value_and_grad(loss)
     F = emulator.teacher.spec.nforce
 

@@ -129,7 +129,7 @@ def uncertain_rollout_jax(emulator: Emulator, s0, u, f, *, key, members: int = 8
     (T+1,), envelope (T,)), the ``members`` noisy copies' errors drawn from ``key``. Pure and
     jittable. The nominal rollout is the rollout core's; the copies step with
     ``Emulator.noisy_step``, their draws made step by step (never a (K, T, S) array)."""
-    unc = _require(emulator)
+    _require(emulator)
     nominal = rollout_jax(emulator, s0, u, f)
 
     def member(k):
@@ -144,21 +144,22 @@ def uncertain_rollout_jax(emulator: Emulator, s0, u, f, *, key, members: int = 8
 
     copies = jax.vmap(member)(jax.random.split(key, members))  # (K, T+1, S)
     pred = jnp.median(emulator.teacher.point_error(copies, nominal[None]), axis=0)
-    env = jax.vmap(lambda s, a, b: _score(emulator, unc, s, a, b))(nominal[:-1], u, f)
+    env = jax.vmap(lambda s, a, b: step_envelope(emulator, s, a, b))(nominal[:-1], u, f)
     return nominal, pred, env
 
 
-def _score(emulator: Emulator, unc: Uncertainty, s, u, f):
-    """The envelope score of one super step's input (s, u, f)."""
-    return unc.envelope(emulator.inputs(s, u, f)[0])
+def step_envelope(emulator: Emulator, s, u, f):
+    """One sample, pure and jittable: the envelope score of the super step from s (S,) under
+    u (U,), f (F,) (above 1: its input is outside the data the uncertainty model was fitted
+    on); refused (``ConfigError``) for an emulator without one."""
+    return _require(emulator).envelope(emulator.inputs(s, u, f)[0])
 
 
 def envelope_fn(emulator: Emulator):
-    """A jitted ``(s (B, S), u (B, U), f (B, F)) -> (B,)``: the envelope score of each super
-    step's input (above 1: outside the data the uncertainty model was fitted on), cheap enough
-    to evaluate at every step; refused (``ConfigError``) for an emulator without one."""
-    unc = _require(emulator)
-    return jax.jit(jax.vmap(lambda s, u, f: _score(emulator, unc, s, u, f)))
+    """``step_envelope`` jitted over a batch: ``(s (B, S), u (B, U), f (B, F)) -> (B,)``,
+    cheap enough to evaluate at every step."""
+    _require(emulator)
+    return jax.jit(jax.vmap(lambda s, u, f: step_envelope(emulator, s, u, f)))
 
 
 @functools.partial(jax.jit, static_argnames="members")
