@@ -226,7 +226,7 @@ def test_swing_up_target_is_upright(teacher):
 def test_cli_control_smoke(tmp_path):
     r = cli(
         "control", "pendulum", "--task", "reach", "--iterations", 60, "--restarts", 2,
-        "--json", "--out", "C", cwd=tmp_path,
+        "--envelope-weight", 1, "--json", "--out", "C", cwd=tmp_path,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
@@ -242,6 +242,8 @@ def test_cli_control_bad_task(tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert "unknown task 'nope'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert r.stdout == "" and not any(tmp_path.iterdir())
+    r = cli("control", "pendulum", "--envelope-weight", -1, "--iterations", 1, cwd=tmp_path)
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "envelope_weight" in r.stderr
 
 
 # ---- free bodies: truck park, lander land ---------------------------------------------------
