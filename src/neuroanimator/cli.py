@@ -204,8 +204,8 @@ def train(
         bool,
         typer.Option(
             "--mirror",
-            help="Also train on the mirror image of every trajectory (symmetric models: "
-            "the dolphin).",
+            help="Also train on the mirror image of every trajectory (models that declare "
+            "a mirror symmetry: the pendulum, the dolphin).",
         ),
     ] = False,
     as_json: JsonOpt = False,
