@@ -174,12 +174,11 @@ def policy_run(policy, task) -> dict:
     return {**_outcome(res), "warmup_run_s": warm_s}
 
 
-def solve_run(emu, task, seed: int, envelope_weight: float | None = None) -> dict:
+def solve_run(emu, task, seed: int, envelope_weight: float = 0.0) -> dict:
     """The task's own method as ``neuroanimator control`` runs it (``na.control.solve``, with
-    ``--envelope-weight``, by default the task's), after an untimed warm-up run of the same
-    task that compiles its planner."""
-    w = task.envelope_weight if envelope_weight is None else envelope_weight
-    plan = na.control.plan_for(task.closed_loop, envelope_weight=w)
+    ``--envelope-weight``), after an untimed warm-up run of the same task that compiles its
+    planner."""
+    plan = na.control.plan_for(task.closed_loop, envelope_weight=envelope_weight)
     t0 = time.perf_counter()
     na.control.solve(emu, task, plan, key=jax.random.key(seed + 1000))
     warm_s = _r(time.perf_counter() - t0)
@@ -300,9 +299,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument(
         "--envelope-weight",
         type=float,
-        default=None,
-        help="with --random-goals: the planner's penalty on leaving the training envelope "
-        "(default: each task's own)",
+        default=0.0,
+        help="with --random-goals: the planner's penalty on leaving the training envelope",
     )
     ap.add_argument(
         "--policy",

@@ -830,13 +830,12 @@ def control(
     ] = 100,
     seed: Annotated[int, typer.Option(help="Seed of the random restarts.")] = 0,
     envelope_weight: Annotated[
-        float | None,
+        float,
         typer.Option(
             help="Penalize plans whose emulated steps leave the emulator's training envelope "
-            "(weight of Σ max(0, score − 1)²; emulators with an uncertainty model; default: "
-            "the task's own, 0 for most).",
+            "(weight of Σ max(0, score − 1)²; emulators with an uncertainty model).",
         ),
-    ] = None,
+    ] = 0.0,
     refine: Annotated[
         int,
         typer.Option(
@@ -918,7 +917,7 @@ def control(
         restarts=restarts,
         replan_iterations=replan_iterations,
         teacher_checks=teacher_checks,
-        envelope_weight=task.envelope_weight if envelope_weight is None else envelope_weight,
+        envelope_weight=envelope_weight,
     )
     with _progress(as_json) as prog:
         if policy is not None:

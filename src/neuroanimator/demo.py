@@ -197,12 +197,7 @@ def _control(
     plan = None
     if iterations is not None:
         n = max(1, iterations)
-        plan = plan_for(
-            task.closed_loop,
-            iterations=n,
-            replan_iterations=max(1, n // 4),
-            envelope_weight=task.envelope_weight,
-        )
+        plan = plan_for(task.closed_loop, iterations=n, replan_iterations=max(1, n // 4))
     sol = solve(emu, task, plan, key=jax.random.key(0))
     res = {"task": task.name, "description": task.description, **sol.summary(), "seed": 0}
     mpc = sol.method == "gradient-mpc"

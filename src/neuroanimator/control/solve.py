@@ -82,8 +82,7 @@ def solve(
 ) -> Solution:
     """Solve ``task`` through ``emulator`` by gradient descent: MPC where ``closed_loop``
     (default: ``task.closed_loop``), else one open-loop plan; judged on the teacher.
-    ``plan`` defaults to ``plan_for(closed_loop)`` with the task's ``envelope_weight``, what
-    ``neuroanimator control`` runs;
+    ``plan`` defaults to ``plan_for(closed_loop)``, what ``neuroanimator control`` runs;
     ``replan_every`` (MPC's super steps between re-plans) to ``task.replan_every``.
     ``progress_fn(done, total)`` reports super steps (MPC) or iterations (open loop). A goal
     ``schedule`` (``tasks.goal_schedule``; ``task`` its own) is followed by MPC."""
@@ -92,8 +91,7 @@ def solve(
             raise ConfigError("a goal schedule is followed closed loop (MPC), not open loop")
         closed_loop = True
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
-    if plan is None:
-        plan = plan_for(closed_loop, envelope_weight=task.envelope_weight)
+    plan = plan_for(closed_loop) if plan is None else plan
     if closed_loop:
         every = task.replan_every if replan_every is None else replan_every
         res = mpc(

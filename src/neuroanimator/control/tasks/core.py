@@ -66,8 +66,6 @@ class Task:
         replan_every: closed loop, the super steps played on the teacher between re-plans by
             default: fewer where the end is sensitive to the emulator's drift over an open
             segment (the swing-up ends balanced upright, the lander touches down level).
-        envelope_weight: the planner's default penalty on emulated steps that leave the
-            emulator's training envelope (``SynthConfig.envelope_weight``; 0: none).
         goal: the goal values of a task made from its family's goal (``goal_task``), else
             None; planners then trace the objective as ``family.objective(goal, horizon)``,
             so that plans toward other goals of the same horizon compile nothing.
@@ -85,7 +83,6 @@ class Task:
     closed_loop: bool = False
     replan_every: int = 5
     goal: tuple[float, ...] | None = None
-    envelope_weight: float = 0.0
 
     def start_state(self) -> np.ndarray:
         return np.asarray(self.start, dtype=np.float64)
