@@ -179,10 +179,22 @@ def test_evaluate_long(emu_dir, work):
     r = cli("evaluate", emu_dir, "--trajectories", 4, "--long", cwd=work)
     assert r.returncode == 0, r.stderr
     assert "10 s" in r.stdout and "blown up" in r.stdout and "passive" in r.stdout
-    res = ok_json(cli("evaluate", emu_dir, "--trajectories", 4, "--long", "--json", cwd=work))
-    assert res["long"]["horizons_s"] == [5.0, 10.0] and res["long"]["n_trajectories"] == 32
-    assert 0.0 <= res["long"]["blowup_fraction"] <= 1.0 and res["passive"]["seconds"] == 10.0
-    assert res["passive"]["final_speed_teacher_median"] >= 0.0
+    args = ("evaluate", emu_dir, "--trajectories", 4, "--long", "--long-trajectories", 6)
+    res = ok_json(cli(*args, "--json", cwd=work))
+    assert res["long"]["horizons_s"] == [5.0, 10.0] and res["long"]["n_trajectories"] == 6
+    assert 0.0 <= res["long"]["blowup_fraction"] <= 1.0
+    pv = res["passive"]
+    assert pv["seconds"] == 10.0 and pv["final_speed_teacher_median"] >= 0.0
+    assert 0.0 <= pv["final_speed_gap_p90"] <= pv["final_speed_gap_max"]
+    # six rollouts: the fraction at rest is a count of them, all of them where even the
+    # largest gap is within the tolerance
+    assert pv["rest_fraction"] * 6 == pytest.approx(round(pv["rest_fraction"] * 6))
+    if pv["final_speed_gap_max"] <= pv["rest_tolerance_mps"]:
+        assert pv["rest_fraction"] == 1.0
+    for bad in (("--trajectories", 0), ("--long", "--long-trajectories", 0)):
+        r = cli("evaluate", emu_dir, *bad, cwd=work)
+        assert r.returncode == 1 and "at least 1" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_evaluate_json(emu_dir, work):

@@ -376,9 +376,12 @@ def evaluate(
         bool,
         typer.Option(
             "--long",
-            help="Also 5 s and 10 s (32 rollouts), blow-ups, and passive motion coming to rest.",
+            help="Also 5 s and 10 s, blow-ups, and passive motion coming to rest.",
         ),
     ] = False,
+    long_trajectories: Annotated[
+        int, typer.Option(help="Held-out trajectories of --long (and of its passive runs).")
+    ] = 32,
     with_uncertainty: Annotated[
         bool,
         typer.Option(
@@ -400,6 +403,7 @@ def evaluate(
             n_trajectories=trajectories,
             seed=HELD_OUT_SEED if seed is None else seed,
             long_horizons_s=(5.0, 10.0) if long else (),
+            n_long=long_trajectories,
             uncertainty=with_uncertainty,
             progress_fn=_lazy_bar(prog, f"{emu.spec.name}: rollouts"),
         )
@@ -450,7 +454,10 @@ def evaluate(
         speed, speed_t = pv["final_speed_emulator_median"], pv["final_speed_teacher_median"]
         out.print(
             f"passive {pv['seconds']:g} s: final key-point speed {speed:.3g} m/s (teacher "
-            f"{speed_t:.3g}), final error {pv['final_error_median']:.1%} of the length (medians)"
+            f"{speed_t:.3g}), final error {pv['final_error_median']:.1%} of the length (medians); "
+            f"{pv['rest_fraction']:.1%} within {pv['rest_tolerance_mps']:g} m/s of the teacher's "
+            f"speed (gap p90 {pv['final_speed_gap_p90']:.3g} m/s, largest "
+            f"{pv['final_speed_gap_max']:.3g})"
         )
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .emulator.emulator import Emulator
-from .errors import NeuroAnimatorError
+from .errors import ConfigError, NeuroAnimatorError
 from .models.base import AbstractTeacher
 
 HELD_OUT_SEED = 2_718_281
@@ -73,13 +73,18 @@ def evaluate(
     ``n_trajectories``, ``seed`` and the model name. With ``long_horizons_s`` (e.g. 5 and
     10 s) also ``long``: the same errors and blow-up fraction over ``n_long`` longer held-out
     rollouts, and ``passive``: from the same starts with zero controls and forces, the final
-    key-point speed of emulator and teacher (m/s) and the final point error — whether the
-    model comes to rest where its teacher does. With ``uncertainty`` (an emulator with an
+    key-point speed of emulator and teacher (m/s, medians), the gap between the two per rollout
+    (90th percentile, largest), the fraction of rollouts within ``REST_TOLERANCE_MPS`` of the
+    teacher's speed (``rest_fraction``) and the final point error — whether the model comes to
+    rest where its teacher does. With ``uncertainty`` (an emulator with an
     uncertainty model) also ``uncertainty``: how well its predicted error ranks the real one
     (``uncertainty_report``). ``progress_fn(done, total, stage)``, if
     given, counts the rollouts simulated (teacher, emulator and perturbed teacher alike).
     """
     teacher = emulator.teacher if teacher is None else teacher
+    for name, n in (("held-out trajectories", n_trajectories), ("long trajectories", n_long)):
+        if int(n) < 1:
+            raise ConfigError(f"{name} must be at least 1, got {n}")
     check_held_out_seed(emulator, seed)
     dts = teacher.spec.dt_super
     total = 3 * n_trajectories + (4 * n_long if long_horizons_s else 0)
@@ -126,10 +131,16 @@ def evaluate(
         run.stage = "passive rollouts"
         zu, zf = np.zeros_like(u), np.zeros_like(f)
         err, out, ref = _rollout_errors(emulator, teacher, s0, zu, zf, run)
+        v_emu, v_ref = _final_speed(teacher, out), _final_speed(teacher, ref)
+        gap = np.nan_to_num(np.abs(v_emu - v_ref), nan=np.inf)  # both blown up: inf too
         res["passive"] = {
             "seconds": float(max(ls) * dts),
-            "final_speed_emulator_median": float(np.median(_final_speed(teacher, out))),
-            "final_speed_teacher_median": float(np.median(_final_speed(teacher, ref))),
+            "final_speed_emulator_median": float(np.median(v_emu)),
+            "final_speed_teacher_median": float(np.median(v_ref)),
+            "final_speed_gap_p90": _quantile(gap, 0.9),
+            "final_speed_gap_max": float(np.max(gap)),
+            "rest_tolerance_mps": REST_TOLERANCE_MPS,
+            "rest_fraction": float(np.mean(gap <= REST_TOLERANCE_MPS)),
             "final_error_median": float(np.median(err[:, -1])),
         }
     return res
@@ -222,6 +233,10 @@ def uncertainty_table(un: dict) -> tuple[list[str], list[list[str]]]:
         )
     return head, rows
 
+
+#: a passive rollout comes to rest as its teacher does where its final key-point speed is
+#: within this many m/s of the teacher's
+REST_TOLERANCE_MPS = 0.02
 
 #: a rollout further than this many model lengths from its teacher has blown up
 BLOWUP_LENGTHS = 10.0
