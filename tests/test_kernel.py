@@ -200,3 +200,28 @@ def test_the_first_threaded_rollout_of_a_process_holds_the_blas_it_calls():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
     )
     assert res.stdout.strip() == "[]", res.stdout + res.stderr
+
+
+def test_step_takes_any_array_like_and_compiles_once():
+    """``step``'s compiled function has one signature (1-D contiguous writable float32): other
+    inputs (float64, strided, read-only, lists) are converted, not compiled for, and give the
+    same result; wrong shapes and non-finite inputs are reported, not run."""
+    W = np.random.default_rng(5).normal(size=(6, 9)).astype(np.float32) / 3
+
+    def fn(s, u, f):
+        return s + jnp.tanh(W @ jnp.concatenate([s, u, f]))
+
+    k = StepKernel(fn, 6, 2, 1)
+    rng = np.random.default_rng(6)
+    s, u, f = (rng.normal(size=m).astype(np.float32) for m in (6, 2, 1))
+    want = k.step(s, u, f)
+    ro = s.copy()
+    ro.flags.writeable = False
+    strided = np.repeat(s, 2)[::2]
+    for args in ((s.astype(np.float64), u, f), (strided, u, f), (ro, u, f), (list(s), u, [f[0]])):
+        np.testing.assert_array_equal(k.step(*args), want)
+    assert len(k._mod.step.signatures) == 1
+    for bad in ((s[:5], u, f), (s, u, np.zeros(2, np.float32)), (s[None], u, f)):
+        with pytest.raises(kernel.BadShape):
+            k.step(*bad)
+    assert k.step(np.full(6, np.nan, np.float32), u, f) is None

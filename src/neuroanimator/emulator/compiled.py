@@ -175,6 +175,9 @@ class CompiledEmulator:
         return require_finite(self.emulator.spec, out) if check_finite else out
 
     def _xla_step_checked(self, s, u, f):
+        s, u, f = (np.asarray(x, np.float32) for x in (s, u, f))
+        if s.shape != self._shapes[0] or u.shape != self._shapes[1] or f.shape != self._shapes[2]:
+            raise kernel.BadShape(s.shape, u.shape, f.shape)
         if np.isfinite(s).all() and np.isfinite(u).all() and np.isfinite(f).all():
             out = self._step_xla(s, np.clip(u, self._low, self._high), f)
             return np.asarray(out, dtype=np.float64)
@@ -183,21 +186,21 @@ class CompiledEmulator:
     def step(self, s, u, f=None) -> np.ndarray:
         """One super step of one sample: s (S,), u (U,), f (F,) or None (no force) ->
         s' (S,) float64. Shapes and finiteness are checked and the controls clipped as in
-        ``rollout``; on the host kernel the checks and the clipping run inside it (this is
-        the one-call-per-super-step path, a few microseconds a call)."""
-        s = np.asarray(s, np.float32)
-        u = np.asarray(u, np.float32)
-        f = self._no_force if f is None else np.asarray(f, np.float32)
-        if s.shape != self._shapes[0] or u.shape != self._shapes[1] or f.shape != self._shapes[2]:
-            sp = self.emulator.spec
-            raise ModelError(
-                f"{sp.name}: one step takes s ({sp.nstate},), u ({sp.ncontrol},) and f "
-                f"({sp.nforce},), got {s.shape}, {u.shape}, {f.shape}"
-            )
+        ``rollout``; on the host kernel the checks and the clipping run inside it, and
+        float32 arrays go in without a copy (this is the one-call-per-super-step path, a few
+        microseconds a call)."""
         if self._stepper is None:
             kern = self._kernel if self.backend_for(1) == "kernel" else None
             self._stepper = kern.step if kern is not None else self._xla_step_checked
-        out = self._stepper(s, u, f)
+        try:
+            out = self._stepper(s, u, self._no_force if f is None else f)
+        except kernel.BadShape as e:
+            sp = self.emulator.spec
+            got = ", ".join(str(tuple(x)) for x in e.args)
+            raise ModelError(
+                f"{sp.name}: one step takes s ({sp.nstate},), u ({sp.ncontrol},) and f "
+                f"({sp.nforce},), got {got}"
+            ) from None
         if out is None:
             sp = self.emulator.spec
             raise ModelError(f"{sp.name}: state, controls or forces contain NaN or inf")

@@ -79,6 +79,10 @@ class Unsupported(Exception):
     """The step uses something the kernel translator does not handle (it then falls back)."""
 
 
+class BadShape(ValueError):
+    """``StepKernel.step`` got arrays of the wrong shapes (``args``: the three shapes)."""
+
+
 def enabled() -> bool:
     """Whether the compiled kernel may be used: numba importable and not turned off by
     ``NEUROANIMATOR_KERNEL=xla``."""
@@ -671,6 +675,7 @@ ZERO = np.float32(0.0)
 NAN = np.float32(np.nan)
 INF = np.float32(np.inf)
 HALF = np.float32(0.5)
+STEP_OK, STEP_NONFINITE, STEP_SHAPE = 0, 1, 2
 _OPTS = dict(cache=True, nogil=True, fastmath={{"contract", "reassoc"}}, error_model="numpy")
 {math}
 
@@ -705,8 +710,11 @@ def rollout(s0, u, f, out, c, ci):
         _sample(w, s0, u, f, out, c, ci, b)
 
 
-@njit(**_OPTS)
+@njit("int64(float32[::1], float32[::1], float32[::1], float64[::1], float32[::1], int64[::1])",
+      **_OPTS)
 def step(s, u, f, out, c, ci):
+    if s.shape[0] != {S} or u.shape[0] != {U} or f.shape[0] != {F} or out.shape[0] != {S}:
+        return STEP_SHAPE
     w = np.zeros({nwork}, np.float32)
     ok = True
     for j in range({S}):
@@ -719,11 +727,11 @@ def step(s, u, f, out, c, ci):
         ok = ok and np.isfinite(f[j])
         w[{fo} + j] = f[j]
     if not ok:
-        return False
+        return STEP_NONFINITE
     _step(w, c, ci)
     for j in range({S}):
         out[j] = w[{oo} + j]
-    return True
+    return STEP_OK
 """
 
 _LANES = """
@@ -1014,8 +1022,21 @@ class StepKernel:
                 j.result()
         return out
 
-    def step(self, s: np.ndarray, u: np.ndarray, f: np.ndarray) -> np.ndarray | None:
-        """float32 s (S,), u (U,), f (F,) -> s' (S,) float64 (computed in float32), or None
-        where an input is not finite."""
+    def step(self, s, u, f) -> np.ndarray | None:
+        """s (S,), u (U,), f (F,) -> s' (S,) float64 (computed in float32), or None where an
+        input is not finite; ``BadShape`` where a shape is wrong. The compiled function takes
+        only 1-D contiguous float32 arrays (one signature, compiled once): anything else is
+        converted, so the common call pays for no conversion or check in Python."""
         out = np.empty(self.shapes[0], np.float64)
-        return out if self._mod.step(s, u, f, out, self.c, self.ci) else None
+        try:
+            code = self._mod.step(s, u, f, out, self.c, self.ci)
+        except TypeError:  # not 1-D C-contiguous writable float32 arrays
+            s, u, f = (np.require(x, np.float32, "CW") for x in (s, u, f))  # copies if need be
+            if s.ndim != 1 or u.ndim != 1 or f.ndim != 1:
+                raise BadShape(s.shape, u.shape, f.shape) from None
+            code = self._mod.step(s, u, f, out, self.c, self.ci)
+        if code == 0:
+            return out
+        if code == 1:
+            return None
+        raise BadShape(np.shape(s), np.shape(u), np.shape(f))
