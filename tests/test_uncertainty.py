@@ -82,7 +82,35 @@ def test_envelope_holds_its_data_and_flags_what_lies_beyond(fitted, heldout):
     np.testing.assert_array_equal(r.left_envelope(), 0)
 
 
+@pytest.mark.parametrize("backend", ["kernel", "xla"])
+def test_one_step_envelope_on_the_compiled_handle(fitted, heldout, backend):
+    """``compiled.envelope`` (the host kernel derived from ``step_envelope``, or XLA) is the
+    score ``step_envelope`` gives, the controls clipped as the step clips them, its inputs
+    checked as ``step``'s."""
+    from neuroanimator.emulator import kernel
+    from neuroanimator.emulator.uncertainty import step_envelope
+
+    if backend == "kernel" and not kernel.enabled():
+        pytest.skip("numba kernel turned off")
+    c = fitted.compile(backend)
+    ref = jax.jit(lambda s, u, f: step_envelope(fitted, s, u, f))
+    s0 = heldout.states[:6, 0].copy()
+    s0[0, 3:] = 60.0  # far outside
+    for s, u, f in zip(s0, heldout.controls[:6, 0], heldout.forces[:6, 0], strict=True):
+        want = float(ref(*(jnp.asarray(a, jnp.float32) for a in (s, u, f))))
+        assert c.envelope(s, u, f) == pytest.approx(want, rel=2e-5)
+    assert c.envelope(s0[0], heldout.controls[0, 0]) > 1.0 > c.envelope(s0[1], u)
+    big = 5.0 * np.ones(3)
+    assert c.envelope(s0[1], big) == pytest.approx(c.envelope(s0[1], np.ones(3)), rel=1e-6)
+    with pytest.raises(na.ModelError, match="one step takes"):
+        c.envelope(s0[1, :4], u)
+    with pytest.raises(na.ModelError, match="NaN or inf"):
+        c.envelope(np.full(6, np.nan), u)
+
+
 def test_without_an_uncertainty_model_is_a_clear_error(trained, heldout):
+    with pytest.raises(ConfigError, match="no uncertainty model"):
+        trained.emulator.compile().envelope(heldout.states[0, 0], heldout.controls[0, 0])
     with pytest.raises(ConfigError, match="no uncertainty model"):
         trained.emulator.rollout(heldout.states[:1, 0], heldout.controls[:1], uncertainty=True)
 

@@ -115,6 +115,8 @@ class _Dynamics:
         where the env was made without ``envelope``."""
         if self._envelope is None:
             return None
+        if s.shape[0] == 1 and self.compiled is not None:  # one env: the handle's host path
+            return np.array([self.compiled.envelope(s[0], u[0])])
         f = np.zeros((s.shape[0], self.nforce), np.float32)
         return np.asarray(self._envelope(np.asarray(s, np.float32), u, f), np.float64)
 

@@ -35,6 +35,7 @@ from ..errors import ConfigError
 from ..models.base import ModelError
 from . import kernel
 from .rollout import batch_rollout, fold, host_inputs, require_finite
+from .uncertainty import step_envelope
 
 if TYPE_CHECKING:
     from .emulator import Emulator
@@ -79,6 +80,7 @@ class CompiledEmulator:
         self.kernel_max_batch = int(kernel_max_batch)
         self._kernel: kernel.StepKernel | None = None
         self._stepper = None  # the one-step function, resolved on the first ``step``
+        self._enveloper = None  # the one-step envelope score, resolved on the first ``envelope``
         self._measured: dict[int, str] = {}  # batch -> the faster backend, measured
         self._threads = os.cpu_count() or 1
         self._shapes = ((sp.nstate,), (sp.ncontrol,), (sp.nforce,))
@@ -174,26 +176,37 @@ class CompiledEmulator:
         out = out.astype(np.float64)
         return require_finite(self.emulator.spec, out) if check_finite else out
 
-    def _xla_step_checked(self, s, u, f):
-        s, u, f = (np.asarray(x, np.float32) for x in (s, u, f))
-        if s.shape != self._shapes[0] or u.shape != self._shapes[1] or f.shape != self._shapes[2]:
-            raise kernel.BadShape(s.shape, u.shape, f.shape)
-        if np.isfinite(s).all() and np.isfinite(u).all() and np.isfinite(f).all():
-            out = self._step_xla(s, np.clip(u, self._low, self._high), f)
-            return np.asarray(out, dtype=np.float64)
-        return None
+    def _checked_xla(self, fn):
+        """``fn(s, u, f)`` (float32 arrays of one sample, u within bounds; XLA) as a host
+        function with ``step``'s checks in numpy: ``BadShape``, None where an input is not
+        finite, else its output as float64 with u clipped first."""
 
-    def step(self, s, u, f=None) -> np.ndarray:
-        """One super step of one sample: s (S,), u (U,), f (F,) or None (no force) ->
-        s' (S,) float64. Shapes and finiteness are checked and the controls clipped as in
-        ``rollout``; on the host kernel the checks and the clipping run inside it, and
-        float32 arrays go in without a copy (this is the one-call-per-super-step path, a few
-        microseconds a call)."""
-        if self._stepper is None:
-            kern = self._kernel if self.backend_for(1) == "kernel" else None
-            self._stepper = kern.step if kern is not None else self._xla_step_checked
+        def checked(s, u, f):
+            s, u, f = (np.asarray(x, np.float32) for x in (s, u, f))
+            if (s.shape, u.shape, f.shape) != self._shapes:
+                raise kernel.BadShape(s.shape, u.shape, f.shape)
+            if np.isfinite(s).all() and np.isfinite(u).all() and np.isfinite(f).all():
+                return np.asarray(fn(s, np.clip(u, self._low, self._high), f), np.float64)
+            return None
+
+        return checked
+
+    def _one_sample(self, fn, nout: int):
+        """``fn(s, u, f)`` of one sample (output (nout,)) as a checked host function (see
+        ``_call_one``): its own host kernel where this handle runs one, else jitted XLA."""
+        if self.backend_for(1) == "kernel":
+            sp = self.emulator.spec
+            try:
+                bounds = (self._low, self._high)
+                k = kernel.StepKernel(fn, sp.nstate, sp.ncontrol, sp.nforce, bounds, nout=nout)
+                return k.step
+            except kernel.Unsupported as e:
+                warnings.warn(f"{e}; running on XLA", stacklevel=3)
+        return self._checked_xla(jax.jit(fn))
+
+    def _call_one(self, fn, s, u, f):
         try:
-            out = self._stepper(s, u, self._no_force if f is None else f)
+            out = fn(s, u, self._no_force if f is None else f)
         except kernel.BadShape as e:
             sp = self.emulator.spec
             got = ", ".join(str(tuple(x)) for x in e.args)
@@ -205,3 +218,25 @@ class CompiledEmulator:
             sp = self.emulator.spec
             raise ModelError(f"{sp.name}: state, controls or forces contain NaN or inf")
         return out
+
+    def envelope(self, s, u, f=None) -> float:
+        """The envelope score of one super step of one sample (``uncertainty.step_envelope``:
+        above 1, its input is outside the data the emulator's uncertainty model was fitted on),
+        inputs checked and the controls clipped as in ``step``, on the host kernel where this
+        handle has one (a few microseconds a call, against tens for a jitted call). Refused
+        (``ConfigError``) for an emulator without an uncertainty model."""
+        if self._enveloper is None:
+            emu = self.emulator
+            self._enveloper = self._one_sample(lambda a, b, c: step_envelope(emu, a, b, c)[None], 1)
+        return float(self._call_one(self._enveloper, s, u, f)[0])
+
+    def step(self, s, u, f=None) -> np.ndarray:
+        """One super step of one sample: s (S,), u (U,), f (F,) or None (no force) ->
+        s' (S,) float64. Shapes and finiteness are checked and the controls clipped as in
+        ``rollout``; on the host kernel the checks and the clipping run inside it, and
+        float32 arrays go in without a copy (this is the one-call-per-super-step path, a few
+        microseconds a call)."""
+        if self._stepper is None:
+            kern = self._kernel if self.backend_for(1) == "kernel" else None
+            self._stepper = kern.step if kern is not None else self._checked_xla(self._step_xla)
+        return self._call_one(self._stepper, s, u, f)

@@ -713,7 +713,7 @@ def rollout(s0, u, f, out, c, ci):
 @njit("int64(float32[::1], float32[::1], float32[::1], float64[::1], float32[::1], int64[::1])",
       **_OPTS)
 def step(s, u, f, out, c, ci):
-    if s.shape[0] != {S} or u.shape[0] != {U} or f.shape[0] != {F} or out.shape[0] != {S}:
+    if s.shape[0] != {S} or u.shape[0] != {U} or f.shape[0] != {F} or out.shape[0] != {O}:
         return STEP_SHAPE
     w = np.zeros({nwork}, np.float32)
     ok = True
@@ -729,7 +729,7 @@ def step(s, u, f, out, c, ci):
     if not ok:
         return STEP_NONFINITE
     _step(w, c, ci)
-    for j in range({S}):
+    for j in range({O}):
         out[j] = w[{oo} + j]
     return STEP_OK
 """
@@ -909,6 +909,8 @@ class StepKernel:
     float64, the host API's type). ``step`` is the
     one-call-per-super-step path: it also clips u to ``control_bounds`` (low, high) and returns
     None where an input is not finite, so its caller needs no numpy work of its own.
+    ``nout`` (default S): the length of ``fn``'s output; a function of the step that is not a
+    state (an envelope score, ``nout`` 1) has ``step`` only.
     Raises ``Unsupported`` at construction when the step cannot be translated.
     """
 
@@ -919,9 +921,11 @@ class StepKernel:
         ncontrol: int,
         nforce: int,
         control_bounds: tuple | None = None,
+        nout: int | None = None,
     ):
         self.shapes = (int(nstate), int(ncontrol), int(nforce))
         S, U, F = self.shapes
+        self.nout = S if nout is None else int(nout)
         self._jaxpr = jax.make_jaxpr(fn)(
             jnp.zeros(S, jnp.float32), jnp.zeros(U, jnp.float32), jnp.zeros(F, jnp.float32)
         )
@@ -945,8 +949,8 @@ class StepKernel:
         ]
         (out,) = g.run(self._jaxpr.jaxpr, self._jaxpr.consts, ins)
         out = g.sym(out)
-        if out.shape != (S,):
-            raise Unsupported(f"the step returns shape {out.shape}, not ({S},)")
+        if out.shape != (self.nout,):
+            raise Unsupported(f"the step returns shape {out.shape}, not ({self.nout},)")
         oo = g.materialize(out.elems)
         low, high = self._bounds
         lo = g.const(np.broadcast_to(np.asarray(low, np.float32), (U,)))
@@ -962,6 +966,7 @@ class StepKernel:
             S=S,
             U=U,
             F=F,
+            O=self.nout,
             so=so,
             uo=uo,
             fo=fo,
@@ -991,6 +996,8 @@ class StepKernel:
         and the elementwise work vectorizes across samples); with ``threads`` > 1 the batch
         is split into that many contiguous chunks run at once (the compiled code releases the
         GIL)."""
+        if self.nout != self.shapes[0]:
+            raise ValueError("a kernel whose output is not a state has no rollout, only step")
         B = s0.shape[0]
         out = np.empty((B, u.shape[1] + 1, self.shapes[0]), np.float32)
         run, c, ci, unit = self._mod.rollout, self.c, self.ci, 1
@@ -1027,7 +1034,7 @@ class StepKernel:
         input is not finite; ``BadShape`` where a shape is wrong. The compiled function takes
         only 1-D contiguous float32 arrays (one signature, compiled once): anything else is
         converted, so the common call pays for no conversion or check in Python."""
-        out = np.empty(self.shapes[0], np.float64)
+        out = np.empty(self.nout, np.float64)
         try:
             code = self._mod.step(s, u, f, out, self.c, self.ci)
         except TypeError:  # not 1-D C-contiguous writable float32 arrays
