@@ -73,6 +73,7 @@ LANES = 32
 LANE_MIN = 8
 WIDE_LANES = 128
 _REF = re.compile(r"^([wc])\[(\d+)\]$")
+_F32 = np.dtype(np.float32)
 
 
 class Unsupported(Exception):
@@ -1032,18 +1033,31 @@ class StepKernel:
     def step(self, s, u, f) -> np.ndarray | None:
         """s (S,), u (U,), f (F,) -> s' (S,) float64 (computed in float32), or None where an
         input is not finite; ``BadShape`` where a shape is wrong. The compiled function takes
-        only 1-D contiguous float32 arrays (one signature, compiled once): anything else is
-        converted, so the common call pays for no conversion or check in Python."""
+        only 1-D contiguous writable float32 arrays (one signature, compiled once): float32
+        arrays go straight in, anything else is converted first (numba's own refusal of a
+        wrong type costs ~160 µs, so it is not the test for the common case of float64
+        arrays; it remains the fallback for strided or read-only float32 arrays)."""
         out = np.empty(self.nout, np.float64)
         try:
+            fast = s.dtype is _F32 and u.dtype is _F32 and f.dtype is _F32
+        except AttributeError:  # not arrays
+            fast = False
+        if not fast:
+            s, u, f = np.asarray(s, _F32), np.asarray(u, _F32), np.asarray(f, _F32)
+            _one_dimensional(s, u, f)
+        try:
             code = self._mod.step(s, u, f, out, self.c, self.ci)
-        except TypeError:  # not 1-D C-contiguous writable float32 arrays
-            s, u, f = (np.require(x, np.float32, "CW") for x in (s, u, f))  # copies if need be
-            if s.ndim != 1 or u.ndim != 1 or f.ndim != 1:
-                raise BadShape(s.shape, u.shape, f.shape) from None
+        except TypeError:  # not 1-D, or strided or read-only: copies (the rare, slow path)
+            s, u, f = (np.require(x, _F32, "CW") for x in (s, u, f))
+            _one_dimensional(s, u, f)
             code = self._mod.step(s, u, f, out, self.c, self.ci)
         if code == 0:
             return out
         if code == 1:
             return None
-        raise BadShape(np.shape(s), np.shape(u), np.shape(f))
+        raise BadShape(s.shape, u.shape, f.shape)
+
+
+def _one_dimensional(s, u, f) -> None:
+    if s.ndim != 1 or u.ndim != 1 or f.ndim != 1:
+        raise BadShape(s.shape, u.shape, f.shape)
