@@ -459,6 +459,26 @@ def test_dolphin_swim_synthesized_through_the_shipped_emulator():  # ~1 min, com
 
 
 # ---- goals ------------------------------------------------------------------------------------
+def test_park_horizon_follows_the_manoeuvre():
+    """The truck's turning to a spot, on the simpler of driving forward or reversing: none
+    straight ahead or behind at the start's heading, the heading change in place, symmetric
+    left and right; the horizon grows with it past 60°, and with the distance."""
+    from neuroanimator.control.tasks.truck import park_task, park_turning
+
+    r = np.radians
+    assert park_turning((6.0, 0.0), 0.0) == pytest.approx(0.0, abs=1e-12)
+    assert park_turning((-6.0, 0.0), 0.0) == pytest.approx(0.0, abs=1e-12)  # reversing
+    assert park_turning((6.0, 0.0), r(170)) == pytest.approx(r(170))
+    assert park_turning((-6.0, 3.0), r(-60)) == pytest.approx(r(60))  # the default spot
+    for g, psi in (((2.0, 5.0), -30.0), ((-5.0, 4.0), 100.0)):
+        mirrored = park_turning((g[0], -g[1]), r(-psi))
+        assert park_turning(g, r(psi)) == pytest.approx(mirrored)
+    assert park_task().horizon == 32  # 8 s: the default spot turns 60°
+    easy, hard = park_task((6.0, 3.0), r(30)), park_task((6.0, 3.0), r(180))
+    assert easy.horizon == 32 and hard.horizon > easy.horizon
+    assert park_task((10.0, 5.0), r(30)).horizon > easy.horizon
+
+
 def test_goal_tasks_take_their_goals_and_refuse_bad_ones():
     from neuroanimator.errors import ConfigError
 

@@ -105,6 +105,23 @@ def park_goal_objective(values, horizon: int) -> Objective:
     return _park_objective(values[:2], _xp(values).radians(values[2]), horizon)
 
 
+def park_turning(goal: Sequence[float], psi: float) -> float:
+    """How far (radians) the truck turns to park at ``goal`` (x, y) heading ``psi`` from the
+    origin heading +x, on the simpler of two manoeuvres: drive forward, turning towards the
+    spot, then to ``psi``; or reverse, the tail towards the spot, then turn to ``psi``.
+
+    The horizon's allowance for the manoeuvre: with 4 s at most for a spot turned round
+    (heading beyond ±90°), spots needing 128-178° of turning were missed by 0.5-1.4 m (5 of
+    24 random goals), and every one was reached in 12 s."""
+
+    def wrap(a):
+        return float(np.arctan2(np.sin(a), np.cos(a)))
+
+    a = float(np.arctan2(goal[1], goal[0]))  # bearing of the spot
+    b = wrap(a - np.pi)  # heading while reversing straight to it
+    return min(abs(a) + abs(wrap(psi - a)), abs(b) + abs(wrap(psi - b)))
+
+
 def park_task(
     goal: Sequence[float] = (-6.0, 3.0),
     psi: float = -np.pi / 3,
@@ -112,8 +129,9 @@ def park_task(
     description: str | None = None,
 ) -> Task:
     """``park`` toward the spot ``goal`` (x, y, m) with heading ``psi`` (radians), from rest at
-    the origin heading +x; 8 s for the default 6.7 m, a farther spot proportionally more, a
-    turned-round one (|heading| > 90°) up to 4 s more."""
+    the origin heading +x; 8 s for the default 6.7 m, a farther spot proportionally more, and
+    6 s more per 90° that the manoeuvre turns beyond 60° (``park_turning``; the default spot's
+    is 60°)."""
     dist = float(np.hypot(*goal))
     if dist > PARK_MAX_DISTANCE:
         raise ConfigError(
@@ -121,10 +139,9 @@ def park_task(
             f"{PARK_MAX_DISTANCE:g} m"
         )
     if seconds is None:
-        # 8 s for the default 6.7 m; a farther spot proportionally more, and a spot that needs
-        # the truck turned round (heading beyond ±90°) up to 4 s more for the manoeuvre
-        turn = max(0.0, abs(float(np.arctan2(np.sin(psi), np.cos(psi)))) - np.pi / 2)
-        seconds = max(8.0, 8.0 * dist / np.hypot(6.0, 3.0)) + 4.0 * turn / (np.pi / 2)
+        seconds = max(8.0, 8.0 * dist / np.hypot(6.0, 3.0)) + 6.0 * max(
+            0.0, park_turning(goal, psi) - np.pi / 3
+        ) / (np.pi / 2)
     T = max(1, round(seconds / make("truck").spec.dt_super))  # 32 super steps = 8 s
     target = _park_target(goal, psi)
     return Task(
