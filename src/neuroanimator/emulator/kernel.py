@@ -74,6 +74,8 @@ LANE_MIN = 8
 WIDE_LANES = 128
 _REF = re.compile(r"^([wc])\[(\d+)\]$")
 _F32 = np.dtype(np.float32)
+#: what the one-sample kernel's ``step`` returns: done, an input not finite, a wrong shape
+STEP_OK, STEP_NONFINITE, STEP_SHAPE = 0, 1, 2
 
 
 class Unsupported(Exception):
@@ -676,7 +678,7 @@ ZERO = np.float32(0.0)
 NAN = np.float32(np.nan)
 INF = np.float32(np.inf)
 HALF = np.float32(0.5)
-STEP_OK, STEP_NONFINITE, STEP_SHAPE = 0, 1, 2
+STEP_OK, STEP_NONFINITE, STEP_SHAPE = {step_codes}
 _OPTS = dict(cache=True, nogil=True, fastmath={{"contract", "reassoc"}}, error_model="numpy")
 {math}
 
@@ -961,6 +963,7 @@ class StepKernel:
         template = _PRELUDE + (_LANES if lanes else _SCALAR)
         source = template.format(
             math=_TANH + _SINCOS,
+            step_codes=f"{STEP_OK}, {STEP_NONFINITE}, {STEP_SHAPE}",
             body=body,
             nwork=max(1, nwork),
             L=lanes,
@@ -1051,9 +1054,9 @@ class StepKernel:
             s, u, f = (np.require(x, _F32, "CW") for x in (s, u, f))
             _one_dimensional(s, u, f)
             code = self._mod.step(s, u, f, out, self.c, self.ci)
-        if code == 0:
+        if code == STEP_OK:
             return out
-        if code == 1:
+        if code == STEP_NONFINITE:
             return None
         raise BadShape(s.shape, u.shape, f.shape)
 
