@@ -174,10 +174,10 @@ def test_mpc_replans_from_the_teachers_state(emu):
 
 
 def test_solve_replans_at_the_tasks_interval_unless_told(emu):
-    """MPC re-plans every ``task.replan_every`` super steps by default (swing-up and land
-    declare 2), and every ``replan_every`` when given."""
+    """MPC re-plans every ``task.replan_every`` super steps by default (swing-up declares
+    2, land 1), and every ``replan_every`` when given."""
     assert na.control.get_task("pendulum", "swing-up").replan_every == 2
-    assert na.control.get_task("lander", "land").replan_every == 2
+    assert na.control.get_task("lander", "land").replan_every == 1
     assert na.control.get_task("truck", "park").replan_every == 5
     task = dataclasses.replace(na.control.get_task("pendulum", "reach"), horizon=6, replan_every=2)
     plan = na.control.SynthConfig(iterations=4, chunk=2, restarts=2)

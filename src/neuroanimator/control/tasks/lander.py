@@ -265,7 +265,9 @@ def _land(pad: tuple[float, float], seconds: float, description: str | None) -> 
         success=land_on_pad(pad),
         nominal=(float(HOVER), 0.0, 0.0, 0.0),  # hover throttle, attitude jets off
         closed_loop=True,  # 10 s of thrust without feedback drifts: open loop never lands
-        replan_every=2,  # every 5: touched down tilted 15.6° (tolerance 15°), seed 0
+        # every 5: touched down tilted 15.6° (tolerance 15°), seed 0; every 2: 17 of 24 random
+        # pads (goal seeds 0-2), the misses tilted or hard touch-downs; every 1: 21 of 24
+        replan_every=1,
         description=description
         or (
             f"from 10 m up at (2, -1.5) m, drifting, land on a pad at ({pad[0]:g}, "
