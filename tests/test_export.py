@@ -66,6 +66,35 @@ def test_onnx_metadata_and_batches(exported, model):
     np.testing.assert_allclose(p5, np.asarray(t.points(s5)), rtol=1e-5, atol=1e-5)
 
 
+def test_a_fixed_batch_export_is_smaller_and_the_same_step(exported, tmp_path):
+    """``batch=1`` (what the viewer runs): no shape arithmetic on the batch, far fewer nodes for
+    a free body's frame operators, the same step as the any-batch graph; rollouts of other
+    batch sizes run in slices, and a bad batch is refused."""
+    import onnx
+
+    emu, dynamic = exported["truck"]
+    path = export_onnx(emu, tmp_path / "t1.onnx", batch=1)
+    run = OnnxStep(path)
+    assert run.batch == 1 and OnnxStep(dynamic).batch is None
+    assert read_metadata(path)["batch"] == 1 and read_metadata(dynamic)["batch"] is None
+    graphs = [onnx.load(str(p)).graph.node for p in (path, dynamic)]
+    nodes = [len(g) for g in graphs]
+    shapes = [sum(n.op_type == "Shape" for n in g) for g in graphs]
+    assert nodes[0] < 0.75 * nodes[1] and shapes[0] < 0.1 * shapes[1], (nodes, shapes)
+    res = check_export(emu, path, seconds=1.0, batch=3)
+    assert res["rollouts"] == 3 and res["one_step_point_error"] < 2e-4
+    assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
+    t = emu.teacher
+    rng = np.random.default_rng(9)
+    s0, u, f = t.sample_states(rng, 2), t.sample_controls(rng, 2, 3), t.sample_forces(rng, 2, 3)
+    np.testing.assert_allclose(
+        run.rollout(s0, u, f), OnnxStep(dynamic).rollout(s0, u, f), rtol=1e-4, atol=1e-4
+    )
+    with pytest.raises(ConfigError, match="batch"):
+        export_onnx(emu, tmp_path / "t0.onnx", batch=0)
+    assert not (tmp_path / "t0.onnx").exists()
+
+
 @pytest.mark.parametrize("model", ZOO)
 def test_onnx_envelope_matches_jax(exported, model):
     """The shipped emulators carry an uncertainty model: the export's envelope output is the
@@ -111,7 +140,11 @@ def test_cli_export(tmp_path):
     assert res["out"] == "p.onnx" and (tmp_path / "p.onnx").stat().st_size == res["bytes"]
     assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
     before = (tmp_path / "p.onnx").read_bytes()
-    for bad in (("pendulum", "--out", "p.txt"), ("no-such-model", "--out", "p.onnx")):
+    for bad in (
+        ("pendulum", "--out", "p.txt"),
+        ("no-such-model", "--out", "p.onnx"),
+        ("pendulum", "--out", "p.onnx", "--batch", "0"),
+    ):
         r = cli("export", *bad, cwd=tmp_path)
         assert r.returncode == 1 and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -653,6 +653,13 @@ def export(
     emulator: Annotated[str, typer.Argument(help="Emulator directory or shipped model name.")],
     out_path: Annotated[Path, typer.Option("--out", help="ONNX file to write.")],
     seconds: Annotated[float, typer.Option(help="Length of the check rollouts (s).")] = 2.0,
+    batch: Annotated[
+        int | None,
+        typer.Option(
+            help="Export for this batch size only (a smaller, faster graph: 1 for a game loop "
+            "or the viewer); default: any batch size."
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Export the emulator's super step (operator chain included) to ONNX and check it with
@@ -665,13 +672,20 @@ def export(
         raise ConfigError(f"--out {out_path}: give a file name ending in .onnx")
     if seconds <= 0:
         raise ConfigError("--seconds must be positive")
+    if batch is not None and batch < 1:
+        raise ConfigError(f"--batch must be at least 1, got {batch}")
     emu = na.load(emulator)
     with _progress(as_json) as prog:
         bar = _lazy_bar(prog, f"{emu.spec.name}: export")
         bar(0, 2, "converting (jax2onnx)")
-        path = export_onnx(emu, out_path, source=emulator)
+        path = export_onnx(emu, out_path, source=emulator, batch=batch)
         bar(1, 2, "checking in onnxruntime against JAX")
-        res = {"out": str(path), "bytes": path.stat().st_size, **check_export(emu, path, seconds)}
+        res = {
+            "out": str(path),
+            "bytes": path.stat().st_size,
+            "batch": batch,
+            **check_export(emu, path, seconds),
+        }
         bar(2, 2, "")
     if as_json:
         _emit(res)

@@ -12,7 +12,10 @@ from tracing it. The graph takes a batch (dynamic size B):
 Controls are clipped to the teacher's bounds as the host API clips them; ``points`` are the
 teacher's key points of ``next_state`` (what a viewer draws); ``envelope``, where the emulator
 has an uncertainty model, is the step's training-envelope score (above 1: the step is outside
-the data the emulator was checked on; a viewer warns). The model's metadata
+the data the emulator was checked on; a viewer warns). ``batch=N`` fixes B instead: a graph for
+one batch size, with no shape arithmetic on the batch at run time (the dynamic B costs ~500 of
+the truck's ~1,360 nodes, and at batch 1 nodes are what a step's time goes to); the viewer runs
+N = 1. The model's metadata
 (``metadata_props``) holds the spec, the super step, the key points' names, the model's length
 and the emulator's provenance (the command and data seed that trained it) as JSON strings under
 keys prefixed ``neuroanimator.``.
@@ -68,7 +71,7 @@ def step_function(emulator: Emulator):
     return step
 
 
-def metadata(emulator: Emulator, source: str = "") -> dict[str, str]:
+def metadata(emulator: Emulator, source: str = "", batch: int | None = None) -> dict[str, str]:
     """The ONNX model's ``metadata_props``: JSON strings a reader needs to run the step."""
     t = emulator.teacher
     return {
@@ -79,23 +82,28 @@ def metadata(emulator: Emulator, source: str = "") -> dict[str, str]:
         "neuroanimator.structure": emulator.structure,
         "neuroanimator.training": emulator.metadata_json,
         "neuroanimator.source": source,
+        "neuroanimator.batch": json.dumps(batch),
     }
 
 
-def to_onnx_model(emulator: Emulator, source: str = ""):
-    """The emulator's super step as an ``onnx.ModelProto`` (see the module docstring)."""
+def to_onnx_model(emulator: Emulator, source: str = "", batch: int | None = None):
+    """The emulator's super step as an ``onnx.ModelProto`` (see the module docstring): for
+    any batch size, or for ``batch`` samples only."""
     try:
         import jax2onnx
     except ImportError:  # pragma: no cover - a dependency of the package
         raise ConfigError("ONNX export needs jax2onnx (pip install jax2onnx)") from None
     sp = emulator.spec
+    if batch is not None and (isinstance(batch, bool) or int(batch) != batch or batch < 1):
+        raise ConfigError(f"the batch must be a positive whole number, got {batch!r}")
+    B = "B" if batch is None else int(batch)
     # jax2onnx logs a warning per untyped shape constant it drops; they are harmless
     logging.getLogger("onnx_ir").setLevel(logging.ERROR)
     with warnings.catch_warnings():  # its own deprecated int() calls, not ours
         warnings.simplefilter("ignore", DeprecationWarning)
         model = jax2onnx.to_onnx(
             step_function(emulator),
-            [("B", sp.nstate), ("B", sp.ncontrol), ("B", sp.nforce)],
+            [(B, sp.nstate), (B, sp.ncontrol), (B, sp.nforce)],
             model_name=f"neuroanimator_{sp.name}",
             input_names=list(INPUTS),
             output_names=list(outputs(emulator)),
@@ -108,14 +116,17 @@ def to_onnx_model(emulator: Emulator, source: str = ""):
         + ", ".join(outputs(emulator))
     )
     del model.metadata_props[:]
-    for k, v in metadata(emulator, source).items():
+    for k, v in metadata(emulator, source, batch).items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v
     return model
 
 
-def export_onnx(emulator: Emulator, path: str | os.PathLike, source: str = "") -> Path:
-    """Write the emulator's super step to ``path`` (.onnx) atomically and check it loads.
+def export_onnx(
+    emulator: Emulator, path: str | os.PathLike, source: str = "", batch: int | None = None
+) -> Path:
+    """Write the emulator's super step to ``path`` (.onnx) atomically and check it loads; for
+    any batch size, or for ``batch`` samples only (see the module docstring).
 
     Raises:
         ConfigError: the path is a directory or its folder cannot be written.
@@ -125,7 +136,7 @@ def export_onnx(emulator: Emulator, path: str | os.PathLike, source: str = "") -
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{path} is a directory; give a file name such as model.onnx")
-    model = to_onnx_model(emulator, source)
+    model = to_onnx_model(emulator, source, batch)
     onnx.checker.check_model(model)
     try:
         with atomic_output(path, ".onnx") as tmp:
@@ -154,7 +165,8 @@ def read_metadata(path: str | os.PathLike) -> dict:
 class OnnxStep:
     """An exported model run by onnxruntime: ``step(s, u, f)`` on float32 batches and a host
     ``rollout`` with the shapes of ``Emulator.rollout`` (used to check an export against the
-    JAX rollout)."""
+    JAX rollout). ``batch``: the batch size the graph was exported for, None for any; a
+    rollout of a fixed-batch graph runs its batch in slices of that size."""
 
     def __init__(self, path: str | os.PathLike):
         import onnxruntime as ort
@@ -162,6 +174,8 @@ class OnnxStep:
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
         self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        b = self.session.get_inputs()[0].shape[0]
+        self.batch: int | None = b if isinstance(b, int) else None
 
     @staticmethod
     def _feed(s, u, f) -> dict:
@@ -180,6 +194,16 @@ class OnnxStep:
 
     def rollout(self, s0, u, f) -> np.ndarray:
         """s0 (B, S), u (B, T, U), f (B, T, F) -> (B, T+1, S)."""
+        n = self.batch
+        if n is not None and len(s0) != n:
+            if len(s0) % n:
+                raise ConfigError(f"this export runs batches of {n}, not {len(s0)}")
+            return np.concatenate(
+                [
+                    self.rollout(s0[i : i + n], u[i : i + n], f[i : i + n])
+                    for i in range(0, len(s0), n)
+                ]
+            )
         s = np.asarray(s0, np.float32)
         out = [s]
         for t in range(u.shape[1]):
@@ -197,8 +221,9 @@ def _point_error(teacher, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def check_export(
     emulator: Emulator, path: str | os.PathLike, seconds: float = 2.0, batch: int = 8
 ) -> dict:
-    """Roll ``batch`` held-out typical-use starts and inputs (seed ``CHECK_SEED``) out for
-    ``seconds`` with onnxruntime and with JAX, and compare the key points.
+    """Roll ``batch`` held-out typical-use starts and inputs (seed ``CHECK_SEED``; for a
+    fixed-batch export, rounded up to a whole number of its batches) out for ``seconds`` with
+    onnxruntime and with JAX, and compare the key points.
 
     Returns ``one_step_point_error`` (the largest key-point distance after the first super
     step, as a fraction of the model's length: the export's own rounding, before any
@@ -216,6 +241,9 @@ def check_export(
 
     t = emulator.teacher
     T = max(1, round(seconds / t.spec.dt_super))
+    run = OnnxStep(path)
+    if run.batch is not None:  # a fixed-batch export: a whole number of its batches
+        batch = -(-batch // run.batch) * run.batch
     rng = np.random.default_rng(CHECK_SEED)
     sampled = (
         t.sample_states(rng, batch),
@@ -224,7 +252,7 @@ def check_export(
     )
     s0, u, f = host_inputs(t, *sampled)
     ref = emulator.rollout(s0, u, f)
-    got = OnnxStep(path).rollout(s0, u, f).astype(np.float64)
+    got = run.rollout(s0, u, f).astype(np.float64)
     unfolded = np.asarray(jax.jit(batch_rollout)(emulator, s0, u, f), np.float64)
     nudged = emulator.rollout(np.nextafter(s0, np.float32(np.inf)).astype(np.float32), u, f)
     err = _point_error(t, ref, got)
