@@ -187,6 +187,40 @@ def test_solve_replans_at_the_tasks_interval_unless_told(emu):
     assert (own.figures["replans"], told.figures["replans"]) == (3, 2)
 
 
+def test_a_goal_planned_as_its_mirror_image_is_judged_as_itself(emu, monkeypatch):
+    """A family that plans some goals as their mirror images (``GoalFamily.mirror``; here a
+    test family on the pendulum, whose teacher is mirror-symmetric): the image task is
+    solved, its controls mirrored back and judged on the teacher against the goal itself,
+    which gives exactly the mirror image of solving the image directly."""
+    from neuroanimator.control.tasks import mirrored_task
+    from neuroanimator.control.tasks import pendulum as tp
+
+    family = dataclasses.replace(
+        tp.GOALS["reach"], mirror=lambda v: [-x for x in v] if v[0] < 0 else None
+    )
+    monkeypatch.setitem(tp.GOALS, "reach", family)
+    seconds = 6 * emu.spec.dt_super
+    right = na.control.goal_task("pendulum", "reach", "-40,20,10", seconds=seconds)
+    left, _ = mirrored_task(right)
+    assert left.goal == (40.0, -20.0, -10.0) and left.horizon == right.horizon == 6
+    assert mirrored_task(left) is None  # already on the side planned directly
+    assert mirrored_task(na.control.goal_task("truck", None, "-7,2,-45")) is None
+    # the dolphin's swim plans a point to the right as its image on the left
+    swim, _ = mirrored_task(na.control.goal_task("dolphin", None, "0.5,-1.2,0"))
+    assert swim.goal == (0.5, 1.2, 0.0)
+    assert mirrored_task(na.control.goal_task("dolphin", None, "0.5,1.2,0")) is None
+    plan = na.control.SynthConfig(iterations=20, restarts=2)
+    key = jax.random.key(3)
+    direct = na.control.solve(emu, left, plan, key=key, closed_loop=False)
+    mirrored = na.control.solve(emu, right, plan, key=key, closed_loop=False)
+    assert mirrored.figures["mirrored_goal"] == [40.0, -20.0, -10.0]
+    assert "mirrored_goal" not in direct.figures
+    np.testing.assert_allclose(mirrored.controls, -direct.controls)
+    np.testing.assert_allclose(mirrored.verdict.states, -direct.verdict.states, atol=1e-9)
+    assert mirrored.verdict.success == direct.verdict.success
+    assert mirrored.verdict.errors == pytest.approx(direct.verdict.errors, rel=1e-9, abs=1e-12)
+
+
 def test_baselines_stop_at_success_or_budget(teacher):
     task = na.control.get_task("pendulum", "reach")
     sa = na.control.annealing(teacher, task, na.control.BaselineConfig(max_evaluations=30))

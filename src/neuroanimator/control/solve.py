@@ -9,13 +9,14 @@ the demo both call it.
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
 from ..errors import ConfigError
 from .mpc import MPCConfig, mpc
 from .synthesize import SynthConfig, Verdict, synthesize, validate
-from .tasks import Task
+from .tasks import Task, mirrored_task
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +86,30 @@ def solve(
     ``plan`` defaults to ``plan_for(closed_loop)``, what ``neuroanimator control`` runs;
     ``replan_every`` (MPC's super steps between re-plans) to ``task.replan_every``.
     ``progress_fn(done, total)`` reports super steps (MPC) or iterations (open loop). A goal
-    ``schedule`` (``tasks.goal_schedule``; ``task`` its own) is followed by MPC."""
+    ``schedule`` (``tasks.goal_schedule``; ``task`` its own) is followed by MPC. A goal that
+    its family plans as its mirror image (``tasks.mirrored_task``) is: the image is solved,
+    and its controls, mirrored back, are judged on the teacher against ``task`` itself
+    (``figures["mirrored_goal"]``)."""
+    if schedule is None and (image := mirrored_task(task)) is not None:
+        other, reflection = image
+        t0 = time.perf_counter()
+        sol = solve(
+            emulator,
+            other,
+            plan,
+            key=key,
+            closed_loop=closed_loop,
+            replan_every=replan_every,
+            progress_fn=progress_fn,
+        )
+        controls = reflection.apply(
+            np.zeros(len(reflection.state_index)),
+            sol.controls,
+            np.zeros(len(reflection.force_index)),
+        )[1]
+        verdict = validate(emulator.teacher, task, controls)
+        figures = {**sol.figures, "mirrored_goal": list(other.goal)}
+        return Solution(sol.method, verdict, controls, time.perf_counter() - t0, figures)
     if schedule is not None:
         if closed_loop is False:
             raise ConfigError("a goal schedule is followed closed loop (MPC), not open loop")

@@ -255,6 +255,11 @@ class GoalFamily:
             ``build`` gives its task, written so that the values may be traced jax arrays (a
             goal-conditioned policy draws goals inside one compiled loss; MPC follows a
             changing goal with one compilation), or None.
+        mirror: ``mirror(values) -> values or None``, for a teacher with a ``reflection``:
+            the goal's mirror image where the family plans a goal as that image (its task is
+            solved, then the controls are mirrored back: ``mirrored_task``), None where it
+            plans the goal itself. For a family whose emulator is measured to plan one side
+            of a symmetric motion more reliably than the other.
     """
 
     doc: str
@@ -262,6 +267,7 @@ class GoalFamily:
     count: int
     sample: Callable[[np.random.Generator], list[float]] | None = None
     objective: Callable[[Any, int], Objective] | None = None
+    mirror: Callable[[list[float]], list[float] | None] | None = None
 
 
 def goal_task(
@@ -286,6 +292,27 @@ def goal_family(task: Task) -> GoalFamily | None:
         return None
     family = _goal_families(task.model).get(task.name)
     return family if family is not None and family.objective is not None else None
+
+
+def mirrored_task(task: Task):
+    """(the task of the goal's mirror image, the teacher's ``Reflection``) where ``task``'s
+    family plans its goal as the mirror image (``GoalFamily.mirror``), else None. The image
+    task has the same horizon, and its start must be the mirror image of ``task``'s (else
+    None): controls solving it, mirrored, solve ``task`` on a mirror-symmetric teacher."""
+    family = goal_family(task)
+    if family is None or family.mirror is None:
+        return None
+    image = family.mirror(list(task.goal))
+    reflection = make(task.model).reflection()
+    if image is None or reflection is None:
+        return None
+    dt = make(task.model).spec.dt_super
+    other = dataclasses.replace(family.build(image, task.horizon * dt), goal=tuple(image))
+    nu, nf = len(reflection.control_index), len(reflection.force_index)
+    start, _, _ = reflection.apply(task.start_state(), np.zeros(nu), np.zeros(nf))
+    if other.horizon != task.horizon or not np.allclose(start, other.start_state(), atol=1e-9):
+        return None
+    return other, reflection
 
 
 def _goal_values(model: str, name: str, family: GoalFamily, goal) -> list[float]:

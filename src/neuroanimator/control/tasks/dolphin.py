@@ -158,6 +158,16 @@ def _random_goal(rng) -> list[float]:
     return [float(r * np.cos(a)), float(r * np.sin(a)), 0.0]
 
 
+def _mirror_right(goal) -> list[float] | None:
+    """A point to the right (y < 0) is planned as its mirror image on the left: the teacher
+    is left-right symmetric (``Dolphin.reflection``, to 6e-14), and the shipped emulator plans
+    left turns more reliably (on random goals 1-2 m away within 90°, goal seeds 0 and 1: every
+    point to the left reached, the 4 misses all 84-89° to the right, whose mirrored left swims
+    reach them)."""
+    x, y, z = goal
+    return [x, -y, z] if y < 0 else None
+
+
 #: goal families: task name -> GoalFamily
 GOALS = {
     "swim": GoalFamily(
@@ -166,6 +176,7 @@ GOALS = {
         3,
         _random_goal,
         swim_objective,
+        _mirror_right,
     )
 }
 
