@@ -67,6 +67,27 @@ def test_large_layers_every_activation():
         _check(fn, 9, 1, 1, atol=2e-5, rtol=2e-5)
 
 
+def test_elementwise_chains_run_in_one_loop():
+    """A chain of large elementwise ops whose values are read once (a layer's bias, its
+    activation, a scale) is one loop, in both kernels; a value read twice keeps its buffer,
+    and the results are JAX's."""
+    rng = np.random.default_rng(4)
+    W = rng.normal(size=(80, 12)).astype(np.float32) / 3
+    b = rng.normal(size=80).astype(np.float32)
+
+    def fn(s, u, f):
+        h = 0.5 * jnp.tanh(W @ jnp.concatenate([s, u, f]) + b)  # add, tanh, mul: one loop
+        g = jnp.sin(h)  # read twice below: computed once, into its own buffer
+        return s + (g * g + g)[:10]
+
+    k = _check(fn, 10, 1, 1, atol=2e-5, rtol=2e-5)
+    loops = [ln for ln in k.source.splitlines() if "_tanh(" in ln and "w[" in ln]
+    assert len(loops) == 1 and "+" in loops[0] and "*" in loops[0], loops
+    lane_src = k._translate(kernel.LANES)[0]
+    assert sum("_tanh(" in ln and "w[" in ln for ln in lane_src.splitlines()) == 1
+    assert sum("_sin(" in ln for ln in lane_src.splitlines() if "w[" in ln) == 1
+
+
 def test_batched_dot_general():
     rng = np.random.default_rng(3)
     A = rng.normal(size=(4, 3, 60)).astype(np.float32)

@@ -14,8 +14,10 @@ The translation:
   indices, broadcasts, ...) cost nothing: they are evaluated on index arrays and the result
   just renames elements;
 - elementwise ops on small arrays become scalar statements; on large ones (hidden layers) a
-  loop over a workspace buffer; sin, cos and tanh are evaluated by arithmetic of this module
-  (float32-accurate), not libm calls, so that loops over them vectorize;
+  loop over a workspace buffer, one loop for a chain of them whose values are read once (a
+  layer's bias and activation: one pass over the layer, not two); sin, cos and tanh are
+  evaluated by arithmetic of this module (float32-accurate), not libm calls, so that loops
+  over them vectorize;
 - ``dot_general`` becomes scalar sums when small, else a loop nest.
 
 Two kernels come from one translation. The one-sample kernel (``step``, small batches) is
@@ -108,11 +110,16 @@ def _lit(v) -> str:
 
 
 class _Sym:
-    """A traced value: an object array of element expressions, with its dtype."""
+    """A traced value: an object array of element expressions, with its dtype. ``lazy``: a
+    large elementwise value not computed where it is defined but inlined, as this expression
+    of the loop index ``k_`` (flat order), into the loop of its one consumer, itself an
+    elementwise op of the same shape (``_Gen.run`` decides; ``elems`` then name a buffer
+    nothing writes)."""
 
-    def __init__(self, elems: np.ndarray, dtype):
+    def __init__(self, elems: np.ndarray, dtype, lazy: str | None = None):
         self.elems = elems
         self.dtype = np.dtype(dtype)
+        self.lazy = lazy
 
     @property
     def shape(self):
@@ -217,6 +224,7 @@ class _Gen:
         self.niconst = 0
         self.nwork = 0
         self._const_memo: dict[tuple, int] = {}
+        self._defer = False  # the equation being translated feeds one elementwise consumer
 
     # ---- storage ----------------------------------------------------------------------------
     def var(self, expr: str) -> str:
@@ -330,11 +338,18 @@ class _Gen:
                 args = [fix(f[i], p) for f, p in zip(flat, preds, strict=True)]
                 out[i] = self.var(fmt.format(*args))
             return _Sym(out.reshape(shape), out_aval.dtype)
-        args = [fix(self.address(e), p) for e, p in zip(els, preds, strict=True)]
+        args = [
+            s.lazy if s.lazy is not None and s.shape == shape else fix(self.address(e), p)
+            for s, e, p in zip(syms, els, preds, strict=True)
+        ]
+        if any(s.lazy is not None and s.shape != shape for s in syms):
+            raise AssertionError("a deferred elementwise value read at another shape")
         off = self.work(n)
+        el = np.array([f"w[{off + i}]" for i in range(n)], dtype=object).reshape(shape)
+        if self._defer:  # computed inside its consumer's loop instead (see ``run``)
+            return _Sym(el, out_aval.dtype, lazy=fmt.format(*args))
         self.lines.append(f"for k_ in range({n}):")
         self.lines.append(f"    w[{off} + k_] = {fmt.format(*args)}")
-        el = np.array([f"w[{off + i}]" for i in range(n)], dtype=object).reshape(shape)
         return _Sym(el, out_aval.dtype)
 
     def structural(self, eqn, ins: list) -> list[_Sym]:
@@ -558,9 +573,14 @@ class _Gen:
             env[v] = np.asarray(c)
         for v, a in zip(jaxpr.invars, args, strict=True):
             env[v] = a
-        for eqn in jaxpr.eqns:
+        defer = _deferrable(jaxpr)
+        for i, eqn in enumerate(jaxpr.eqns):
             ins = [read(a) for a in eqn.invars]
-            outs = self.eqn(eqn, ins)
+            self._defer = i in defer
+            try:
+                outs = self.eqn(eqn, ins)
+            finally:
+                self._defer = False
             for v, o in zip(eqn.outvars, outs, strict=True):
                 env[v] = o
         return [read(v) for v in jaxpr.outvars]
@@ -607,6 +627,40 @@ class _Gen:
         if name in ("scatter-add", "scatter_add"):
             return [self.scatter_add(eqn, ins)]
         raise Unsupported(f"the kernel translator does not know the primitive {name!r}")
+
+
+#: the primitives whose values a chain of them computes in one loop (``_deferrable``)
+_FUSIBLE = frozenset(_UNARY) | frozenset(_BINARY) | {"integer_pow", "clamp"}
+
+
+def _deferrable(jaxpr) -> set[int]:
+    """Indices of the equations of ``jaxpr`` whose value is inlined into the loop of its one
+    consumer instead of computed by a loop of its own: both elementwise (``_FUSIBLE``), of one
+    shape, the value read once and not an output (a hidden layer's bias and activation, say,
+    one pass over the layer instead of two)."""
+    uses: dict = {}
+    for j, eqn in enumerate(jaxpr.eqns):
+        for a in eqn.invars:
+            if not isinstance(a, jax.extend.core.Literal):
+                uses.setdefault(a, []).append(j)
+    outs = {v for v in jaxpr.outvars if not isinstance(v, jax.extend.core.Literal)}
+    out = set()
+    for i, eqn in enumerate(jaxpr.eqns):
+        if eqn.primitive.name not in _FUSIBLE or len(eqn.outvars) != 1:
+            continue
+        v = eqn.outvars[0]
+        users = uses.get(v, [])
+        if v in outs or len(users) != 1:
+            continue
+        user = jaxpr.eqns[users[0]]
+        if (
+            user.primitive.name in _FUSIBLE
+            and sum(a is v for a in user.invars) == 1
+            and tuple(user.outvars[0].aval.shape) == tuple(v.aval.shape)
+            and v.aval.size > SMALL
+        ):
+            out.add(i)
+    return out
 
 
 #: tanh(x) ~ x·P(x²)/Q(x²) on |x| <= 7.905 (beyond, tanh rounds to ±1 in float32): a rational
