@@ -5,7 +5,9 @@ process: both one-sample kernels are built from the same step and timed in alter
     git show REV:src/neuroanimator/emulator/kernel.py > /tmp/kernel_old.py
     python benchmarks/kernel_ab.py pendulum /tmp/kernel_old.py src/neuroanimator/emulator/kernel.py
 
-Prints JSON: µs per super step at batch 1 for A and B, the rounds and steps.
+Prints JSON: µs per super step at batch 1 for A and B, the rounds and steps. ``--batch B``
+(B >= the kernel's LANE_MIN) times the batched kernel instead, on one thread, from typical-use
+starts and controls: µs per sample-step (``--steps`` then counts super steps of the batch).
 """
 
 from __future__ import annotations
@@ -18,11 +20,12 @@ import time
 import numpy as np
 
 import neuroanimator as na
-from neuroanimator.emulator import fold
+from neuroanimator.emulator import fold, kernel
 
 
 def _kernel(path: str, tag: str, emu):
-    spec = importlib.util.spec_from_file_location(f"kernel_ab_{tag}", path)
+    # named inside the package, so that the file's relative imports resolve
+    spec = importlib.util.spec_from_file_location(f"neuroanimator.emulator._kernel_ab_{tag}", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     folded, sp = fold(emu), emu.spec
@@ -36,14 +39,29 @@ def main() -> None:
     ap.add_argument("b", help="kernel.py of version B")
     ap.add_argument("--rounds", type=int, default=30)
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--batch", type=int, default=1)
     args = ap.parse_args()
     emu = na.load(args.model)
     sp = emu.spec
     kernels = {"A": _kernel(args.a, "a", emu), "B": _kernel(args.b, "b", emu)}
-    T = args.steps
-    s0 = np.zeros((1, sp.nstate), np.float32)
-    u = np.zeros((1, T, sp.ncontrol), np.float32)
-    f = np.zeros((1, T, sp.nforce), np.float32)
+    B, T = args.batch, args.steps
+    if B == 1:
+        s0 = np.zeros((1, sp.nstate), np.float32)
+        u = np.zeros((1, T, sp.ncontrol), np.float32)
+        f = np.zeros((1, T, sp.nforce), np.float32)
+    else:
+        t, rng = emu.teacher, np.random.default_rng(0)
+        s0, u, f = (
+            np.asarray(a, np.float32)
+            for a in (
+                t.sample_states(rng, B),
+                t.sample_controls(rng, B, T),
+                t.sample_forces(rng, B, T),
+            )
+        )
+    # one thread, BLAS included (the kernels' np.dot is scipy's BLAS, which would otherwise
+    # start threads of its own)
+    blas = kernel._blas_controller().limit(limits=1, user_api="blas")
     best = dict.fromkeys(kernels, np.inf)
     for k in kernels.values():
         k.rollout(s0, u, f)  # compile
@@ -52,9 +70,10 @@ def main() -> None:
             t0 = time.perf_counter()
             k.rollout(s0, u, f)
             best[tag] = min(best[tag], time.perf_counter() - t0)
-    us = {tag: b / T * 1e6 for tag, b in best.items()}
+    blas.unregister()
+    us = {tag: b / (B * T) * 1e6 for tag, b in best.items()}
     out = {"model": args.model, "us_per_step_a": us["A"], "us_per_step_b": us["B"]}
-    print(json.dumps(out | {"rounds": args.rounds, "steps": T}, indent=1))
+    print(json.dumps(out | {"batch": B, "rounds": args.rounds, "steps": T}, indent=1))
 
 
 if __name__ == "__main__":
