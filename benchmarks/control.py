@@ -171,7 +171,12 @@ def policy_run(policy, task) -> dict:
     na.control.run_policy(policy, task)
     warm_s = _r(time.perf_counter() - t0)
     res = na.control.run_policy(policy, task)
-    return {**_outcome(res), "warmup_run_s": warm_s}
+    return {
+        **_outcome(res),
+        "warmup_run_s": warm_s,
+        "policy_us_per_step": _r(res.act_us),
+        "policy_backend": res.backend,
+    }
 
 
 def solve_run(emu, task, seed: int, envelope_weight: float = 0.0) -> dict:
@@ -213,7 +218,8 @@ def random_goal_report(args) -> dict:
             pol, _ = na.control.load_policy(policies[model])
             if pol.task != name:
                 raise SystemExit(f"{policies[model]} is a policy for {pol.task!r}, not {name!r}")
-            methods["policy"] = lambda task, k, pol=pol: policy_run(pol, task)
+            cpol = pol.compile()  # one host kernel for every goal
+            methods["policy"] = lambda task, k, cpol=cpol: policy_run(cpol, task)
         for method, fn in methods.items():
             runs, labels = [], set()
             for k, goal in enumerate(goals):

@@ -96,6 +96,38 @@ def test_policy_plays_on_the_teacher_within_bounds(trained, caplog):
         na.control.run_policy(res.policy, na.control.get_task("truck"))
 
 
+def test_compiled_policy_is_the_policy(trained, monkeypatch):
+    """The host kernel of ``Policy.__call__`` against the jitted call on random states,
+    goals and times to go; a non-finite state is answered by the jitted call; with the
+    kernel off the handle runs on XLA, and both play the same controls on the teacher."""
+    from neuroanimator.control.policy import _act
+    from neuroanimator.emulator import kernel
+
+    emu, res = trained
+    pol = res.policy
+    compiled = pol.compile()
+    assert compiled.backend == ("kernel" if kernel.enabled() else "xla")
+    rng = np.random.default_rng(11)
+    t = emu.teacher
+    for s, g in zip(t.sample_states(rng, 6), t.sample_states(rng, 6), strict=True):
+        tau = float(rng.uniform(0, 3))
+        f32 = jnp.float32
+        want = _act(pol, jnp.asarray(s, f32), jnp.asarray(g, f32), jnp.asarray(tau, f32))
+        got = compiled.act(s, g, tau)
+        assert got.dtype == np.float64 and got.shape == (3,)
+        np.testing.assert_allclose(got, np.asarray(want), rtol=1e-5, atol=1e-6)
+    bad = compiled.act(np.full(6, np.nan), g, 1.0)
+    assert bad.shape == (3,) and not np.all(np.isfinite(bad))
+    task = na.control.goal_task("pendulum", "reach", "30,-20,10")
+    run = na.control.run_policy(compiled, task)
+    assert run.backend == compiled.backend and run.act_us > 0
+    monkeypatch.setenv("NEUROANIMATOR_KERNEL", "xla")
+    plain = pol.compile()
+    assert plain.backend == "xla"
+    again = na.control.run_policy(plain, task)
+    np.testing.assert_allclose(again.verdict.controls, run.verdict.controls, atol=1e-5)
+
+
 def test_policy_saves_loads_and_refuses_bad_directories(trained, tmp_path):
     emu, res = trained
     path = na.control.save_policy(res.policy, emu, tmp_path / "pol")

@@ -948,6 +948,8 @@ def control(
             trained = pol.metadata
             extra = {
                 "policy": str(policy),
+                "policy_us_per_step": res.act_us,
+                "policy_backend": res.backend,
                 "policy_training_s": trained.get("seconds"),
                 "policy_command": trained.get("command"),
             }
@@ -1100,10 +1102,13 @@ def train_policy(
     na.control.save_policy(res.policy, emu, out_dir)
     runs = []
     goals = na.control.random_goals(emu.spec.name, res.policy.task, check, HELD_OUT_SEED)
+    compiled = res.policy.compile()
     for g in goals:
         task = na.control.goal_task(emu.spec.name, res.policy.task, g)
-        run = na.control.run_policy(res.policy, task)
-        runs.append({"goal": g, **run.verdict.to_dict(), "wall_s": run.wall_s})
+        run = na.control.run_policy(compiled, task)
+        runs.append(
+            {"goal": g, **run.verdict.to_dict(), "wall_s": run.wall_s, "act_us": run.act_us}
+        )
     result = {
         "model": emu.spec.name,
         "task": res.policy.task,

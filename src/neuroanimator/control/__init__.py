@@ -14,6 +14,7 @@ from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma
 from .generic import generic_task, point_task, pose_task
 from .mpc import MPCConfig, MPCResult, mpc
 from .policy import (
+    CompiledPolicy,
     Policy,
     PolicyConfig,
     PolicyRun,
@@ -52,6 +53,7 @@ __all__ = [
     "BaselineResult",
     "MPCConfig",
     "MPCResult",
+    "CompiledPolicy",
     "Policy",
     "PolicyConfig",
     "PolicyRun",

@@ -26,10 +26,10 @@ atomically; ``load_policy`` reads it back with the same checks as ``load``.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -96,6 +96,53 @@ class Policy(eqx.Module):
         y = self.net(self.in_norm(self.inputs(s, target, tau)))
         return squash(y, mid - half, mid + half)
 
+    def compile(self) -> CompiledPolicy:
+        """This policy's host stepping handle (``CompiledPolicy``): make one, play many."""
+        return CompiledPolicy(self)
+
+
+class CompiledPolicy:
+    """A policy's one evaluation on the host: ``act(s, target, tau)`` -> controls (U,) float64.
+
+    It runs the host kernel translated from ``Policy.__call__`` itself (``kernel.StepKernel``,
+    the state, goal state and time to go in its three input slots: measured 2.8-5.8 µs a call
+    for the zoo's 2×128 policies, against 350-390 µs for the jitted call), or, where the
+    kernel is off (``NEUROANIMATOR_KERNEL=xla``, no numba) or cannot translate the policy, the
+    jitted call (``backend`` says which). Made once (the kernel's first compile of a policy
+    structure takes seconds; numba's cache keeps it between processes) and held by the caller.
+    """
+
+    def __init__(self, policy: Policy):
+        from ..emulator import kernel
+
+        self.policy = policy
+        self._kernel = None
+        if kernel.enabled():
+            sp = policy.teacher.spec
+            try:
+                self._kernel = kernel.StepKernel(
+                    lambda s, g, t: policy(s, g, t[0]), sp.nstate, sp.nstate, 1, nout=sp.ncontrol
+                )
+            except kernel.Unsupported as e:
+                warnings.warn(f"{e}; the policy runs on XLA", stacklevel=2)
+        self.backend = "xla" if self._kernel is None else "kernel"
+
+    def act(self, s, target, tau: float) -> np.ndarray:
+        """Controls (U,) for state ``s`` (S,), goal state ``target`` (S,), ``tau`` seconds to
+        go. Where an input is not finite the kernel refuses it and the jitted call answers
+        (with non-finite controls)."""
+        if self._kernel is not None:
+            u = self._kernel.step(
+                np.asarray(s, np.float32),
+                np.asarray(target, np.float32),
+                np.full(1, tau, np.float32),
+            )
+            if u is not None:
+                return u
+        f32 = jnp.float32
+        u = _act(self.policy, jnp.asarray(s, f32), jnp.asarray(target, f32), jnp.asarray(tau, f32))
+        return np.asarray(u, np.float64)
+
 
 @dataclasses.dataclass(frozen=True)
 class PolicyConfig:
@@ -158,10 +205,13 @@ class PolicyTrainResult:
 @dataclasses.dataclass(frozen=True)
 class PolicyRun:
     """The policy played on the teacher for one task: the verdict and wall-clock seconds (no
-    optimization: one policy evaluation and one teacher super step per step)."""
+    optimization: one policy evaluation and one teacher super step per step); ``act_us``: the
+    mean µs of one policy evaluation in the play, on ``backend`` ("kernel" or "xla")."""
 
     verdict: Verdict
     wall_s: float
+    act_us: float = float("nan")
+    backend: str = ""
 
 
 def _family(model: str, task_name: str | None) -> tuple[Task, GoalFamily]:
@@ -392,31 +442,36 @@ def _act(policy: Policy, s, target, tau):
     return policy(s, target, tau)
 
 
-def run_policy(policy: Policy, task: Task, *, progress_fn=None) -> PolicyRun:
+def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None) -> PolicyRun:
     """Play ``policy`` on the teacher for ``task`` (a task of the policy's family, e.g.
     ``goal_task(model, name, goal)``): one policy evaluation and one teacher super step at a
-    time, from the task's start, for its horizon; judged by the task's success test."""
+    time, from the task's start, for its horizon; judged by the task's success test. Give
+    the policy's ``CompiledPolicy`` (``policy.compile()``) to play several tasks with one;
+    a ``Policy`` is compiled for this play."""
+    compiled = policy if isinstance(policy, CompiledPolicy) else CompiledPolicy(policy)
+    policy = compiled.policy
     teacher = policy.teacher
     if task.model != teacher.spec.name:
         raise ConfigError(f"the policy is for {teacher.spec.name!r}, the task for {task.model!r}")
     if task.target is None:
         raise ConfigError(f"task {task.name!r} has no goal state for the policy")
     t0 = time.perf_counter()
-    act = functools.partial(_act, policy)
-    target = jnp.asarray(task.target, jnp.float32)
+    target = np.asarray(task.target, np.float32)
     dt, T = teacher.spec.dt_super, task.horizon
     s = task.start_state()
     states, controls = [s], []
+    acting = 0.0
     for t in range(T):
-        tau = jnp.asarray((T - t) * dt, jnp.float32)  # traced, not static (see _act)
-        u = np.asarray(act(jnp.asarray(s, jnp.float32), target, tau), np.float64)
+        ta = time.perf_counter()
+        u = compiled.act(s, target, (T - t) * dt)
+        acting += time.perf_counter() - ta
         s = teacher.simulate(s[None], u[None, None])[0, -1]
         states.append(s)
         controls.append(u)
         if progress_fn is not None:
             progress_fn(t + 1, T)
     verdict = judge(teacher, task, np.asarray(states), np.asarray(controls))
-    return PolicyRun(verdict, time.perf_counter() - t0)
+    return PolicyRun(verdict, time.perf_counter() - t0, acting / T * 1e6, compiled.backend)
 
 
 # ---- storage ---------------------------------------------------------------------------------
