@@ -90,6 +90,8 @@ def test_a_fixed_batch_export_is_smaller_and_the_same_step(exported, tmp_path):
     np.testing.assert_allclose(
         run.rollout(s0, u, f), OnnxStep(dynamic).rollout(s0, u, f), rtol=1e-4, atol=1e-4
     )
+    with pytest.raises(ConfigError, match="batches of 1, not 2"):
+        run.step(s0, u[:, 0], f[:, 0])
     with pytest.raises(ConfigError, match="batch"):
         export_onnx(emu, tmp_path / "t0.onnx", batch=0)
     assert not (tmp_path / "t0.onnx").exists()

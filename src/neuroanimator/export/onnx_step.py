@@ -177,9 +177,11 @@ class OnnxStep:
         b = self.session.get_inputs()[0].shape[0]
         self.batch: int | None = b if isinstance(b, int) else None
 
-    @staticmethod
-    def _feed(s, u, f) -> dict:
-        return {k: np.asarray(a, np.float32) for k, a in zip(INPUTS, (s, u, f), strict=True)}
+    def _feed(self, s, u, f) -> dict:
+        feed = {k: np.asarray(a, np.float32) for k, a in zip(INPUTS, (s, u, f), strict=True)}
+        if self.batch is not None and len(feed["state"]) != self.batch:
+            raise ConfigError(f"this export runs batches of {self.batch}, not {len(feed['state'])}")
+        return feed
 
     def step(self, s, u, f):
         s1, points = self.session.run(list(OUTPUTS), self._feed(s, u, f))
@@ -195,9 +197,7 @@ class OnnxStep:
     def rollout(self, s0, u, f) -> np.ndarray:
         """s0 (B, S), u (B, T, U), f (B, T, F) -> (B, T+1, S)."""
         n = self.batch
-        if n is not None and len(s0) != n:
-            if len(s0) % n:
-                raise ConfigError(f"this export runs batches of {n}, not {len(s0)}")
+        if n is not None and len(s0) != n and len(s0) % n == 0:
             return np.concatenate(
                 [
                     self.rollout(s0[i : i + n], u[i : i + n], f[i : i + n])

@@ -303,11 +303,12 @@ def mirrored_task(task: Task):
     if family is None or family.mirror is None:
         return None
     image = family.mirror(list(task.goal))
-    reflection = make(task.model).reflection()
+    teacher = make(task.model)
+    reflection = teacher.reflection()
     if image is None or reflection is None:
         return None
-    dt = make(task.model).spec.dt_super
-    other = dataclasses.replace(family.build(image, task.horizon * dt), goal=tuple(image))
+    seconds = task.horizon * teacher.spec.dt_super
+    other = dataclasses.replace(family.build(image, seconds), goal=tuple(image))
     nu, nf = len(reflection.control_index), len(reflection.force_index)
     start, _, _ = reflection.apply(task.start_state(), np.zeros(nu), np.zeros(nf))
     if other.horizon != task.horizon or not np.allclose(start, other.start_state(), atol=1e-9):
