@@ -51,14 +51,8 @@ def main() -> None:
         f = np.zeros((1, T, sp.nforce), np.float32)
     else:
         t, rng = emu.teacher, np.random.default_rng(0)
-        s0, u, f = (
-            np.asarray(a, np.float32)
-            for a in (
-                t.sample_states(rng, B),
-                t.sample_controls(rng, B, T),
-                t.sample_forces(rng, B, T),
-            )
-        )
+        typical = t.sample_states(rng, B), t.sample_controls(rng, B, T), t.sample_forces(rng, B, T)
+        s0, u, f = (np.asarray(a, np.float32) for a in typical)
     # one thread, BLAS included (the kernels' np.dot is scipy's BLAS, which would otherwise
     # start threads of its own)
     blas = kernel._blas_controller().limit(limits=1, user_api="blas")
