@@ -120,6 +120,17 @@ def test_unknown_choices_raise(pendulum, dataset):
         na.train(pendulum, dataset, TrainConfig(optimizer="rmsprop"))
 
 
+def test_continuing_config_records_the_init_network(pendulum, dataset):
+    """A run continuing from an emulator keeps that emulator's network, so its recorded
+    config names that network's settings, not the (ignored) defaults."""
+    first = TrainConfig(hidden=(8, 6), activation="tanh", skip=False, delta="kinematic")
+    emu = init_emulator(pendulum, dataset, first, key=jax.random.key(0))
+    cfg = TrainConfig(unroll=4, learning_rate=1e-4).continuing(emu)
+    assert (cfg.hidden, cfg.activation, cfg.skip, cfg.delta) == ((8, 6), "tanh", False, "kinematic")
+    assert (cfg.structure, cfg.network, cfg.unroll, cfg.learning_rate) == ("suf", "mlp", 4, 1e-4)
+    assert TrainConfig().continuing(None) == TrainConfig()
+
+
 # ---- rollout ---------------------------------------------------------------------------------
 def test_rollout_shapes_like_simulate(trained, pendulum):
     emu = trained.emulator

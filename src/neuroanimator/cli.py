@@ -249,7 +249,7 @@ def train(
             "data": str(data),
             "data_seed": ds.settings.get("seed"),
             "data_settings": ds.settings,
-            "config": dataclasses.asdict(config),
+            "config": dataclasses.asdict(config.continuing(start)),
             "init": init,
             "previous_training": start.metadata if start is not None else None,
             "best_val_loss": info.get("best_val"),

@@ -108,6 +108,24 @@ class TrainConfig:
         if self.steps_per_epoch < 1 or self.max_epochs < 1 or self.learning_rate <= 0:
             raise ConfigError("steps_per_epoch, max_epochs and learning_rate must be positive")
 
+    def continuing(self, init: Emulator | None) -> TrainConfig:
+        """This config as a run continuing from ``init`` really trains: the network settings
+        (widths, activation, skip path, structure, Δ operator, network kind) are those of
+        ``init``'s network, which ``train`` keeps, not this config's. Without ``init``: self."""
+        if init is None:
+            return self
+        net = init.net
+        hierarchy = isinstance(net, Hierarchy)
+        return dataclasses.replace(
+            self,
+            hidden=net.hidden,  # a hierarchy's: its root's
+            activation=net.activation,
+            skip=(net.nets[0] if hierarchy else net).skip is not None,
+            structure=init.structure,
+            delta=init.delta,
+            network="hierarchy" if hierarchy else "mlp",
+        )
+
 
 @dataclasses.dataclass
 class TrainResult:
