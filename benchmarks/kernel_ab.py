@@ -21,6 +21,7 @@ import numpy as np
 
 import neuroanimator as na
 from neuroanimator.emulator import fold, kernel
+from neuroanimator.evaluate import held_out
 
 
 def _kernel(path: str, tag: str, emu):
@@ -50,8 +51,7 @@ def main() -> None:
         u = np.zeros((1, T, sp.ncontrol), np.float32)
         f = np.zeros((1, T, sp.nforce), np.float32)
     else:
-        t, rng = emu.teacher, np.random.default_rng(0)
-        typical = t.sample_states(rng, B), t.sample_controls(rng, B, T), t.sample_forces(rng, B, T)
+        typical = held_out(emu.teacher, B, T, seed=0)
         s0, u, f = (np.asarray(a, np.float32) for a in typical)
     # one thread, BLAS included (the kernels' np.dot is scipy's BLAS, which would otherwise
     # start threads of its own)

@@ -17,7 +17,7 @@ import numpy as np
 
 import neuroanimator as na
 from neuroanimator.control.tasks.lander import VX, VZ, Z
-from neuroanimator.evaluate import BLOWUP_LENGTHS, HELD_OUT_SEED, held_out, point_error
+from neuroanimator.evaluate import HELD_OUT_SEED, blown_up, held_out, point_error
 
 
 def main() -> None:
@@ -36,7 +36,7 @@ def main() -> None:
     out, env = np.asarray(run.states), np.asarray(run.envelope)
     err = point_error(t, out, ref)
     err = np.where(np.isfinite(err), err, np.inf)
-    blown = np.any(err > BLOWUP_LENGTHS, axis=1)
+    blown = blown_up(err)
     drift = []
     for i in np.flatnonzero(blown):
         k = int(np.argmax(err[i] > 1.0))  # the first super step a length off
@@ -53,7 +53,7 @@ def main() -> None:
     for eps in (1e-4, 1e-3, 1e-2):
         pe = point_error(t, t.simulate(t.perturb(s0, eps), u, f), ref)
         teacher[f"{eps:g}"] = {
-            "blown_up": int(np.sum(np.any(pe > BLOWUP_LENGTHS, axis=1))),
+            "blown_up": int(np.sum(blown_up(pe))),
             "median_error_at_end": float(np.median(pe[:, -1])),
         }
     print(

@@ -242,6 +242,7 @@ def train(
     ds = load_dataset(data, teacher)
     start = na.load(init, teacher) if init else None
     command = _command_line()
+    recorded = dataclasses.asdict(config.continuing(start))  # the network really trained
 
     def metadata(info: dict) -> dict:
         return {
@@ -249,7 +250,7 @@ def train(
             "data": str(data),
             "data_seed": ds.settings.get("seed"),
             "data_settings": ds.settings,
-            "config": dataclasses.asdict(config.continuing(start)),
+            "config": recorded,
             "init": init,
             "previous_training": start.metadata if start is not None else None,
             "best_val_loss": info.get("best_val"),

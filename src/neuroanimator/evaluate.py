@@ -291,10 +291,15 @@ def _quantile(e: np.ndarray, p: float) -> float:
     return np.inf if np.isnan(v) else v
 
 
+def blown_up(err: np.ndarray) -> np.ndarray:
+    """Which rollouts (rows of a (B, H+1) point-error array, lengths) turned non-finite or
+    strayed more than ``BLOWUP_LENGTHS`` lengths from the teacher: (B,) bool."""
+    return np.any(~np.isfinite(err) | (err > BLOWUP_LENGTHS), axis=1)
+
+
 def blowup_fraction(err: np.ndarray) -> float:
-    """Fraction of rollouts (rows of a (B, H+1) point-error array, lengths) that turned
-    non-finite or strayed more than ``BLOWUP_LENGTHS`` lengths from the teacher."""
-    return float(np.mean(np.any(err > BLOWUP_LENGTHS, axis=1)))
+    """Fraction of rollouts that blew up (``blown_up``)."""
+    return float(np.mean(blown_up(err)))
 
 
 def _final_speed(teacher: AbstractTeacher, traj: np.ndarray) -> np.ndarray:
