@@ -98,6 +98,12 @@ def dolphin_run():
     return t, ds, res
 
 
+def test_continuing_a_hierarchy_records_its_network(dolphin_run):
+    emu = dolphin_run[2].emulator
+    cfg = na.TrainConfig(unroll=2).continuing(emu)
+    assert (cfg.network, cfg.hidden, cfg.latent, cfg.skip) == ("hierarchy", (8,), 4, True)
+
+
 def test_hierarchy_trains_saves_and_loads(dolphin_run, tmp_path):
     t, ds, res = dolphin_run
     emu = res.emulator

@@ -110,8 +110,9 @@ class TrainConfig:
 
     def continuing(self, init: Emulator | None) -> TrainConfig:
         """This config as a run continuing from ``init`` really trains: the network settings
-        (widths, activation, skip path, structure, Δ operator, network kind) are those of
-        ``init``'s network, which ``train`` keeps, not this config's. Without ``init``: self."""
+        (widths, activation, skip path, structure, Δ operator, network kind, a hierarchy's
+        latent features) are those of ``init``'s network, which ``train`` keeps, not this
+        config's. Without ``init``: self."""
         if init is None:
             return self
         net = init.net
@@ -124,6 +125,7 @@ class TrainConfig:
             structure=init.structure,
             delta=init.delta,
             network="hierarchy" if hierarchy else "mlp",
+            latent=net.latent[0] if hierarchy else self.latent,  # what the root emits
         )
 
 
