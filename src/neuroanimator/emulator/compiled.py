@@ -122,9 +122,14 @@ class CompiledEmulator:
             return "kernel" if self.host_kernel() is not None else "xla"
         return self._measured.get(batch, "xla")
 
+    #: timed rounds per backend when "auto" measures a batch size (alternating, best kept)
+    MEASURE_ROUNDS = 5
+
     def _measure(self, s0, u, f) -> None:
-        """Time both backends on two super steps of this batch (after compiling each) and
-        keep the faster for this batch size."""
+        """Time both backends on two super steps of this batch (after compiling each),
+        alternating them for ``MEASURE_ROUNDS`` rounds so that a moment of load on a shared
+        machine does not decide, and keep the one with the better best time for this batch
+        size."""
         B = s0.shape[0]
         if self._kernel_failed or B in self._measured or self.host_kernel() is None:
             return
@@ -133,13 +138,15 @@ class CompiledEmulator:
             "kernel": lambda: self._kernel.rollout(s0, *a, threads=self._threads),
             "xla": lambda: np.asarray(self._rollout_xla(s0, *a)),
         }
-        times = {}
-        for name, fn in runs.items():
-            fn()
-            t0 = time.perf_counter()
-            fn()
-            times[name] = time.perf_counter() - t0
-        self._measured[B] = min(times, key=times.get)
+        for fn in runs.values():
+            fn()  # compile and warm
+        best = dict.fromkeys(runs, float("inf"))
+        for _ in range(self.MEASURE_ROUNDS):
+            for name, fn in runs.items():
+                t0 = time.perf_counter()
+                fn()
+                best[name] = min(best[name], time.perf_counter() - t0)
+        self._measured[B] = min(best, key=best.get)
 
     # ---- the XLA backend ---------------------------------------------------------------------
     def _rollout_xla(self, s0, u, f):
