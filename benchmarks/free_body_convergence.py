@@ -31,8 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     t = na.models.make(args.model)
     T = round(2.0 / t.spec.dt_super)
     rng = np.random.default_rng(args.seed)
-    s0 = t.sample_states(rng, args.trajectories)
-    u, f = t.sample_controls(rng, args.trajectories, T), t.sample_forces(rng, args.trajectories, T)
+    s0, u, f = t.sample_typical(rng, args.trajectories, T)
     ref_dt = min(args.dt) / 4
     ref = t.variant(ref_dt, t.spec.integrator).simulate(s0, u, f)
 

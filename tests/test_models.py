@@ -134,6 +134,16 @@ def test_samples_deterministic(teacher):
     assert not np.array_equal(a[0], c[0])
 
 
+@pytest.mark.parametrize("outside", [False, True])
+def test_sample_typical_is_the_three_draws_in_order(teacher, outside):
+    got = teacher.sample_typical(np.random.default_rng(5), 3, 4, outside=outside)
+    rng = np.random.default_rng(5)
+    states = teacher.sample_states_outside if outside else teacher.sample_states
+    want = (states(rng, 3), teacher.sample_controls(rng, 3, 4), teacher.sample_forces(rng, 3, 4))
+    for x, y in zip(got, want, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_simulate_shape_row0_deterministic(teacher):
     s0, u, f = _inputs(teacher)
     s = teacher.simulate(s0, u, f)

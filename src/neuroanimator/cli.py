@@ -594,12 +594,7 @@ def emulate(
     t = emu.teacher
     T = max(1, round(seconds / t.spec.dt_super))
     rng = np.random.default_rng(seed)
-    sample = t.sample_states if starts == "typical" else t.sample_states_outside
-    s0, u, f = (
-        sample(rng, batch),
-        t.sample_controls(rng, batch, T),
-        t.sample_forces(rng, batch, T),
-    )
+    s0, u, f = t.sample_typical(rng, batch, T, outside=starts == "outside")
     extra, report = {}, {}
     if with_uncertainty and emu.uncertainty is not None:
         r = emu.rollout(s0, u, f, uncertainty=True)

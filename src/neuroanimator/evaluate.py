@@ -42,12 +42,7 @@ def check_held_out_seed(
 
 
 def held_out(teacher: AbstractTeacher, n: int, steps: int, seed: int):
-    rng = np.random.default_rng(seed)
-    return (
-        teacher.sample_states(rng, n),
-        teacher.sample_controls(rng, n, steps),
-        teacher.sample_forces(rng, n, steps),
-    )
+    return teacher.sample_typical(np.random.default_rng(seed), n, steps)
 
 
 def evaluate(
@@ -172,10 +167,8 @@ def uncertainty_report(emulator, teacher, typical, seed: int, threshold: float, 
     check_held_out_seed(emulator, seed)
     dts = teacher.spec.dt_super
     s0, u, f, err = typical
-    rng = np.random.default_rng(seed)
     n = len(s0)
-    so = teacher.sample_states_outside(rng, n)
-    uo, fo = teacher.sample_controls(rng, n, u.shape[1]), teacher.sample_forces(rng, n, u.shape[1])
+    so, uo, fo = teacher.sample_typical(np.random.default_rng(seed), n, u.shape[1], outside=True)
     run.stage = "outside typical use"
     err_o, _, _ = _rollout_errors(emulator, teacher, so, uo, fo, run)
     run.stage = "uncertainty"

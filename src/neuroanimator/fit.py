@@ -105,8 +105,7 @@ def check_simulator(
     ref = teacher.with_options(timestep=sp.dt_super / (8 * n0), n=8 * n0)
     rng = np.random.default_rng(seed)
     T = max(1, round(seconds / sp.dt_super))
-    s0 = ref.sample_states(rng, batch)
-    u, f = ref.sample_controls(rng, batch, T), ref.sample_forces(rng, batch, T)
+    s0, u, f = ref.sample_typical(rng, batch, T)
     truth = ref.simulate(s0, u, f)
     cands = []
     if n0 % 2 == 0:
@@ -220,11 +219,7 @@ def fit(
         rng = np.random.default_rng(config.seed)
         T = max(1, round(1.0 / teacher.spec.dt_super))
         try:
-            s = teacher.simulate(
-                teacher.sample_states(rng, 16),
-                teacher.sample_controls(rng, 16, T),
-                teacher.sample_forces(rng, 16, T),
-            )
+            s = teacher.simulate(*teacher.sample_typical(rng, 16, T))
         except ModelError as e:
             raise ModelError(f"{path.name}: {e}") from None
         if not np.all(np.isfinite(s)) or np.abs(s).max() > 1e6:
@@ -257,11 +252,7 @@ def fit(
         t0 = time.perf_counter()
         rng = np.random.default_rng([config.seed, 99])
         probe = 64
-        teacher.simulate(
-            teacher.sample_states(rng, probe),
-            teacher.sample_controls(rng, probe, config.steps),
-            teacher.sample_forces(rng, probe, config.steps),
-        )
+        teacher.simulate(*teacher.sample_typical(rng, probe, config.steps))
         per = (time.perf_counter() - t0) / probe
         n = int(np.clip(0.2 * budget / max(per, 1e-9), 1024, 16384)) // 256 * 256
         generate(

@@ -177,9 +177,7 @@ def generate(
                 continue
             rng = np.random.default_rng([seed, k])
             b = hi - lo
-            s0 = teacher.sample_states(rng, b)
-            u = teacher.sample_controls(rng, b, steps)
-            f = teacher.sample_forces(rng, b, steps)
+            s0, u, f = teacher.sample_typical(rng, b, steps)
             s = teacher.simulate(s0, u, f, n)
             if not np.all(np.isfinite(s)):
                 raise DatasetError(f"the {teacher.spec.name} teacher diverged in chunk {k}")

@@ -245,12 +245,7 @@ def check_export(
     if run.batch is not None:  # a fixed-batch export: a whole number of its batches
         batch = -(-batch // run.batch) * run.batch
     rng = np.random.default_rng(CHECK_SEED)
-    sampled = (
-        t.sample_states(rng, batch),
-        t.sample_controls(rng, batch, T),
-        t.sample_forces(rng, batch, T),
-    )
-    s0, u, f = host_inputs(t, *sampled)
+    s0, u, f = host_inputs(t, *t.sample_typical(rng, batch, T))
     ref = emulator.rollout(s0, u, f)
     got = run.rollout(s0, u, f).astype(np.float64)
     unfolded = np.asarray(jax.jit(batch_rollout)(emulator, s0, u, f), np.float64)

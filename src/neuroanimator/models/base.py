@@ -200,6 +200,18 @@ class AbstractTeacher(abc.ABC):
     def sample_forces(self, rng: np.random.Generator, batch: int, steps: int) -> np.ndarray:
         """(batch, steps, nforce) external-force sequences from the typical-use distribution."""
 
+    def sample_typical(
+        self, rng: np.random.Generator, batch: int, steps: int, *, outside: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(starts, controls, forces) of ``batch`` typical-use trajectories of ``steps`` super
+        steps, drawn from ``rng`` in that order (``sample_states`` or, with ``outside``,
+        ``sample_states_outside``; then ``sample_controls`` and ``sample_forces``): the one
+        place every dataset, held-out set and probe draws them, so that a seed means the same
+        trajectories everywhere."""
+        states = self.sample_states_outside if outside else self.sample_states
+        s0 = states(rng, batch)
+        return s0, self.sample_controls(rng, batch, steps), self.sample_forces(rng, batch, steps)
+
     #: What ``sample_states_outside`` draws, in words (``evaluate`` reports it).
     outside_description: str = (
         "Typical starts moving twice as fast: every velocity of a position and every angular "

@@ -401,8 +401,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         free slides that nothing pushes): they are scenery, and would dilute the error."""
         rng = np.random.default_rng(0)
         T = max(2, round(1.0 / self.spec.dt_super))
-        s0 = self.sample_states(rng, 16)
-        traj = self.simulate(s0, self.sample_controls(rng, 16, T), self.sample_forces(rng, 16, T))
+        traj = self.simulate(*self.sample_typical(rng, 16, T))
         if not np.all(np.isfinite(traj)):
             raise ModelError(f"{self.path.name} diverges in its own simulation from typical starts")
         p = np.asarray(self.points(traj))  # (16, T+1, P, 3)
