@@ -457,6 +457,20 @@ def test_load_refuses_a_network_the_encoding_does_not_feed(saved):
         na.load(saved)
 
 
+def test_load_refuses_another_encoding_version(saved):
+    """An emulator records its teacher's encoding version; a file without one is version 1;
+    a network trained on another version of the encoding is refused, not misread."""
+    meta = json.loads((saved / "emulator.json").read_text())
+    assert meta["encoding_version"] == na.load(saved).teacher.encoding_version == 1
+    del meta["encoding_version"]
+    (saved / "emulator.json").write_text(json.dumps(meta))
+    na.load(saved)
+    meta["encoding_version"] = 2
+    (saved / "emulator.json").write_text(json.dumps(meta))
+    with pytest.raises(na.EmulatorError, match="version 2 of the pendulum network encoding"):
+        na.load(saved)
+
+
 def test_load_weights_missing_array(saved):
     with np.load(saved / "weights.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files if k != "b0"}

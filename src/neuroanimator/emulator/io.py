@@ -91,6 +91,7 @@ def save(emulator: Emulator, path: str | os.PathLike) -> Path:
         "format": FORMAT,
         "model": emulator.spec.name,
         "spec": emulator.spec.to_dict(),
+        "encoding_version": emulator.teacher.encoding_version,
         "structure": emulator.structure,
         "delta": emulator.delta,
         "network": network,
@@ -313,6 +314,12 @@ def load(name_or_path: str | os.PathLike, teacher: AbstractTeacher | None = None
             raise EmulatorError(
                 f"{p} was trained with super step {spec.dt_super} s, the teacher's is "
                 f"{teacher.spec.dt_super} s"
+            )
+        saved = meta.get("encoding_version", 1)
+        if saved != teacher.encoding_version:
+            raise EmulatorError(
+                f"{p} was trained on version {saved} of the {spec.name} network encoding; "
+                f"this neuroanimator computes version {teacher.encoding_version}: retrain it"
             )
         structure = meta["structure"]
         check_structure(structure)

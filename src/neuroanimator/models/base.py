@@ -212,6 +212,11 @@ class AbstractTeacher(abc.ABC):
         s0 = states(rng, batch)
         return s0, self.sample_controls(rng, batch, steps), self.sample_forces(rng, batch, steps)
 
+    #: Version of this model's network encoding (``features``, ``control_features``). A model
+    #: bumps it when its encoding changes meaning; every saved emulator records it and loading
+    #: refuses one saved with another version, whose network would misread its inputs.
+    encoding_version: int = 1
+
     #: What ``sample_states_outside`` draws, in words (``evaluate`` reports it).
     outside_description: str = (
         "Typical starts moving twice as fast: every velocity of a position and every angular "
