@@ -86,20 +86,20 @@ zoo-truck: $(STAMP)
 	$(BIN)/neuroanimator generate truck --out runs/truck-heldout.h5 --trajectories 2048 --steps 24 --seed 3 --chunk 512
 	$(BIN)/neuroanimator uncertainty $(ZOO)/truck --data runs/truck-heldout.h5
 
-# The lander: data ~12 min, stage 1 ~8.5 min, stage 2 ~2.5 min, on two cores shared with other
-# runs; both stages stop at --max-epochs. 20 % of the trajectories are landing approaches (see
-# the Lander docstring), so 20480 keep 16384 of the general mix; the data file is named for
-# that distribution (an older runs/lander.h5 holds the one without approaches). The shipped one
-# was trained with stage 2 --out runs/lander-land and copied into the zoo, as its
+# The lander: data ~5 min, then one stage ~9 min on two cores, which stops by itself (40 epochs
+# without progress; 571 epochs). 20 % of the trajectories are landing approaches (see the Lander
+# docstring). Trained on 2026-12-18 with four times the data of the one before
+# (runs/lander-land.h5, 20480 trajectories), the patient schedule the pendulum's uses, and the
+# height feature capped (Lander.features); a 4-step unrolled stage after it (--lr 3e-5) made the
+# median error at 1 s worse (2.14 % vs 1.71 %, measured before the cap) and is not run. The
+# shipped one was trained with --out runs/lander-x4-cap and copied into the zoo, as its
 # emulator.json records.
 zoo-lander: $(STAMP)
-	$(BIN)/neuroanimator generate lander --out runs/lander-land.h5 --trajectories 20480 --steps 32 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train lander --data runs/lander-land.h5 --out runs/lander-land-stage1 \
+	$(BIN)/neuroanimator generate lander --out runs/lander-x4.h5 --trajectories 81920 --steps 32 --seed 1 --chunk 1024
+	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-x4-cap \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
-	  --max-epochs 150 --max-seconds 900 --patience 16 --decay-patience 8 --seed 0
-	$(BIN)/neuroanimator train lander --data runs/lander-land.h5 --out $(ZOO)/lander \
-	  --init runs/lander-land-stage1 --unroll 4 --lr 1e-4 --batch-size 256 --steps-per-epoch 250 \
-	  --max-epochs 40 --max-seconds 900 --patience 12 --decay-patience 6 --seed 0
+	  --max-epochs 3000 --max-seconds 1500 --patience 40 --decay-patience 20 --seed 0
+	cp runs/lander-x4-cap/emulator.json runs/lander-x4-cap/weights.npz $(ZOO)/lander/
 	$(BIN)/neuroanimator generate lander --out runs/lander-heldout.h5 --trajectories 2048 --steps 32 --seed 3 --chunk 1024
 	$(BIN)/neuroanimator uncertainty $(ZOO)/lander --data runs/lander-heldout.h5
 

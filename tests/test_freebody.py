@@ -141,6 +141,29 @@ def test_emulator_invariance_exact(teacher, free_emulator):
     np.testing.assert_allclose(np.linalg.norm(ref[..., L.quat : L.quat + 4], axis=-1), 1, atol=1e-5)
 
 
+def test_lander_emulator_is_invariant_to_height_above_the_ceiling(free_emulator):
+    """Nothing in the lander's dynamics depends on height far above the ground, and neither
+    does its encoding: one emulated step from 12 m and from 40 m up is the same step moved up,
+    while near the ground (where the height tells the network where contact is) it is not."""
+    from neuroanimator.models.lander import FEATURE_CEILING
+
+    t = free_emulator.teacher
+    if t.spec.name != "lander":
+        pytest.skip("the height ceiling is the lander's")
+    s0, u, f = inputs(t, 16, 1, seed=8)
+    step = jax.jit(jax.vmap(free_emulator.step))
+
+    def at(z):
+        s = s0.copy()
+        s[:, 2] = z
+        return s, np.asarray(step(*(jnp.asarray(x, jnp.float32) for x in (s, u[:, 0], f[:, 0]))))
+
+    (lo, a), (hi, b) = at(FEATURE_CEILING + 2.0), at(FEATURE_CEILING + 30.0)
+    np.testing.assert_allclose(b - hi, a - lo, atol=2e-5)  # the same Δ, to float32 rounding
+    (g1, c), (g2, d) = at(2.0), at(4.0)
+    assert np.abs((d - g2) - (c - g1)).max() > 1e-3
+
+
 def test_emulator_rollout_paths_agree(teacher, free_emulator):
     """fold, batch_rollout, rollout_jax and the compiled handle against a loop over step, for
     a model that is not fixed in the world (the frame operators run inside every step)."""

@@ -13,6 +13,7 @@ from .sampling import held_pushes, held_values
 
 GRAVITY = 1.62  # m/s², lunar
 REST_HEIGHT = 1.22  # m, hull centre above the ground standing on its feet
+FEATURE_CEILING = 10.0  # m: the network encoding's height stops here (see Lander.features)
 MAX_THRUST = 2430.0  # N (assets/lander.xml)
 MASS = 560.0  # kg
 HOVER = MASS * GRAVITY / MAX_THRUST  # throttle that balances the weight, ≈ 0.37
@@ -172,10 +173,21 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         return held_pushes(rng, batch, steps, 1, 3, self.FORCE_STD, 0.2, 6)
 
     # ---- encodings and points ---------------------------------------------------------------
+    #: 2: the height feature stops at ``FEATURE_CEILING`` (1: the height itself)
+    encoding_version = 2
+
     def features(self, x):
-        """Height, tilt (rotation matrix of the heading-free quaternion), heading-frame velocity,
-        body angular velocity: (..., 13) -> (..., 16)."""
-        return self.free_features(x)
+        """Height (capped at ``FEATURE_CEILING``), tilt (rotation matrix of the heading-free
+        quaternion), heading-frame velocity, body angular velocity: (..., 13) -> (..., 16).
+
+        Nothing in the lander's dynamics depends on its height far above the ground (gravity
+        is uniform, there is no air), so the encoding does not either: a lander 40 m up is
+        emulated as one 10 m up, which typical use (at most 30 m) covers. Below the ceiling
+        the height tells the network where the ground is; no point of the lander reaches it
+        within a super step from the ceiling below ~65 m/s."""
+        xp = _xp(x)
+        f = self.free_features(x)
+        return xp.concatenate([xp.minimum(f[..., :1], FEATURE_CEILING), f[..., 1:]], axis=-1)
 
     def control_features(self, x, u):
         """The controls and the main thrust as a vector in the heading frame, along the body
