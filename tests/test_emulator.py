@@ -565,6 +565,22 @@ def test_load_shipped_pendulum(pendulum):
     assert out.shape == (2, 5, 6) and np.all(np.isfinite(out))
 
 
+def test_auto_backend_keeps_the_kernel_unless_xla_is_clearly_faster(make_emulator, pendulum):
+    from neuroanimator.emulator import kernel
+
+    if not kernel.enabled():
+        pytest.skip("numba kernel turned off")
+    emu = make_emulator("suf", hidden=(40, 24), activation="tanh", seed=3)
+    s0, u, f = (np.ascontiguousarray(a, np.float32) for a in inputs(pendulum, 40, RT, seed=12))
+    picks = {}
+    for margin in (0.0, float("inf")):  # XLA never / always "clearly faster"
+        c = emu.compile(kernel_max_batch=8)
+        c.XLA_MARGIN = margin
+        c.rollout_raw(s0, u, f)
+        picks[margin] = c.backend_for(40)
+    assert picks == {0.0: "kernel", float("inf"): "xla"}
+
+
 @pytest.mark.parametrize("backend", ["kernel", "xla"])
 def test_compiled_backends_agree(make_emulator, pendulum, backend, monkeypatch):
     """The host kernel and XLA run the same folded chain: same rollouts and steps, the same

@@ -15,8 +15,9 @@ and, with its batched form (32 or 128 samples per pass, on every core), large ba
 where it measures faster. XLA (``_rollout_xla``, ``_step_xla``) is the fallback and serves
 large batches where it wins. ``backend="auto"`` (the default) uses the kernel for batches up to
 ``kernel_max_batch`` when numba is present, ``NEUROANIMATOR_KERNEL`` is not ``xla`` and the
-step translates (else it warns once and stays on XLA), and above that whichever backend ran
-faster on the first rollout of that batch size; ``"xla"`` and ``"kernel"`` force one.
+step translates (else it warns once and stays on XLA), and above that the kernel unless XLA
+measured clearly faster on the first rollout of that batch size (``_measure``); ``"xla"`` and
+``"kernel"`` force one.
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ class CompiledEmulator:
 
     def backend_for(self, batch: int) -> str:
         """The backend that runs a rollout of ``batch`` samples: "kernel" or "xla". Above
-        ``kernel_max_batch`` with backend "auto", the one measured faster on the first such
+        ``kernel_max_batch`` with backend "auto", the one ``_measure`` chose on the first such
         rollout of a batch of that size (the kernel then runs on every core)."""
         if self._kernel_failed:
             return "xla"
@@ -124,16 +125,21 @@ class CompiledEmulator:
 
     #: timed rounds per backend when "auto" measures a batch size (alternating, best kept)
     MEASURE_ROUNDS = 5
+    #: super steps of each timed rollout (fewer if the rollout is shorter)
+    MEASURE_STEPS = 8
+    #: XLA replaces the kernel only where its best time is below this share of the kernel's
+    XLA_MARGIN = 0.8
 
     def _measure(self, s0, u, f) -> None:
-        """Time both backends on two super steps of this batch (after compiling each),
-        alternating them for ``MEASURE_ROUNDS`` rounds so that a moment of load on a shared
-        machine does not decide, and keep the one with the better best time for this batch
-        size."""
+        """Time both backends on up to ``MEASURE_STEPS`` super steps of this batch (after
+        compiling each), alternating them for ``MEASURE_ROUNDS`` rounds, and keep XLA for this
+        batch size only where its best time is clearly (``XLA_MARGIN``) below the kernel's.
+        One timing each, as before, let a moment of load pick XLA at batch 1024 at half the
+        kernel's speed; the kernel is what wins there on the machines measured."""
         B = s0.shape[0]
         if self._kernel_failed or B in self._measured or self.host_kernel() is None:
             return
-        a = tuple(np.ascontiguousarray(x[:, :2]) for x in (u, f))
+        a = tuple(np.ascontiguousarray(x[:, : self.MEASURE_STEPS]) for x in (u, f))
         runs = {
             "kernel": lambda: self._kernel.rollout(s0, *a, threads=self._threads),
             "xla": lambda: np.asarray(self._rollout_xla(s0, *a)),
@@ -146,7 +152,8 @@ class CompiledEmulator:
                 t0 = time.perf_counter()
                 fn()
                 best[name] = min(best[name], time.perf_counter() - t0)
-        self._measured[B] = min(best, key=best.get)
+        faster = best["xla"] < self.XLA_MARGIN * best["kernel"]
+        self._measured[B] = "xla" if faster else "kernel"
 
     # ---- the XLA backend ---------------------------------------------------------------------
     def _rollout_xla(self, s0, u, f):
