@@ -111,12 +111,7 @@ def make_emulator(pendulum, dataset):
 
 
 def inputs(teacher, batch: int, steps: int, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    return (
-        teacher.sample_states(rng, batch),
-        teacher.sample_controls(rng, batch, steps),
-        teacher.sample_forces(rng, batch, steps),
-    )
+    return teacher.sample_typical(np.random.default_rng(seed), batch, steps)
 
 
 def dir_bytes(path: Path) -> dict[str, bytes]:

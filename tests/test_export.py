@@ -86,7 +86,7 @@ def test_a_fixed_batch_export_is_smaller_and_the_same_step(exported, tmp_path):
     assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
     t = emu.teacher
     rng = np.random.default_rng(9)
-    s0, u, f = t.sample_states(rng, 2), t.sample_controls(rng, 2, 3), t.sample_forces(rng, 2, 3)
+    s0, u, f = t.sample_typical(rng, 2, 3)
     np.testing.assert_allclose(
         run.rollout(s0, u, f), OnnxStep(dynamic).rollout(s0, u, f), rtol=1e-4, atol=1e-4
     )

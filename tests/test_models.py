@@ -41,12 +41,7 @@ def teacher(request):
 
 
 def _inputs(t, seed=0, batch=B, steps=T):
-    rng = np.random.default_rng(seed)
-    return (
-        t.sample_states(rng, batch),
-        t.sample_controls(rng, batch, steps),
-        t.sample_forces(rng, batch, steps),
-    )
+    return t.sample_typical(np.random.default_rng(seed), batch, steps)
 
 
 # ---- conformance (every registered teacher) -------------------------------------------------
