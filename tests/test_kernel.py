@@ -88,6 +88,24 @@ def test_elementwise_chains_run_in_one_loop():
     assert sum("_sin(" in ln for ln in lane_src.splitlines() if "w[" in ln) == 1
 
 
+def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
+    """A network's first layer and its skip read the same input: the batched kernel makes one
+    BLAS call of both matrices stacked (and one copy of the input), split back into each
+    one's rows, with JAX's results; a product of another vector stays its own."""
+    rng = np.random.default_rng(6)
+    W1, K = (rng.normal(size=(n, 14)).astype(np.float32) / 4 for n in (70, 9))
+    W2 = rng.normal(size=(9, 70)).astype(np.float32) / 8
+
+    def fn(s, u, f):
+        x = jnp.concatenate([jnp.sin(s), u, f])  # (14,)
+        return s + 0.1 * (W2 @ jnp.tanh(W1 @ x) + K @ x)
+
+    k = _check(fn, 9, 3, 2, atol=2e-5, rtol=2e-5)
+    dots = [ln.strip() for ln in k._translate(kernel.LANES)[0].splitlines() if "np.dot(" in ln]
+    assert len(dots) == 2, dots
+    assert "reshape((79, 14))" in dots[0] and "reshape((9, 70))" in dots[1], dots
+
+
 def test_batched_dot_general():
     rng = np.random.default_rng(3)
     A = rng.normal(size=(4, 3, 60)).astype(np.float32)

@@ -26,8 +26,9 @@ keeps a workspace row per value and a column per sample: scalar statements run i
 the samples that vectorize across them, and the layers are matrix products (``np.dot``, i.e.
 BLAS) of the weights with a (k, LANES) block, so each weight is read once per pass instead of
 once per sample — on this project's 2-core machine that took the pendulum's batch-1024 step
-from 19 % to 40–45 % of the machine's matmul peak. Large batches run a wider pass
-(``WIDE_LANES``), translated from the same jaxpr.
+from 19 % to 40–45 % of the machine's matmul peak. Products of one traced vector with several
+constant matrices (a layer and the skip from the same input) are one product of the matrices
+stacked. Large batches run a wider pass (``WIDE_LANES``), translated from the same jaxpr.
 
 numba compiles the generated source with LLVM for the host CPU, so the ISA (AVX-512, AVX2) is
 picked at run time; the source is written to a cache directory and numba's cache keeps the
@@ -48,6 +49,7 @@ import tempfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -224,6 +226,10 @@ class _Gen:
         self.niconst = 0
         self.nwork = 0
         self._const_memo: dict[tuple, int] = {}
+        #: elements already copied into a workspace buffer -> its offset: every workspace
+        #: value is written once per step, so a buffer holds its elements for the whole step
+        #: and a second copy of them (the network's input read by two layers) is the first
+        self._copies: dict[tuple, int] = {}
         self._defer = False  # the equation being translated feeds one elementwise consumer
 
     # ---- storage ----------------------------------------------------------------------------
@@ -300,7 +306,9 @@ class _Gen:
         src = self._source(flat)
         if src is not None and src[0] == "w" and self._contiguous(src[1]):
             return int(src[1][0])
-        off = self.work(len(flat))
+        if (off := self._copies.get(tuple(flat))) is not None:
+            return off
+        off = self._copies[tuple(flat)] = self.work(len(flat))
         if len(flat) > SMALL and src is not None:
             self.lines.append(f"for k_ in range({len(flat)}):")
             self.lines.append(f"    w[{off} + k_] = {self.address(elems)}")
@@ -458,13 +466,17 @@ class _Gen:
                 L.append(f"                a{q}_ += x_ * {mb}[mb_ + {q * NK} + k_]")
             for q in range(8):
                 L.append(f"            w[ob_ + r_ + {q}] = a{q}_")
-        if R8 < NR:
-            L.append(f"        for r_ in range({R8}, {NR}):")
-            L.append(f"            mb_ = {mo} + (b_ * {NR} + r_) * {NK}")
-            L.append("            a0_ = ZERO")
-            L.append(f"            for k_ in range({NK}):")
-            L.append(f"                a0_ += {vb}[vb_ + k_] * {mb}[mb_ + k_]")
-            L.append("            w[ob_ + r_] = a0_")
+        if R8 < NR:  # the last rows (under 8) as one block too, sharing the loads likewise
+            rest = NR - R8
+            L.append(f"        mb_ = {mo} + (b_ * {NR} + {R8}) * {NK}")
+            for q in range(rest):
+                L.append(f"        a{q}_ = ZERO")
+            L.append(f"        for k_ in range({NK}):")
+            L.append(f"            x_ = {vb}[vb_ + k_]")
+            for q in range(rest):
+                L.append(f"            a{q}_ += x_ * {mb}[mb_ + {q * NK} + k_]")
+            for q in range(rest):
+                L.append(f"        w[ob_ + {R8 + q}] = a{q}_")
         buf = np.array([f"w[{off + i}]" for i in range(NB * NO * NR)], dtype=object)
         buf = buf.reshape(NB, NO, NR)
         out = buf if rows_are_rhs else buf.transpose(0, 2, 1)
@@ -574,7 +586,18 @@ class _Gen:
         for v, a in zip(jaxpr.invars, args, strict=True):
             env[v] = a
         defer = _deferrable(jaxpr)
+        known = {v for v, a in env.items() if not isinstance(a, _Sym)}
+        stacks = _shared_input_dots(jaxpr, known) if self.lanes else {}
+        done: dict[int, _Sym] = {}  # equation index -> its rows of a stacked product
         for i, eqn in enumerate(jaxpr.eqns):
+            if i in stacks:
+                members = stacks[i]
+                mats = [np.asarray(env[jaxpr.eqns[j].invars[0]], np.float32) for j in members]
+                rows = self.stacked_dot(eqn, mats, read(eqn.invars[1]))
+                done.update(zip(members, rows, strict=True))
+            if i in done:
+                env[eqn.outvars[0]] = done.pop(i)
+                continue
             ins = [read(a) for a in eqn.invars]
             self._defer = i in defer
             try:
@@ -584,6 +607,22 @@ class _Gen:
             for v, o in zip(eqn.outvars, outs, strict=True):
                 env[v] = o
         return [read(v) for v in jaxpr.outvars]
+
+    def stacked_dot(self, eqn, mats: list[np.ndarray], x: _Sym) -> list[_Sym]:
+        """The products ``m @ x`` of constant matrices (M_i, K) with one traced vector x (K,)
+        as one product of the stacked matrix (ΣM_i, K), split back into each one's rows: in
+        the batched kernel one BLAS call that reads x's lanes once instead of one per matrix
+        (a network's first layer and its skip from the input: measured 12 % less time per
+        sample-step for the dolphin at batch 1024, 2-3 % for the others)."""
+        sizes = [m.shape[0] for m in mats]
+        aval = eqn.outvars[0].aval
+        whole = SimpleNamespace(
+            params=eqn.params,
+            outvars=[SimpleNamespace(aval=SimpleNamespace(shape=(sum(sizes),), dtype=aval.dtype))],
+        )
+        out = self.dot(whole, np.concatenate(mats), x).elems
+        cuts = np.cumsum([0, *sizes])
+        return [_Sym(out[a:b], aval.dtype) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
 
     def eqn(self, eqn, ins: list) -> list:
         name = eqn.primitive.name
@@ -631,6 +670,34 @@ class _Gen:
 
 #: the primitives whose values a chain of them computes in one loop (``_deferrable``)
 _FUSIBLE = frozenset(_UNARY) | frozenset(_BINARY) | {"integer_pow", "clamp"}
+
+
+def _shared_input_dots(jaxpr, known: set) -> dict[int, list[int]]:
+    """Products ``m @ x`` in ``jaxpr`` of a matrix known before it runs (a constant: in
+    ``known``) with a traced vector x, grouped by x where two or more share it: the index of
+    each group's first equation -> the indices of all of them, in order (``_Gen.stacked_dot``
+    computes them at once)."""
+    groups: dict = {}
+    for i, eqn in enumerate(jaxpr.eqns):
+        if eqn.primitive.name != "dot_general":
+            continue
+        m, x = eqn.invars
+        (mc, xc), (mb, xb) = eqn.params["dimension_numbers"]
+        if (
+            mb
+            or xb
+            or tuple(mc) != (1,)
+            or tuple(xc) != (0,)
+            or isinstance(m, jax.extend.core.Literal)
+            or m not in known
+            or m.aval.ndim != 2
+            or isinstance(x, jax.extend.core.Literal)
+            or x in known
+            or x.aval.ndim != 1
+        ):
+            continue
+        groups.setdefault(x, []).append(i)
+    return {g[0]: g for g in groups.values() if len(g) > 1}
 
 
 def _deferrable(jaxpr) -> set[int]:
