@@ -612,8 +612,9 @@ class _Gen:
         """The products ``m @ x`` of constant matrices (M_i, K) with one traced vector x (K,)
         as one product of the stacked matrix (ΣM_i, K), split back into each one's rows: in
         the batched kernel one BLAS call that reads x's lanes once instead of one per matrix
-        (a network's first layer and its skip from the input: measured 12 % less time per
-        sample-step for the dolphin at batch 1024, 2-3 % for the others)."""
+        (a network's first layer and its skip from the input: with the two changes beside it,
+        11 % less time per sample-step for the dolphin at batch 1024 and 1-6 % for the other
+        zoo models, old and new kernels alternated in one run on 2 cores)."""
         sizes = [m.shape[0] for m in mats]
         aval = eqn.outvars[0].aval
         whole = SimpleNamespace(
