@@ -6,8 +6,9 @@ process: both one-sample kernels are built from the same step and timed in alter
     python benchmarks/kernel_ab.py pendulum /tmp/kernel_old.py src/neuroanimator/emulator/kernel.py
 
 Prints JSON: µs per super step at batch 1 for A and B, the rounds and steps. ``--batch B``
-(B >= the kernel's LANE_MIN) times the batched kernel instead, on one thread, from typical-use
-starts and controls: µs per sample-step (``--steps`` then counts super steps of the batch).
+(B >= the kernel's LANE_MIN) times the batched kernel instead, on one thread (``--threads N``:
+the batch split over N, as ``emu.compile()`` runs it on every core), from typical-use starts and
+controls: µs per sample-step (``--steps`` then counts super steps of the batch).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=30)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--batch", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1, help="the batch split over this many")
     args = ap.parse_args()
     emu = na.load(args.model)
     sp = emu.spec
@@ -53,21 +55,22 @@ def main() -> None:
     else:
         typical = held_out(emu.teacher, B, T, seed=0)
         s0, u, f = (np.asarray(a, np.float32) for a in typical)
-    # one thread, BLAS included (the kernels' np.dot is scipy's BLAS, which would otherwise
-    # start threads of its own)
+    # BLAS on one thread inside each of ours (the kernels' np.dot is scipy's BLAS, which
+    # would otherwise start threads of its own)
     blas = kernel._blas_controller().limit(limits=1, user_api="blas")
     best = dict.fromkeys(kernels, np.inf)
     for k in kernels.values():
-        k.rollout(s0, u, f)  # compile
+        k.rollout(s0, u, f, threads=args.threads)  # compile
     for _ in range(args.rounds):
         for tag, k in kernels.items():
             t0 = time.perf_counter()
-            k.rollout(s0, u, f)
+            k.rollout(s0, u, f, threads=args.threads)
             best[tag] = min(best[tag], time.perf_counter() - t0)
     blas.unregister()
     us = {tag: b / (B * T) * 1e6 for tag, b in best.items()}
     out = {"model": args.model, "us_per_step_a": us["A"], "us_per_step_b": us["B"]}
-    print(json.dumps(out | {"batch": B, "rounds": args.rounds, "steps": T}, indent=1))
+    extra = {"batch": B, "threads": args.threads, "rounds": args.rounds, "steps": T}
+    print(json.dumps(out | extra, indent=1))
 
 
 if __name__ == "__main__":
