@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -90,8 +91,9 @@ def test_elementwise_chains_run_in_one_loop():
 
 def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
     """A network's first layer and its skip read the same input: the batched kernel makes one
-    BLAS call of both matrices stacked (and one copy of the input), split back into each
-    one's rows, with JAX's results; a product of another vector stays its own."""
+    BLAS call of both matrices stacked, split back into each one's rows, with JAX's results;
+    a product of another vector stays its own. The one-sample kernel keeps two products, of
+    one copy of the input."""
     rng = np.random.default_rng(6)
     W1, K = (rng.normal(size=(n, 14)).astype(np.float32) / 4 for n in (70, 9))
     W2 = rng.normal(size=(9, 70)).astype(np.float32) / 8
@@ -104,6 +106,8 @@ def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
     dots = [ln.strip() for ln in k._translate(kernel.LANES)[0].splitlines() if "np.dot(" in ln]
     assert len(dots) == 2, dots
     assert "reshape((79, 14))" in dots[0] and "reshape((9, 70))" in dots[1], dots
+    stored = re.findall(r"^\s*w\[\d+\] = (v\d+)$", k.source, re.M)
+    assert len(stored) >= 14 and len(stored) == len(set(stored)), stored
 
 
 def test_batched_dot_general():
