@@ -60,6 +60,24 @@ def test_normalizer_constant_column_gets_unit_std():
     assert np.all(np.isfinite(z)) and np.allclose(z[:, 1], 0.0)
 
 
+def test_normalizer_leaves_a_spread_at_float_rounding_level_unscaled():
+    """A component varying only at the level of float32 rounding of its size (the truck's
+    cosine of a tiny pitch: mean ~1, std 3e-6; a sine near 0 with std 3.6e-6) is left as it is,
+    not scaled up into noise the network would amplify; a small spread that is well above
+    rounding, and a large one far from 0, are standardized."""
+    rng = np.random.default_rng(3)
+    cols = [
+        1.0 - np.abs(rng.normal(0, 3e-6, 500)),  # floored: relative to its mean
+        rng.normal(0, 3.6e-6, 500),  # floored: the absolute floor
+        rng.normal(0, 2e-4, 500),  # kept
+        1000.0 + rng.normal(0, 0.05, 500),  # kept: 5e-5 of its mean
+    ]
+    n = Normalizer.fit(np.stack(cols, axis=1))
+    std = np.asarray(n.std)
+    assert std[0] == 1.0 and std[1] == 1.0
+    np.testing.assert_allclose(std[2:], [np.std(c) for c in cols[2:]], rtol=1e-5)
+
+
 def test_normalizer_fits_over_leading_dims():
     rng = np.random.default_rng(2)
     x = rng.normal(size=(10, 20, 3)) * 4 + 1

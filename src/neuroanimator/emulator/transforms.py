@@ -36,13 +36,19 @@ class Normalizer(eqx.Module):
     std: jnp.ndarray
 
     @classmethod
-    def fit(cls, x: np.ndarray, floor: float = 1e-6) -> Normalizer:
-        """Fit on samples ``x`` (N, D). Components that never vary get std 1 (left as is)."""
+    def fit(cls, x: np.ndarray, floor: float = 1e-5, relative: float = 1e-5) -> Normalizer:
+        """Fit on samples ``x`` (N, D). Components that do not vary beyond float32 rounding
+        get std 1 (left as they are): a spread below ``floor`` or below ``relative`` × |mean|.
+        Scaled to unit variance, such a component is mostly rounding noise, and the network
+        learns to amplify it: the truck's features of its tiny roll and pitch (cosines with
+        mean 0.9999996 and std 3e-6, a sine with std 3.6e-6) made 1e-7 of relative noise on
+        the state change a predicted wheel spin rate by 0.11 rad/s in one step; retrained the
+        same way with them left as they are, 1.6e-4, at an equal or lower error."""
         x = np.asarray(x, dtype=np.float64)
         x = x.reshape(int(np.prod(x.shape[:-1])), x.shape[-1])
         mean = x.mean(axis=0)
         std = x.std(axis=0)
-        std = np.where(std < floor, 1.0, std)
+        std = np.where(std < np.maximum(floor, relative * np.abs(mean)), 1.0, std)
         return cls(jnp.asarray(mean, jnp.float32), jnp.asarray(std, jnp.float32))
 
     def __call__(self, x):
