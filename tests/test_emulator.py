@@ -61,13 +61,13 @@ def test_normalizer_constant_column_gets_unit_std():
 
 
 def test_normalizer_leaves_a_spread_at_float_rounding_level_unscaled():
-    """A component varying only at the level of float32 rounding of its size (the truck's
-    cosine of a tiny pitch: mean ~1, std 3e-6; a sine near 0 with std 3.6e-6) is left as it is,
-    not scaled up into noise the network would amplify; a small spread that is well above
+    """A component varying only at the level of float32 rounding of its size (like the truck's
+    cosine of a tiny pitch: mean ~1, std 3e-6, or a sine near 0 with std 3.6e-6) is left as it
+    is, not scaled up into noise the network would amplify; a small spread that is well above
     rounding, and a large one far from 0, are standardized."""
     rng = np.random.default_rng(3)
     cols = [
-        1.0 - np.abs(rng.normal(0, 3e-6, 500)),  # floored: relative to its mean
+        100.0 + rng.normal(0, 5e-4, 500),  # floored by its mean alone (5e-6 of it)
         rng.normal(0, 3.6e-6, 500),  # floored: the absolute floor
         rng.normal(0, 2e-4, 500),  # kept
         1000.0 + rng.normal(0, 0.05, 500),  # kept: 5e-5 of its mean
