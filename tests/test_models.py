@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import inputs
 
 import neuroanimator as na
 from neuroanimator.evaluate import point_error
@@ -38,10 +39,6 @@ def make_teacher(name: str):
 @pytest.fixture(scope="module", params=na.models.names() + list(GENERIC))
 def teacher(request):
     return make_teacher(request.param)
-
-
-def _inputs(t, seed=0, batch=B, steps=T):
-    return t.sample_typical(np.random.default_rng(seed), batch, steps)
 
 
 # ---- conformance (every registered teacher) -------------------------------------------------
@@ -79,7 +76,7 @@ def test_spec_sizes_consistent(teacher):
 
 def test_samples_shapes_finite_bounded(teacher):
     sp = teacher.spec
-    s0, u, f = _inputs(teacher, batch=7, steps=9)
+    s0, u, f = inputs(teacher, 7, 9)
     assert s0.shape == (7, sp.nstate)
     assert u.shape == (7, 9, sp.ncontrol)
     assert f.shape == (7, 9, sp.nforce)
@@ -110,7 +107,7 @@ def test_outside_starts_are_states_beyond_typical_use(teacher):
 
 
 def test_point_error_numpy_and_jax_agree(teacher):
-    s0, u, f = _inputs(teacher, batch=3, steps=2)
+    s0, u, f = inputs(teacher, 3, 2)
     s = teacher.simulate(s0, u, f)
     e = teacher.point_error(s[:, 0], s[:, -1])
     assert e.shape == (3,) and np.all(e > 0)
@@ -122,10 +119,10 @@ def test_point_error_numpy_and_jax_agree(teacher):
 
 
 def test_samples_deterministic(teacher):
-    a, b = _inputs(teacher, seed=11), _inputs(teacher, seed=11)
+    a, b = inputs(teacher, B, T, seed=11), inputs(teacher, B, T, seed=11)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
-    c = _inputs(teacher, seed=12)
+    c = inputs(teacher, B, T, seed=12)
     assert not np.array_equal(a[0], c[0])
 
 
@@ -140,7 +137,7 @@ def test_sample_typical_is_the_three_draws_in_order(teacher, outside):
 
 
 def test_simulate_shape_row0_deterministic(teacher):
-    s0, u, f = _inputs(teacher)
+    s0, u, f = inputs(teacher, B, T)
     s = teacher.simulate(s0, u, f)
     assert s.shape == (B, T + 1, teacher.spec.nstate)
     assert np.all(np.isfinite(s))
@@ -152,7 +149,7 @@ def test_simulate_shape_row0_deterministic(teacher):
 
 def test_simulate_batch_independent(teacher):
     """Rows do not depend on the batch they are in (threaded and single-thread paths agree)."""
-    s0, u, f = _inputs(teacher, batch=9)
+    s0, u, f = inputs(teacher, 9, T)
     whole = teacher.simulate(s0, u, f)
     for i in (0, 4, 8):
         np.testing.assert_allclose(
@@ -165,7 +162,7 @@ def test_simulate_batch_independent(teacher):
 
 def test_simulate_forces_default_zero_and_controls_clipped(teacher):
     sp = teacher.spec
-    s0, u, f = _inputs(teacher)
+    s0, u, f = inputs(teacher, B, T)
     np.testing.assert_array_equal(
         teacher.simulate(s0, u), teacher.simulate(s0, u, np.zeros_like(f))
     )
@@ -179,7 +176,7 @@ def test_simulate_forces_default_zero_and_controls_clipped(teacher):
 def test_simulate_super_step_composition(teacher):
     """n=2k from s0 equals two super steps of n=k with the inputs held (controls held over each
     super step, so one super step of 2k == two of k with the same input)."""
-    s0, u, f = _inputs(teacher, steps=1)
+    s0, u, f = inputs(teacher, B, 1)
     n = teacher.spec.n
     one = teacher.simulate(s0, u, f, n=2 * n)
     two = teacher.simulate(s0, np.repeat(u, 2, axis=1), np.repeat(f, 2, axis=1), n=n)
@@ -202,7 +199,7 @@ def test_simulate_super_step_composition(teacher):
     ],
 )
 def test_simulate_bad_inputs_raise(teacher, case):
-    s0, u, f = _inputs(teacher)
+    s0, u, f = inputs(teacher, B, T)
     kw = {}
     if (case == "inf_u" and not teacher.spec.ncontrol) or (
         case == "nan_f" and not teacher.spec.nforce
@@ -236,7 +233,7 @@ def test_simulate_bad_inputs_raise(teacher, case):
 
 
 def test_points_numpy_and_jax_agree(teacher):
-    s0, u, f = _inputs(teacher)
+    s0, u, f = inputs(teacher, B, T)
     s = teacher.simulate(s0, u, f)  # (B, T+1, S)
     p = teacher.points(s)
     assert isinstance(p, np.ndarray)
@@ -251,7 +248,7 @@ def test_points_numpy_and_jax_agree(teacher):
 
 
 def test_frame_round_trip(teacher):
-    s0, u, f = _inputs(teacher, steps=1)
+    s0, u, f = inputs(teacher, B, 1)
     y = teacher.simulate(s0, u, f)[:, 1]
     for i in range(B):
         s, ui, fi = jnp.asarray(s0[i]), jnp.asarray(u[i, 0]), jnp.asarray(f[i, 0])
@@ -265,7 +262,7 @@ def test_frame_round_trip(teacher):
 
 
 def test_features_finite_and_backend_independent(teacher):
-    s0, _, _ = _inputs(teacher, batch=16)
+    s0, _, _ = inputs(teacher, 16, T)
     x = teacher.features(s0)
     assert x.shape[0] == 16 and x.ndim == 2 and np.all(np.isfinite(x))
     xj = teacher.features(jnp.asarray(s0, jnp.float32))
@@ -281,7 +278,7 @@ def test_perturb_moves_positions_only(teacher):
     """Positions with a velocity and the velocities move by ±eps (fixed signs, not all alike:
     not a translation of the whole model), angles without a velocity by eps, quaternions turn
     by eps; nothing else changes."""
-    s0, _, _ = _inputs(teacher)
+    s0, _, _ = inputs(teacher, B, T)
     p = teacher.perturb(s0, 1e-3)
     moved = sorted(teacher.perturbed_coordinates())
     angles = sorted(set(teacher.spec.angle_state) - set(moved))
@@ -331,7 +328,7 @@ def test_pendulum_simulate_matches_mj_step_loop(pend):
     """simulate (mujoco.rollout, inputs held, subsampled) == a plain mj_step loop with ctrl and
     xfrc_applied set by hand."""
     m = pend.model
-    s0, u, f = _inputs(pend, seed=9, batch=3, steps=4)
+    s0, u, f = inputs(pend, 3, 4, seed=9)
     u = u * 1.7  # some out of bounds: simulate clips them, as MuJoCo's ctrlrange does
     out = pend.simulate(s0, u, f)
     bodies = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"link{k}") for k in (1, 2, 3)]
@@ -362,7 +359,7 @@ def test_pendulum_default_teacher_is_converged(pend):
     assert fine.spec.dt_super == pytest.approx(pend.spec.dt_super)
     steps = round(2.0 / pend.spec.dt_super)
     assert steps * pend.spec.dt_super == pytest.approx(2.0)
-    s0, u, f = _inputs(pend, seed=2024, batch=64, steps=steps)
+    s0, u, f = inputs(pend, 64, steps, seed=2024)
     a = pend.simulate(s0, u, f)
     b = fine.simulate(s0, u, f)
     err = point_error(pend, a[:, -1], b[:, -1])
@@ -417,7 +414,7 @@ def test_pendulum_motor_turns_joint_its_way(pend):
 
 def test_declared_capabilities(teacher):
     """What render, bench, train and demo ask of a teacher is declared on the interface."""
-    s0, _, _ = _inputs(teacher)
+    s0, _, _ = inputs(teacher, B, T)
     assert teacher.simulator_threads() >= 1
     p = np.asarray(teacher.points(s0))
     assert not teacher.point_names or len(teacher.point_names) == p.shape[-2]
@@ -450,7 +447,7 @@ def test_declared_reflection_is_a_symmetry_of_the_teacher(teacher):
     mlow, mhigh = (r.apply(np.zeros(sp.nstate), b, np.zeros(sp.nforce))[1] for b in (low, high))
     np.testing.assert_array_equal(np.minimum(mlow, mhigh), low)
     np.testing.assert_array_equal(np.maximum(mlow, mhigh), high)
-    s0, u, f = _inputs(teacher, seed=11, batch=3, steps=8)
+    s0, u, f = inputs(teacher, 3, 8, seed=11)
     np.testing.assert_array_equal(
         np.concatenate(r.apply(*r.apply(s0, u[:, 0], f[:, 0])), axis=-1),
         np.concatenate([s0, u[:, 0], f[:, 0]], axis=-1),

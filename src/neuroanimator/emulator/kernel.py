@@ -49,7 +49,6 @@ import tempfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -401,7 +400,14 @@ class _Gen:
         return self.elementwise("({2} if {0} else {1})", [pred, *cases], eqn.outvars[0].aval)
 
     def dot(self, eqn, lhs, rhs) -> _Sym:
-        (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
+        aval = eqn.outvars[0].aval
+        return self.dot_general(
+            eqn.params["dimension_numbers"], lhs, rhs, tuple(aval.shape), aval.dtype
+        )
+
+    def dot_general(self, dimension_numbers, lhs, rhs, out_shape: tuple, dtype) -> _Sym:
+        """``lax.dot_general(lhs, rhs, dimension_numbers)`` of output ``out_shape``."""
+        (lc, rc), (lb, rb) = dimension_numbers
         lshape, rshape = (
             np.shape(lhs) if not isinstance(lhs, _Sym) else lhs.shape,
             (np.shape(rhs) if not isinstance(rhs, _Sym) else rhs.shape),
@@ -415,8 +421,6 @@ class _Gen:
         li = np.arange(int(np.prod(lshape))).reshape(lshape).transpose((*lb, *lfree, *lc))
         ri = np.arange(int(np.prod(rshape))).reshape(rshape).transpose((*rb, *rfree, *rc))
         li, ri = li.reshape(NB, NI, NK), ri.reshape(NB, NJ, NK)
-        out_shape = tuple(eqn.outvars[0].aval.shape)
-        dtype = eqn.outvars[0].aval.dtype
         macs, traced = NB * NI * NJ * NK, isinstance(lhs, _Sym) and isinstance(rhs, _Sym)
         if macs <= SMALL_DOT or (
             self.lanes and NK <= LANE_DOT_K and macs <= (SMALL_DOT_LANES if traced else LANE_DOT_C)
@@ -617,11 +621,8 @@ class _Gen:
         zoo models, old and new kernels alternated in one run on 2 cores)."""
         sizes = [m.shape[0] for m in mats]
         aval = eqn.outvars[0].aval
-        whole = SimpleNamespace(
-            params=eqn.params,
-            outvars=[SimpleNamespace(aval=SimpleNamespace(shape=(sum(sizes),), dtype=aval.dtype))],
-        )
-        out = self.dot(whole, np.concatenate(mats), x).elems
+        dims = eqn.params["dimension_numbers"]
+        out = self.dot_general(dims, np.concatenate(mats), x, (sum(sizes),), aval.dtype).elems
         cuts = np.cumsum([0, *sizes])
         return [_Sym(out[a:b], aval.dtype) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
 
