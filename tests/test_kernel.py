@@ -185,7 +185,7 @@ def test_zoo_steps_and_rollouts(model):
         nxt = [np.asarray(step(a, b, c)) for a, b, c in rows]
         loop.append(np.stack(nxt))
     loop = np.stack(loop, axis=1)
-    # rounding differences grow along a rollout (the truck's wheel spins amplify them most):
+    # rounding differences grow along a rollout (most in the chaotic ones):
     # the kernel may stray from the step-by-step loop no further than XLA's own batched scan
     xla = np.asarray(jax.jit(jax.vmap(lambda a, b, c: rollout_jax(emu, a, b, c)))(s0, u, f))
     own = np.max(np.abs(xla - loop), axis=(0, 1))
