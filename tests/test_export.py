@@ -50,13 +50,14 @@ def test_onnx_metadata_and_batches(exported, model):
     assert md["dt_super"] == pytest.approx(emu.spec.dt_super)
     assert md["point_names"] == list(emu.teacher.point_names)
     assert md["training"] == emu.metadata and "command" in md["training"]
-    assert md["source"] == model
+    assert md["source"] == model and md["dtype"] == "float32"
     t = emu.teacher
     rng = np.random.default_rng(5)
     s = t.sample_states(rng, 5).astype(np.float32)
     u = t.sample_controls(rng, 5, 1)[:, 0].astype(np.float32)
     f = t.sample_forces(rng, 5, 1)[:, 0].astype(np.float32)
     run = OnnxStep(path)
+    assert run.dtype == np.float32
     s5, p5 = run.step(s, u, f)
     s1, p1 = run.step(s[2:3], u[2:3], f[2:3])  # the batch size is free (the same up to the
     # rounding of another matrix-product order)
@@ -64,6 +65,25 @@ def test_onnx_metadata_and_batches(exported, model):
     np.testing.assert_allclose(s1[0], s5[2], rtol=1e-3, atol=1e-3)
     assert p5.shape == (5, len(t.point_names), 3)
     np.testing.assert_allclose(p5, np.asarray(t.points(s5)), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("model", ["pendulum", "lander"])
+def test_a_float64_export_is_the_jax_step_to_double_precision(exported, model, tmp_path):
+    """In double precision the conversion itself is checked: in float32 the chaotic pendulum's
+    worst rollout strays ~1e-3 from JAX (as far as JAX's own two float32 evaluations do); in
+    float64 onnxruntime and JAX's float64 rollout agree to ~5e-12 over 2 s. jax2onnx computes
+    atan2 (a free body's heading) in float32 (onnxruntime's Atan has no double kernel), hence
+    the lander's looser bound."""
+    emu, _ = exported[model]
+    path = export_onnx(
+        emu, tmp_path / "d.onnx", batch=1 if model == "lander" else None, float64=True
+    )
+    assert OnnxStep(path).dtype == np.float64 and read_metadata(path)["dtype"] == "float64"
+    res = check_export(emu, path, seconds=2.0)
+    assert res["dtype"] == "float64" and "float32_floor" not in res
+    assert res["max_point_error"] < {"pendulum": 1e-9, "lander": 1e-6}[model]
+    # what float32 itself costs over the rollout is far above the conversion's error
+    assert res["float32_rounding"] > 10 * res["max_point_error"]
 
 
 def test_a_fixed_batch_export_is_smaller_and_the_same_step(exported, tmp_path):
@@ -141,6 +161,7 @@ def test_cli_export(tmp_path):
     )
     assert res["out"] == "p.onnx" and (tmp_path / "p.onnx").stat().st_size == res["bytes"]
     assert res["max_point_error"] <= max(1e-4, 4 * res["float32_floor"])
+    assert res["dtype"] == "float32"
     before = (tmp_path / "p.onnx").read_bytes()
     for bad in (
         ("pendulum", "--out", "p.txt"),
@@ -151,4 +172,6 @@ def test_cli_export(tmp_path):
         assert r.returncode == 1 and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert (tmp_path / "p.onnx").read_bytes() == before  # a refused export touched nothing
+    r = cli("export", "pendulum", "--out", "d.onnx", "--seconds", 1, "--float64", cwd=tmp_path)
+    assert r.returncode == 0 and "float64" in r.stdout and "strays" in r.stdout, r.stderr
     assert json.loads(json.dumps(read_metadata(tmp_path / "p.onnx")["spec"]))["name"] == "pendulum"

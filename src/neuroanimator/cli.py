@@ -656,6 +656,14 @@ def export(
             "or the viewer); default: any batch size."
         ),
     ] = None,
+    float64: Annotated[
+        bool,
+        typer.Option(
+            "--float64",
+            help="Export in double precision (inputs, weights, every operation), checked "
+            "against JAX's float64 rollout; default: float32, what browsers and game engines run.",
+        ),
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Export the emulator's super step (operator chain included) to ONNX and check it with
@@ -674,7 +682,7 @@ def export(
     with _progress(as_json) as prog:
         bar = _lazy_bar(prog, f"{emu.spec.name}: export")
         bar(0, 2, "converting (jax2onnx)")
-        path = export_onnx(emu, out_path, source=emulator, batch=batch)
+        path = export_onnx(emu, out_path, source=emulator, batch=batch, float64=float64)
         bar(1, 2, "checking in onnxruntime against JAX")
         res = {
             "out": str(path),
@@ -686,10 +694,15 @@ def export(
     if as_json:
         _emit(res)
     else:
+        beside = (
+            f"JAX's float32 rollout strays {res['float32_rounding']:.1e} from its float64 one"
+            if float64
+            else f"JAX's own float32 rounding grows to {res['float32_floor']:.1e}"
+        )
         out.print(
-            f"wrote {path} ({res['bytes'] / 1e3:.0f} kB); onnxruntime vs JAX over "
-            f"{seconds:g} s: key points within {res['max_point_error']:.1e} of the model's "
-            f"length (JAX's own float32 rounding grows to {res['float32_floor']:.1e})"
+            f"wrote {path} ({res['bytes'] / 1e3:.0f} kB, {res['dtype']}); onnxruntime vs JAX "
+            f"over {seconds:g} s: key points within {res['max_point_error']:.1e} of the "
+            f"model's length ({beside})"
         )
 
 

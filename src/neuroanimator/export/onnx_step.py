@@ -15,7 +15,10 @@ has an uncertainty model, is the step's training-envelope score (above 1: the st
 the data the emulator was checked on; a viewer warns). ``batch=N`` fixes B instead: a graph for
 one batch size, with no shape arithmetic on the batch at run time (the dynamic B costs ~500 of
 the truck's ~1,360 nodes, and at batch 1 nodes are what a step's time goes to); the viewer runs
-N = 1. The model's metadata
+N = 1. ``float64=True`` exports the same step in double precision (inputs, weights and every
+operation), for users who want it and as the check that the conversion itself is exact: in
+float64 a chaotic rollout's rounding stays far below what float32 rounding alone grows into,
+so onnxruntime and JAX must agree closely where in float32 they need not. The model's metadata
 (``metadata_props``) holds the spec, the super step, the key points' names, the model's length
 and the emulator's provenance (the command and data seed that trained it) as JSON strings under
 keys prefixed ``neuroanimator.``.
@@ -29,6 +32,7 @@ import os
 import warnings
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -71,7 +75,21 @@ def step_function(emulator: Emulator):
     return step
 
 
-def metadata(emulator: Emulator, source: str = "", batch: int | None = None) -> dict[str, str]:
+def as_float64(emulator: Emulator) -> Emulator:
+    """The emulator with its floating-point arrays (weights, normalizers, uncertainty model)
+    in float64; to be traced and run inside ``jax.enable_x64(True)``."""
+
+    def up(x):
+        if isinstance(x, np.ndarray) and np.issubdtype(x.dtype, np.floating):
+            return x.astype(np.float64)
+        return x.astype(jnp.float64) if eqx.is_inexact_array(x) else x
+
+    return jax.tree.map(up, emulator)
+
+
+def metadata(
+    emulator: Emulator, source: str = "", batch: int | None = None, float64: bool = False
+) -> dict[str, str]:
     """The ONNX model's ``metadata_props``: JSON strings a reader needs to run the step."""
     t = emulator.teacher
     return {
@@ -83,12 +101,15 @@ def metadata(emulator: Emulator, source: str = "", batch: int | None = None) -> 
         "neuroanimator.training": emulator.metadata_json,
         "neuroanimator.source": source,
         "neuroanimator.batch": json.dumps(batch),
+        "neuroanimator.dtype": "float64" if float64 else "float32",
     }
 
 
-def to_onnx_model(emulator: Emulator, source: str = "", batch: int | None = None):
+def to_onnx_model(
+    emulator: Emulator, source: str = "", batch: int | None = None, float64: bool = False
+):
     """The emulator's super step as an ``onnx.ModelProto`` (see the module docstring): for
-    any batch size, or for ``batch`` samples only."""
+    any batch size, or for ``batch`` samples only; in float32, or in float64."""
     try:
         import jax2onnx
     except ImportError:  # pragma: no cover - a dependency of the package
@@ -99,14 +120,15 @@ def to_onnx_model(emulator: Emulator, source: str = "", batch: int | None = None
     B = "B" if batch is None else int(batch)
     # jax2onnx logs a warning per untyped shape constant it drops; they are harmless
     logging.getLogger("onnx_ir").setLevel(logging.ERROR)
-    with warnings.catch_warnings():  # its own deprecated int() calls, not ours
-        warnings.simplefilter("ignore", DeprecationWarning)
+    with warnings.catch_warnings(), jax.enable_x64(float64):
+        warnings.simplefilter("ignore", DeprecationWarning)  # its own deprecated int() calls
         model = jax2onnx.to_onnx(
-            step_function(emulator),
+            step_function(as_float64(emulator) if float64 else emulator),
             [(B, sp.nstate), (B, sp.ncontrol), (B, sp.nforce)],
             model_name=f"neuroanimator_{sp.name}",
             input_names=list(INPUTS),
             output_names=list(outputs(emulator)),
+            enable_double_precision=float64,
         )
     model.producer_name = "neuroanimator"
     model.producer_version = __version__
@@ -116,17 +138,22 @@ def to_onnx_model(emulator: Emulator, source: str = "", batch: int | None = None
         + ", ".join(outputs(emulator))
     )
     del model.metadata_props[:]
-    for k, v in metadata(emulator, source, batch).items():
+    for k, v in metadata(emulator, source, batch, float64).items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v
     return model
 
 
 def export_onnx(
-    emulator: Emulator, path: str | os.PathLike, source: str = "", batch: int | None = None
+    emulator: Emulator,
+    path: str | os.PathLike,
+    source: str = "",
+    batch: int | None = None,
+    float64: bool = False,
 ) -> Path:
     """Write the emulator's super step to ``path`` (.onnx) atomically and check it loads; for
-    any batch size, or for ``batch`` samples only (see the module docstring).
+    any batch size, or for ``batch`` samples only; in float32, or in float64 (see the module
+    docstring).
 
     Raises:
         ConfigError: the path is a directory or its folder cannot be written.
@@ -136,7 +163,7 @@ def export_onnx(
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{path} is a directory; give a file name such as model.onnx")
-    model = to_onnx_model(emulator, source, batch)
+    model = to_onnx_model(emulator, source, batch, float64)
     onnx.checker.check_model(model)
     try:
         with atomic_output(path, ".onnx") as tmp:
@@ -163,10 +190,12 @@ def read_metadata(path: str | os.PathLike) -> dict:
 
 
 class OnnxStep:
-    """An exported model run by onnxruntime: ``step(s, u, f)`` on float32 batches and a host
+    """An exported model run by onnxruntime: ``step(s, u, f)`` on batches and a host
     ``rollout`` with the shapes of ``Emulator.rollout`` (used to check an export against the
     JAX rollout). ``batch``: the batch size the graph was exported for, None for any; a
-    rollout of a fixed-batch graph runs its batch in slices of that size."""
+    rollout of a fixed-batch graph runs its batch in slices of that size. ``dtype``: the
+    graph's float type (np.float32, or np.float64 for a double-precision export); inputs are
+    converted to it."""
 
     def __init__(self, path: str | os.PathLike):
         import onnxruntime as ort
@@ -176,9 +205,11 @@ class OnnxStep:
         self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         b = self.session.get_inputs()[0].shape[0]
         self.batch: int | None = b if isinstance(b, int) else None
+        double = self.session.get_inputs()[0].type == "tensor(double)"
+        self.dtype = np.dtype(np.float64 if double else np.float32)
 
     def _feed(self, s, u, f) -> dict:
-        feed = {k: np.asarray(a, np.float32) for k, a in zip(INPUTS, (s, u, f), strict=True)}
+        feed = {k: np.asarray(a, self.dtype) for k, a in zip(INPUTS, (s, u, f), strict=True)}
         if self.batch is not None and len(feed["state"]) != self.batch:
             raise ConfigError(f"this export runs batches of {self.batch}, not {len(feed['state'])}")
         return feed
@@ -204,7 +235,7 @@ class OnnxStep:
                     for i in range(0, len(s0), n)
                 ]
             )
-        s = np.asarray(s0, np.float32)
+        s = np.asarray(s0, self.dtype)
         out = [s]
         for t in range(u.shape[1]):
             s, _ = self.step(s, u[:, t], f[:, t])
@@ -236,6 +267,10 @@ def check_export(
     that depends on where it enters, so one such sample alone can understate it (the first
     alone was 6.7× below onnxruntime's difference in the pendulum's worst rollout on an AVX2
     machine, the second 2.9×).
+
+    A float64 export is compared with JAX's float64 rollout of the same step instead, and
+    ``float32_rounding`` (in place of the floors) is how far JAX's float32 rollout strays
+    from that float64 one: what float32 itself costs over the rollout.
     """
     from ..emulator.rollout import batch_rollout, host_inputs
 
@@ -248,6 +283,18 @@ def check_export(
     s0, u, f = host_inputs(t, *t.sample_typical(rng, batch, T))
     ref = emulator.rollout(s0, u, f)
     got = run.rollout(s0, u, f).astype(np.float64)
+    head = {"seconds": T * t.spec.dt_super, "rollouts": batch, "seed": CHECK_SEED}
+    if run.dtype == np.float64:
+        exact = _rollout_float64(emulator, s0, u, f)
+        err = _point_error(t, exact, got)
+        return {
+            **head,
+            "dtype": "float64",
+            "one_step_point_error": float(np.max(_point_error(t, exact[:, :2], got[:, :2]))),
+            "max_point_error": float(np.max(err)),
+            "median_point_error": float(np.median(err)),
+            "float32_rounding": float(np.max(_point_error(t, exact, ref))),
+        }
     unfolded = np.asarray(jax.jit(batch_rollout)(emulator, s0, u, f), np.float64)
     nudged = emulator.rollout(np.nextafter(s0, np.float32(np.inf)).astype(np.float32), u, f)
     err = _point_error(t, ref, got)
@@ -257,12 +304,29 @@ def check_export(
         "float32_one_ulp": float(np.max(_point_error(t, ref, nudged))),
     }
     return {
-        "seconds": T * t.spec.dt_super,
-        "rollouts": batch,
-        "seed": CHECK_SEED,
+        **head,
+        "dtype": "float32",
         "one_step_point_error": float(np.max(first)),
         "max_point_error": float(np.max(err)),
         "median_point_error": float(np.median(err)),
         "float32_floor": max(floors.values()),
         **floors,
     }
+
+
+def _rollout_float64(emulator: Emulator, s0, u, f) -> np.ndarray:
+    """JAX's rollout, in float64, of the step a float64 export holds: (B, T+1, S)."""
+    with jax.enable_x64(True):
+        step = step_function(as_float64(emulator))
+
+        def body(s, uf):
+            s1 = step(s, *uf)[0]
+            return s1, s1
+
+        @jax.jit
+        def roll(s, u, f):
+            return jax.lax.scan(body, s, (jnp.swapaxes(u, 0, 1), jnp.swapaxes(f, 0, 1)))[1]
+
+        x = [np.asarray(a, np.float64) for a in (s0, u, f)]
+        states = np.asarray(roll(*x))
+    return np.concatenate([x[0][:, None], np.swapaxes(states, 0, 1)], axis=1)
