@@ -8,6 +8,14 @@ Prints JSON. ``fps`` is measured at the display's pace (headless Chromium paces 
 frame has (software rendering, SwiftShader, on this machine's CPU cores). ``step_ms`` is the
 median time of one ``session.run`` of the super step in the page (onnxruntime-web, WebAssembly,
 one thread), ``onnxruntime_us`` the same ONNX file's step from Python (onnxruntime, CPU).
+
+Where the frames go, display-paced: ``frame_ms_p50`` / ``frame_ms_p90`` (intervals between
+animation frames), ``frames_late`` (the share of intervals longer than 1.5 display frames: a
+frame missed), and ``cpu_cores``, the CPU time Chromium's processes took per second of the
+measurement, by process type (``gpu-process`` rasterizes and composites, in software here;
+``renderer`` runs the page's JavaScript and the emulator). Unpaced, Chromium runs animation
+frames without producing each one on screen, so ``fps_unpaced`` bounds the page's own work per
+frame, not the rendering's.
 """
 
 from __future__ import annotations
@@ -20,9 +28,36 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 
 from neuroanimator.export import OnnxStep
 from neuroanimator.export.viewer import CHROMIUM_ARGS, ZOO, build_site, chromium_path, running
+
+# the animation frames' timestamps (ms) over ``ms`` milliseconds
+_FRAME_TIMES = """(ms) => new Promise((done) => {
+  const t = [];
+  const tick = (now) => {
+    t.push(now);
+    if (now - t[0] < ms) requestAnimationFrame(tick); else done(t);
+  };
+  requestAnimationFrame(tick);
+})"""
+
+
+def _browser_cpu() -> dict[str, float]:
+    """CPU seconds (user + system) so far of this process's Chromium descendants, by type."""
+    out: dict[str, float] = {}
+    for p in psutil.Process().children(recursive=True):
+        try:
+            cmd = p.cmdline()
+            if not cmd or "chrom" not in Path(cmd[0]).name.lower():
+                continue
+            kind = next((a[7:] for a in cmd if a.startswith("--type=")), "browser")
+            c = p.cpu_times()
+            out[kind] = out.get(kind, 0.0) + c.user + c.system
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            continue
+    return out
 
 
 def _page_figures(browser, url: str, model: str, seconds: float) -> dict:
@@ -34,13 +69,22 @@ def _page_figures(browser, url: str, model: str, seconds: float) -> dict:
     page.wait_for_function("document.body.dataset.ready === '1'", timeout=60000)
     load = time.perf_counter() - t0
     page.wait_for_timeout(1000)  # warm up
-    f0 = page.evaluate("window.neuroanimator.frames")
-    t1 = time.perf_counter()
-    page.wait_for_timeout(int(1000 * seconds))
-    fps = (page.evaluate("window.neuroanimator.frames") - f0) / (time.perf_counter() - t1)
+    c0, t1 = _browser_cpu(), time.perf_counter()
+    times = np.asarray(page.evaluate(_FRAME_TIMES, 1000 * seconds))
+    c1, wall = _browser_cpu(), time.perf_counter() - t1
     step_ms = page.evaluate("window.neuroanimator.stepMs")
     page.close()
-    return {"first_load_s": load, "fps": fps, "step_ms": step_ms, "errors": errors}
+    dt = np.diff(times)
+    return {
+        "first_load_s": load,
+        "fps": 1000 * len(dt) / (times[-1] - times[0]),
+        "frame_ms_p50": float(np.median(dt)),
+        "frame_ms_p90": float(np.percentile(dt, 90)),
+        "frames_late": float(np.mean(dt > 1.5 * 1000 / 60)),
+        "cpu_cores": {k: round((v - c0.get(k, 0.0)) / wall, 2) for k, v in c1.items()},
+        "step_ms": step_ms,
+        "errors": errors,
+    }
 
 
 def _onnxruntime_us(path: Path, nstate: int, ncontrol: int, nforce: int, n: int = 2000) -> float:
