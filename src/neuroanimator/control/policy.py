@@ -53,6 +53,7 @@ from ..emulator.io import (
 )
 from ..emulator.networks import MLP
 from ..emulator.rollout import fold, rollout_feedback
+from ..emulator.train import trainable
 from ..emulator.transforms import Normalizer
 from ..errors import ConfigError, EmulatorError
 from ..models.base import AbstractTeacher
@@ -325,7 +326,7 @@ def train_policy(
     loss = _policy_loss(emu, family, steps, round(config.hold / emulator.spec.dt_super))
     sched = optax.cosine_decay_schedule(config.learning_rate, config.iterations, alpha=0.1)
     opt = optax.chain(optax.clip_by_global_norm(config.clip), optax.adam(sched))
-    params, static = eqx.partition(policy, eqx.is_inexact_array)
+    params, static = trainable(policy)  # the input normalizer stays as fitted
     opt_state = opt.init(params)
 
     @jax.jit
