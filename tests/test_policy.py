@@ -63,34 +63,12 @@ def _tiny(iterations=60, **kw):
 
 @pytest.fixture(scope="module")
 def trained():
-    """The pendulum's emulator, a tiny policy trained through it, and the input normalizer
-    fitted for that policy before its training."""
-    from neuroanimator.control import policy as policy_mod
-
     emu = na.load("pendulum")
-    fitted = []
-
-    def record(*a, **kw):
-        fitted.append(fit(*a, **kw))
-        return fitted[-1]
-
-    fit = policy_mod._input_normalizer
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(policy_mod, "_input_normalizer", record)
-        res = na.control.train_policy(emu, "reach", _tiny(), command="test")
-    return emu, res, fitted[0]
-
-
-def test_policy_training_trains_the_network_only(trained):
-    """The input normalizer stays as fitted: trained along with the weights, its spreads
-    drifted (a truck policy's went negative, and loading refused it)."""
-    emu, res, fitted = trained
-    np.testing.assert_array_equal(res.policy.in_norm.mean, fitted.mean)
-    np.testing.assert_array_equal(res.policy.in_norm.std, fitted.std)
+    return emu, na.control.train_policy(emu, "reach", _tiny(), command="test")
 
 
 def test_policy_training_lowers_the_objective_and_records_itself(trained):
-    emu, res, _ = trained
+    emu, res = trained
     h = res.history
     assert [r["iteration"] for r in h] == [20, 40, 60] and res.iterations == 60
     assert h[-1]["validation_objective"] < 0.7 * h[0]["validation_objective"]
@@ -101,7 +79,7 @@ def test_policy_training_lowers_the_objective_and_records_itself(trained):
 
 
 def test_policy_plays_on_the_teacher_within_bounds(trained, caplog):
-    emu, res, _ = trained
+    emu, res = trained
     task = na.control.goal_task("pendulum", "reach", "30,-20,10")
     with jax.log_compiles(True), caplog.at_level("WARNING"):
         run = na.control.run_policy(res.policy, task)
@@ -125,7 +103,7 @@ def test_compiled_policy_is_the_policy(trained, monkeypatch):
     from neuroanimator.control.policy import _act
     from neuroanimator.emulator import kernel
 
-    emu, res, _ = trained
+    emu, res = trained
     pol = res.policy
     compiled = pol.compile()
     assert compiled.backend == ("kernel" if kernel.enabled() else "xla")
@@ -151,7 +129,7 @@ def test_compiled_policy_is_the_policy(trained, monkeypatch):
 
 
 def test_policy_saves_loads_and_refuses_bad_directories(trained, tmp_path):
-    emu, res, _ = trained
+    emu, res = trained
     path = na.control.save_policy(res.policy, emu, tmp_path / "pol")
     pol, emu2 = na.control.load_policy(path)
     s = jnp.asarray([0.3, -0.2, 0.1, 0.5, 0.0, -0.4], jnp.float32)

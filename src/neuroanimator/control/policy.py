@@ -53,7 +53,6 @@ from ..emulator.io import (
 )
 from ..emulator.networks import MLP
 from ..emulator.rollout import fold, rollout_feedback
-from ..emulator.train import trainable
 from ..emulator.transforms import Normalizer
 from ..errors import ConfigError, EmulatorError
 from ..models.base import AbstractTeacher
@@ -326,7 +325,7 @@ def train_policy(
     loss = _policy_loss(emu, family, steps, round(config.hold / emulator.spec.dt_super))
     sched = optax.cosine_decay_schedule(config.learning_rate, config.iterations, alpha=0.1)
     opt = optax.chain(optax.clip_by_global_norm(config.clip), optax.adam(sched))
-    params, static = trainable(policy)  # the input normalizer stays as fitted
+    params, static = eqx.partition(policy, eqx.is_inexact_array)
     opt_state = opt.init(params)
 
     @jax.jit

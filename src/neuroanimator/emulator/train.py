@@ -206,12 +206,11 @@ def _batch_loss(params, static, S, U, F, idx, t0, K, scale):
     return jnp.mean(jax.vmap(lambda a, b, c: _window_loss(emu, a, b, c, scale))(s, u, f))
 
 
-def trainable(module: eqx.Module):
-    """``(params, static)`` of a module with a network ``.net`` (an emulator, a policy): only
-    the network's weights are trained; the normalizers and everything else stay as fitted."""
-    filt = jax.tree_util.tree_map(lambda _: False, module)
-    net = jax.tree_util.tree_map(eqx.is_array, module.net)
-    return eqx.partition(module, eqx.tree_at(lambda m: m.net, filt, replace=net))
+def _trainable(emu: Emulator):
+    """Only the network's weights are trained; the normalizers stay as fitted."""
+    filt = jax.tree_util.tree_map(lambda _: False, emu)
+    filt = eqx.tree_at(lambda e: e.net, filt, replace=jax.tree_util.tree_map(eqx.is_array, emu.net))
+    return eqx.partition(emu, filt)
 
 
 def train(
@@ -265,7 +264,7 @@ def train(
         emu = dataclasses.replace(init, teacher=teacher, uncertainty=None)
     else:
         emu = init_emulator(teacher, train_set, config, key=k_init, pairs=pairs)
-    params, static = trainable(emu)
+    params, static = _trainable(emu)
 
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     S, U, F = f32(train_set.states), f32(train_set.controls), f32(train_set.forces)
