@@ -140,6 +140,19 @@ def test_policy_saves_loads_and_refuses_bad_directories(trained, tmp_path):
     assert pol.metadata == res.policy.metadata and emu2.spec.name == "pendulum"
     with pytest.raises(EmulatorError, match="not a policy directory"):
         na.control.load_policy(tmp_path)
+    # the input normalizer is trained with the weights: a scale that changed sign is a policy
+    # (the same one, with the sign moved into its input), a zero scale is refused
+    original = (path / "policy.json").read_text()
+    meta = json.loads(original)
+    meta["normalizer"]["std"][0] *= -1
+    (path / "policy.json").write_text(json.dumps(meta))
+    flipped, _ = na.control.load_policy(path)
+    assert float(flipped.in_norm.std[0]) == -float(res.policy.in_norm.std[0])
+    meta["normalizer"]["std"][0] = 0.0
+    (path / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(EmulatorError, match="zero"):
+        na.control.load_policy(path)
+    (path / "policy.json").write_text(original)
     w = dict(np.load(path / "weights.npz"))
     w["w0"][0, 0] = np.nan
     np.savez(path / "weights.npz", **w)

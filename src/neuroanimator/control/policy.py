@@ -540,7 +540,8 @@ def load_policy(path: str | os.PathLike) -> tuple[Policy, Emulator]:
         raise EmulatorError(f"{p}: corrupt policy ({type(e).__name__}: {e})") from None
     if norm.mean.shape != (netm["n_in"],) or norm.std.shape != (netm["n_in"],):
         raise EmulatorError(f"{p}/policy.json: normalizer sizes do not match the network")
-    _check_finite(p, arrays, {"input": norm}, "policy.json")
+    # trained with the weights (``train_policy``), the input scale may change sign
+    _check_finite(p, arrays, {"input": norm}, "policy.json", trained_scale=True)
     _family(emulator.spec.name, task)
     policy = Policy(net, norm, emulator.teacher, task, json.dumps(meta.get("training", {})))
     x = policy.inputs(*(jnp.zeros(emulator.spec.nstate),) * 2, 0.0)

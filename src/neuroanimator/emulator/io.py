@@ -244,19 +244,26 @@ def _read_weights(path: Path) -> dict[str, np.ndarray]:
 
 
 def _check_finite(
-    p: Path, arrays: dict, normalizers: dict[str, Normalizer], described_in: str = "emulator.json"
+    p: Path,
+    arrays: dict,
+    normalizers: dict[str, Normalizer],
+    described_in: str = "emulator.json",
+    trained_scale: bool = False,
 ) -> None:
     """Refuse weights or normalizers ({name: normalizer}, kept in ``described_in``) that are
     not finite (or a scale that is not positive): such a network would only ever produce
-    NaNs."""
+    NaNs. ``trained_scale``: the normalizers were trained with the weights (a policy's input
+    scale is), so a scale may have any sign but not be zero."""
     bad = sorted(k for k, a in arrays.items() if a.dtype.kind == "f" and not np.isfinite(a).all())
     if bad:
         raise EmulatorError(f"{p}/weights.npz: non-finite values in {', '.join(bad)}")
     for name, nm in normalizers.items():
         mean, std = np.asarray(nm.mean), np.asarray(nm.std)
-        if not (np.isfinite(mean).all() and np.isfinite(std).all() and (std > 0).all()):
+        scale_ok = (std != 0).all() if trained_scale else (std > 0).all()
+        if not (np.isfinite(mean).all() and np.isfinite(std).all() and scale_ok):
+            what = "zero" if trained_scale else "non-positive"
             raise EmulatorError(
-                f"{p}/{described_in}: the {name} normalizer has non-finite or non-positive values"
+                f"{p}/{described_in}: the {name} normalizer has non-finite or {what} values"
             )
 
 
