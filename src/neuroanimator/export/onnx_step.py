@@ -315,18 +315,10 @@ def check_export(
 
 
 def _rollout_float64(emulator: Emulator, s0, u, f) -> np.ndarray:
-    """JAX's rollout, in float64, of the step a float64 export holds: (B, T+1, S)."""
+    """JAX's rollout, in float64, of the step a float64 export holds (the folded chain; the
+    controls come clipped from ``host_inputs``): (B, T+1, S)."""
+    from ..emulator.rollout import batch_rollout
+
     with jax.enable_x64(True):
-        step = step_function(as_float64(emulator))
-
-        def body(s, uf):
-            s1 = step(s, *uf)[0]
-            return s1, s1
-
-        @jax.jit
-        def roll(s, u, f):
-            return jax.lax.scan(body, s, (jnp.swapaxes(u, 0, 1), jnp.swapaxes(f, 0, 1)))[1]
-
         x = [np.asarray(a, np.float64) for a in (s0, u, f)]
-        states = np.asarray(roll(*x))
-    return np.concatenate([x[0][:, None], np.swapaxes(states, 0, 1)], axis=1)
+        return np.asarray(jax.jit(batch_rollout)(fold(as_float64(emulator)), *x))
