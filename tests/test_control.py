@@ -351,6 +351,28 @@ def test_land_objective_weighs_tilt_and_drift_near_the_ground_only():
     assert cost(0.1, tilt_deg=15) > cost(0.1, tilt_deg=5)
 
 
+def test_land_objective_has_finite_gradients_far_above_the_ground():
+    # the near-ground weight was 1/(1 + exp((h - near)/width)): its exponential overflowed
+    # float32 ~23 m up, and its gradient (inf/inf) made a policy's whole gradient NaN
+    from neuroanimator.control.tasks.lander import QW, VZ, Z, land_objective
+
+    T = 6
+    s = np.zeros((T + 1, 13), np.float32)
+    s[:, QW] = 1.0
+    s[:, VZ] = np.linspace(-1.0, 2.0, T + 1)
+    objective = land_objective((1.0, -1.0))
+    u = jnp.full((T, 4), 0.3)
+    for z in (0.5, 10.0, 40.0, 400.0):
+        st = s.copy()
+        st[:, Z] = z
+        value, grad = jax.value_and_grad(objective, argnums=(0, 1))(jnp.asarray(st), u)
+        assert np.isfinite(float(value)), z
+        assert all(np.isfinite(np.asarray(g)).all() for g in grad), z
+    assert float(J.near_ground(jnp.float32(400.0), 0.8, 0.25)) == 0.0
+    assert float(J.near_ground(jnp.float32(-5.0), 0.8, 0.25)) == pytest.approx(1.0)
+    assert float(J.near_ground(jnp.float32(0.8), 0.8, 0.25)) == pytest.approx(0.5)
+
+
 def test_lander_touchdown_detector(lander):
     from neuroanimator.control.tasks.lander import touchdown
     from neuroanimator.models.lander import GRAVITY, HOVER, REST_HEIGHT

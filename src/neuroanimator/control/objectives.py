@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 
+import jax
 import jax.numpy as jnp
 
 TermFn = Callable[[jnp.ndarray, jnp.ndarray], jnp.ndarray]
@@ -172,8 +173,10 @@ def tilt_error(quat: int, mu: float = 1.0, *, along_the_way: bool = False) -> Ob
 
 def near_ground(h, near: float, width: float):
     """σ((near − h)/width): 1 well below ``near`` metres above rest, 0 well above, the blend
-    ``width`` metres wide (the weight of the touch-down penalties)."""
-    return jnp.reciprocal(1 + jnp.exp((h - near) / width))
+    ``width`` metres wide (the weight of the touch-down penalties). ``jax.nn.sigmoid``, not
+    1/(1 + exp(·)): the exponential overflows float32 above ~88 (a lander ~23 m up here), and
+    its gradient, inf/inf, turned every gradient of a plan or policy that climbed there NaN."""
+    return jax.nn.sigmoid((near - h) / width)
 
 
 def soft_touchdown(
