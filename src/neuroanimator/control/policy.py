@@ -136,7 +136,7 @@ class CompiledPolicy:
             u = self._kernel.step(
                 np.asarray(s, np.float32),
                 np.asarray(target, np.float32),
-                np.full(1, tau, np.float32),
+                np.array([tau], np.float32),  # np.full: 5x slower, a third of a call
             )
             if u is not None:
                 return u
