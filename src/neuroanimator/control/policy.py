@@ -106,8 +106,9 @@ class CompiledPolicy:
 
     It runs the host kernel translated from ``Policy.__call__`` itself (``kernel.StepKernel``,
     the state, goal state and time to go in its three input slots: measured 2.8-5.8 µs a call
-    back to back for 2×128 policies, against 350-390 µs for the jitted call; ~14 µs between
-    teacher steps, which evict its weights from the caches), or, where the
+    back to back for 2×128 policies, against 350-390 µs for the jitted call; 14-29 µs between
+    teacher steps, which evict its weights and the whole Python call path from the caches: a
+    2×64 policy is only ~10 % faster there), or, where the
     kernel is off (``NEUROANIMATOR_KERNEL=xla``, no numba) or cannot translate the policy, the
     jitted call (``backend`` says which). Made once (the kernel's first compile of a policy
     structure takes seconds; numba's cache keeps it between processes) and held by the caller.
