@@ -137,7 +137,7 @@ class CompiledPolicy:
             u = self._kernel.step(
                 np.asarray(s, np.float32),
                 np.asarray(target, np.float32),
-                np.array([tau], np.float32),  # np.full: 5x slower, a third of a call
+                np.array([tau], np.float32),  # np.full is 5x slower: ~1 us of a ~5 us call
             )
             if u is not None:
                 return u
