@@ -40,7 +40,7 @@ import numpy as np
 from .. import __version__
 from ..atomic import atomic_output
 from ..emulator.emulator import Emulator
-from ..emulator.rollout import fold
+from ..emulator.rollout import batch_rollout, fold, host_inputs
 from ..errors import ConfigError
 
 INPUTS = ("state", "control", "force")
@@ -272,8 +272,6 @@ def check_export(
     ``float32_rounding`` (in place of the floors) is how far JAX's float32 rollout strays
     from that float64 one: what float32 itself costs over the rollout.
     """
-    from ..emulator.rollout import batch_rollout, host_inputs
-
     t = emulator.teacher
     T = max(1, round(seconds / t.spec.dt_super))
     run = OnnxStep(path)
@@ -317,8 +315,6 @@ def check_export(
 def _rollout_float64(emulator: Emulator, s0, u, f) -> np.ndarray:
     """JAX's rollout, in float64, of the step a float64 export holds (the folded chain; the
     controls come clipped from ``host_inputs``): (B, T+1, S)."""
-    from ..emulator.rollout import batch_rollout
-
     with jax.enable_x64(True):
         x = [np.asarray(a, np.float64) for a in (s0, u, f)]
         return np.asarray(jax.jit(batch_rollout)(fold(as_float64(emulator)), *x))
