@@ -545,6 +545,12 @@ def test_goal_tasks_take_their_goals_and_refuse_bad_ones():
     assert ok  # standing on the spot at the goal heading is success
     land = na.control.goal_task("lander", "land", [1.0, 1.0])
     assert land.target[:2] == (1.0, 1.0) and land.horizon == 80
+    assert land.start == na.control.get_task("lander").start  # the start left out: the default
+    high = na.control.goal_task("lander", "land", "1,1,15,0.6,-0.4,-2")
+    s = high.start_state()
+    assert high.goal == (1.0, 1.0, 15.0, 0.6, -0.4, -2.0) and high.target[:2] == (1.0, 1.0)
+    assert (s[2], s[7], s[8], s[9]) == (15.0, 0.6, -0.4, -2.0) and tuple(s[:2]) == (2.0, -1.5)
+    assert high.horizon == 80  # 10 s from any start of the range
     reach = na.control.goal_task("pendulum", "reach", "90,-90,0", seconds=1.5)
     default = na.control.get_task("pendulum", "reach")
     np.testing.assert_allclose(reach.target, default.target, atol=1e-12)
@@ -559,6 +565,11 @@ def test_goal_tasks_take_their_goals_and_refuse_bad_ones():
     for model, goal, match in [
         ("truck", "30,0,0", "unreachable"),
         ("lander", "40,0", "unreachable"),
+        ("lander", "1,1,20", "5-15 m up"),
+        ("lander", "1,1,10,0.8,0.8,0", "at most 1 m/s sideways"),
+        ("lander", "1,1,10,0,0,-3", "-2 to 0.5 m/s vertically"),
+        ("lander", "1", "takes 2 to 6"),
+        ("lander", "1,1,10,0,0,0,0", "takes 2 to 6"),
         ("dolphin", "9,0,0", "unreachable"),
         ("truck", "1,2", "takes 3"),
         ("lander", "a,b", "cannot read"),

@@ -38,6 +38,26 @@ def test_traced_family_objective_is_the_tasks_own(model, name):
         assert float(f(jnp.asarray(goal, jnp.float32))) == pytest.approx(want, rel=2e-5)
 
 
+@pytest.mark.parametrize(("model", "name"), FAMILIES)
+def test_random_goals_lie_in_the_documented_range(model, name):
+    for goal in random_goals(model, name, 200, seed=4):
+        assert na.control.goal_task(model, name, goal).goal == pytest.approx(goal)
+
+
+def test_training_goals_start_where_their_own_tasks_start():
+    """The lander's goal sets its start's height and velocity: the policy's training pool
+    starts each goal from its own task's start."""
+    from neuroanimator.control.policy import _goal_pool
+
+    task = na.control.get_task("lander", "land")
+    pool = _goal_pool("lander", task, _goal_families("lander")["land"], 16, 0)
+    for v, start, horizon in zip(pool.values, pool.start, pool.horizons, strict=True):
+        built = na.control.goal_task("lander", "land", v.tolist())
+        np.testing.assert_allclose(start, built.start_state(), rtol=1e-6, atol=1e-6)
+        assert horizon == built.horizon
+    assert np.ptp(pool.start[:, 2]) > 3.0 and np.ptp(pool.start[:, 9]) > 1.0
+
+
 def test_feedback_rollout_is_the_open_rollout_of_its_controls():
     emu = na.load("truck")
     rng = np.random.default_rng(0)

@@ -1072,6 +1072,9 @@ def train_policy(
     patience: Annotated[
         int, typer.Option(help="Stop after this many checks (every 100 steps) without gain.")
     ] = 8,
+    learning_rate: Annotated[
+        float, typer.Option(help="Adam's initial learning rate (decayed to a tenth).")
+    ] = 1e-3,
     seed: Annotated[int, typer.Option(help="Seed of the training goals and weights.")] = 0,
     check: Annotated[
         int, typer.Option(help="Random held-out goals the policy is then played on the teacher.")
@@ -1098,6 +1101,7 @@ def train_policy(
         iterations=iterations,
         seconds=None if minutes is None else 60.0 * minutes,
         patience=patience,
+        learning_rate=learning_rate,
         seed=seed,
     )
     with _progress(as_json) as prog:

@@ -2,7 +2,7 @@
 
 A ``Policy`` maps (state, goal, time to go) to a control. It is trained by backpropagation
 through closed-loop emulator rollouts (``emulator.rollout_feedback``) over random goals of a
-task family and starts around the family's start, minimizing the family's own objective (the
+task family from around each goal's start, minimizing the family's own objective (the
 paper's gradient through the emulator, amortized over goals instead of spent on each), and is
 then run closed loop on the teacher one super step at a time, with no optimization at run time.
 
@@ -226,7 +226,8 @@ def _family(model: str, task_name: str | None) -> tuple[Task, GoalFamily]:
 
 @dataclasses.dataclass(frozen=True)
 class _Goals:
-    """A pool of goals of one family: values (N, count), final states (N, S), horizons (N,)."""
+    """A pool of goals of one family: values (N, count), final states (N, S), horizons (N,),
+    starts (N, S) (a family's goal may set where its task starts: the lander's does)."""
 
     values: np.ndarray
     targets: np.ndarray
@@ -241,20 +242,21 @@ GOAL_STREAM = 0x706F6C
 
 def _goal_pool(model: str, task: Task, family: GoalFamily, n: int, seed: int) -> _Goals:
     rng = np.random.default_rng((GOAL_STREAM, seed))
-    values, targets, horizons = [], [], []
+    values, targets, horizons, starts = [], [], [], []
     for _ in range(n):
         v = family.sample(rng)
         t = family.build(v, None)
-        if t.target is None or t.start != task.start:
-            raise ConfigError(f"{model} {task.name}: goals need a target and one start")
+        if t.target is None:
+            raise ConfigError(f"{model} {task.name}: goals need a target")
         values.append(v)
         targets.append(t.target)
         horizons.append(t.horizon)
+        starts.append(t.start)
     return _Goals(
         np.asarray(values, np.float32),
         np.asarray(targets, np.float32),
         np.asarray(horizons, np.int32),
-        task.start_state().astype(np.float32),
+        np.asarray(starts, np.float32),
     )
 
 
@@ -340,7 +342,7 @@ def train_policy(
 
     @jax.jit
     def validate(params):
-        s0 = jnp.broadcast_to(jnp.asarray(val.start), (len(val.values), len(val.start)))
+        s0 = jnp.asarray(val.start)
         return loss(eqx.combine(params, static), s0, val.values, val.targets, val.horizons)
 
     history: list[dict] = []
@@ -373,8 +375,8 @@ def train_policy(
 
     while it < config.iterations:
         idx = rng.integers(0, len(pool.values), config.batch)
-        noise = rng.standard_normal((config.batch, len(pool.start))).astype(np.float32)
-        s0 = pool.start + config.start_noise * spread * noise
+        noise = rng.standard_normal((config.batch, pool.start.shape[1])).astype(np.float32)
+        s0 = pool.start[idx] + config.start_noise * spread * noise
         params, opt_state, v = update(
             params, opt_state, s0, pool.values[idx], pool.targets[idx], pool.horizons[idx]
         )
@@ -420,13 +422,11 @@ def _state_spread(teacher: AbstractTeacher, rng: np.random.Generator) -> np.ndar
 
 def _input_normalizer(draft: Policy, pool: _Goals, steps: int, dt: float, spread, rng):
     """Input statistics over states the policy will meet: the teacher simulated from around
-    the family's start under typical-use controls, at random times, paired with random goals
+    the pool's starts under typical-use controls, at random times, paired with random goals
     of the pool and random times to go."""
     teacher = draft.teacher
     n = min(256, len(pool.values))
-    s0 = np.broadcast_to(pool.start, (n, len(pool.start))) + 0.02 * spread * rng.standard_normal(
-        (n, len(pool.start))
-    )
+    s0 = pool.start[:n] + 0.02 * spread * rng.standard_normal((n, pool.start.shape[1]))
     u = teacher.sample_controls(rng, n, steps)
     traj = teacher.simulate(s0, u)  # (n, T+1, S)
     pick = rng.integers(0, steps + 1, n)

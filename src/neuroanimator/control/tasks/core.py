@@ -249,6 +249,8 @@ class GoalFamily:
         doc: the goal's values, units and reachable range (what ``--goal`` takes).
         build: ``build(values, seconds or None) -> Task``.
         count: how many values the goal has.
+        defaults: the values a goal may leave out at its end (the last ``len(defaults)``
+            of the ``count``), filled in from these; () where every value must be given.
         sample: ``sample(rng) -> values``, a random goal from the documented range for
             benchmarks, or None.
         objective: ``objective(values (count,), horizon) -> Objective``: the objective
@@ -268,6 +270,7 @@ class GoalFamily:
     sample: Callable[[np.random.Generator], list[float]] | None = None
     objective: Callable[[Any, int], Objective] | None = None
     mirror: Callable[[list[float]], list[float] | None] | None = None
+    defaults: tuple[float, ...] = ()
 
 
 def goal_task(
@@ -326,9 +329,11 @@ def _goal_values(model: str, name: str, family: GoalFamily, goal) -> list[float]
             raise ConfigError(f"cannot read the goal {goal!r}: give {family.doc}") from None
     else:
         values = [float(v) for v in goal]
-    if len(values) != family.count or not all(np.isfinite(values)):
-        raise ConfigError(f"{model} {name} takes {family.count} finite goal values: {family.doc}")
-    return values
+    least = family.count - len(family.defaults)
+    if not least <= len(values) <= family.count or not all(np.isfinite(values)):
+        n = f"{family.count}" if least == family.count else f"{least} to {family.count}"
+        raise ConfigError(f"{model} {name} takes {n} finite goal values: {family.doc}")
+    return values + [float(v) for v in family.defaults[len(values) - least :]]
 
 
 @dataclasses.dataclass(frozen=True)

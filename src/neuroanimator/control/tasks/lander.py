@@ -196,22 +196,47 @@ def _lander_level(
 
 #: reachable pads of ``land`` goals: at most this far (m) horizontally from the start
 LAND_MAX_DISTANCE = 10.0
+#: where ``land`` starts: above (x, y) = LAND_START_XY (m), at the goal's height and velocity
+#: (LAND_START, the built-in task's: 10 m up, drifting 0.3 m/s in x and y, descending at 1)
+LAND_START_XY = (2.0, -1.5)
+LAND_START = (10.0, -0.3, 0.3, -1.0)  # height (m), vx, vy, vz (m/s)
+#: the start's reachable range: height (m), horizontal speed at most (m/s), vertical velocity
+#: (m/s, up positive); all inside the typical use the emulator is trained on (in flight 1-30 m
+#: up, horizontal velocities of spread 2 m/s, vertical −1.5 ± 1.5 m/s)
+LAND_HEIGHT = (5.0, 15.0)
+LAND_MAX_SIDE_SPEED = 1.0
+LAND_VZ = (-2.0, 0.5)
 
 
 def land_task(
-    pad: Sequence[float] = (0.0, 0.0), seconds: float = 10.0, description: str | None = None
+    pad: Sequence[float] = (0.0, 0.0),
+    seconds: float = 10.0,
+    description: str | None = None,
+    start: Sequence[float] = LAND_START,
 ) -> Task:
-    """``land`` on the pad at ``pad`` (x, y, m); see ``tasks``."""
+    """``land`` on the pad at ``pad`` (x, y, m) from ``start`` (height m, vx, vy, vz m/s, above
+    ``LAND_START_XY``) within ``seconds``; see ``tasks``."""
     from ...errors import ConfigError
 
-    start = named_state("lander", x=2.0, y=-1.5, z=10.0, qw=1.0, vx=-0.3, vy=0.3, vz=-1.0)
-    dist = float(np.hypot(pad[0] - start[X], pad[1] - start[Y]))
+    h, vx, vy, vz = (float(v) for v in start)
+    dist = float(np.hypot(pad[0] - LAND_START_XY[0], pad[1] - LAND_START_XY[1]))
     if dist > LAND_MAX_DISTANCE:
         raise ConfigError(
             f"goal unreachable: the pad is {dist:.3g} m from the start, land goals reach "
             f"{LAND_MAX_DISTANCE:g} m"
         )
-    return _land(tuple(float(v) for v in pad), seconds, description)
+    if not LAND_HEIGHT[0] <= h <= LAND_HEIGHT[1]:
+        raise ConfigError(
+            f"goal out of range: a start {h:g} m up, land starts {LAND_HEIGHT[0]:g}-"
+            f"{LAND_HEIGHT[1]:g} m up"
+        )
+    if np.hypot(vx, vy) > LAND_MAX_SIDE_SPEED or not LAND_VZ[0] <= vz <= LAND_VZ[1]:
+        raise ConfigError(
+            f"goal out of range: a start moving ({vx:g}, {vy:g}, {vz:g}) m/s, land starts "
+            f"at most {LAND_MAX_SIDE_SPEED:g} m/s sideways and {LAND_VZ[0]:g} to "
+            f"{LAND_VZ[1]:g} m/s vertically"
+        )
+    return _land(tuple(float(v) for v in pad[:2]), (h, vx, vy, vz), seconds, description)
 
 
 def tasks() -> list[Task]:
@@ -234,12 +259,23 @@ _TOLERANCES = (
 
 
 def _random_goal(rng) -> list[float]:
-    """A pad anywhere within 5 m of the origin (uniform over the disc)."""
+    """A pad anywhere within 5 m of the origin (uniform over the disc), from a start uniform
+    over the documented range (height, horizontal velocity over its disc, vertical)."""
     r, a = 5.0 * np.sqrt(rng.uniform()), rng.uniform(0.0, 2 * np.pi)
-    return [float(r * np.cos(a)), float(r * np.sin(a))]
+    rv, av = LAND_MAX_SIDE_SPEED * np.sqrt(rng.uniform()), rng.uniform(0.0, 2 * np.pi)
+    return [
+        float(r * np.cos(a)),
+        float(r * np.sin(a)),
+        float(rng.uniform(*LAND_HEIGHT)),
+        float(rv * np.cos(av)),
+        float(rv * np.sin(av)),
+        float(rng.uniform(*LAND_VZ)),
+    ]
 
 
-def _land(pad: tuple[float, float], seconds: float, description: str | None) -> Task:
+def _land(
+    pad: tuple[float, float], start: tuple[float, ...], seconds: float, description: str | None
+) -> Task:
     """``land``. Besides the final-state terms, the objective has dense guides along the way
     (drift towards the pad, a descent rate falling with height, v*(h) = −(0.45 + 0.45·h) m/s
     blended to 0 on the ground, staying upright) and, within ~1 m of the ground, soft
@@ -254,7 +290,9 @@ def _land(pad: tuple[float, float], seconds: float, description: str | None) -> 
 
     dt = make("lander").spec.dt_super
     T = max(1, round(seconds / dt))  # 80 super steps = 10 s
-    start = named_state("lander", x=2.0, y=-1.5, z=10.0, qw=1.0, vx=-0.3, vy=0.3, vz=-1.0)
+    h, vx, vy, vz = start
+    x0, y0 = LAND_START_XY
+    start = named_state("lander", x=x0, y=y0, z=h, qw=1.0, vx=vx, vy=vy, vz=vz)
     target = _pad_state(pad)
     return Task(
         name="land",
@@ -270,8 +308,9 @@ def _land(pad: tuple[float, float], seconds: float, description: str | None) -> 
         replan_every=1,
         description=description
         or (
-            f"from 10 m up at (2, -1.5) m, drifting, land on a pad at ({pad[0]:g}, "
-            f"{pad[1]:g}) m within {T * dt:g} s ({T} super steps): " + _TOLERANCES
+            f"from {h:g} m up at ({x0:g}, {y0:g}) m, moving ({vx:g}, {vy:g}, {vz:g}) m/s, "
+            f"land on a pad at ({pad[0]:g}, {pad[1]:g}) m within {T * dt:g} s ({T} super "
+            "steps): " + _TOLERANCES
         ),
         target=tuple(float(v) for v in target),
     )
@@ -312,10 +351,16 @@ def land_objective(pad, horizon: int | None = None) -> Objective:
 #: goal families: task name -> GoalFamily
 GOALS = {
     "land": GoalFamily(
-        f"X,Y: the pad's centre (m), within {LAND_MAX_DISTANCE:g} m of the start (2, -1.5)",
-        lambda v, seconds: land_task(v, 10.0 if seconds is None else seconds),
-        2,
+        f"X,Y[,H,VX,VY,VZ]: the pad's centre (m), within {LAND_MAX_DISTANCE:g} m of "
+        f"({LAND_START_XY[0]:g}, {LAND_START_XY[1]:g}), and the start there: H m up "
+        f"({LAND_HEIGHT[0]:g}-{LAND_HEIGHT[1]:g}, default {LAND_START[0]:g}), moving (VX, VY, "
+        f"VZ) m/s (at most {LAND_MAX_SIDE_SPEED:g} sideways, VZ {LAND_VZ[0]:g} to "
+        f"{LAND_VZ[1]:g}; default {LAND_START[1]:g},{LAND_START[2]:g},{LAND_START[3]:g}); "
+        "landed within 10 s",
+        lambda v, seconds: land_task(v[:2], 10.0 if seconds is None else seconds, start=v[2:]),
+        6,
         _random_goal,
         land_objective,
+        defaults=LAND_START,
     )
 }
