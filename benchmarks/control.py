@@ -35,10 +35,11 @@ is closed loop) with the settings ``neuroanimator control MODEL --goal ...`` run
 the time excluding an untimed warm-up run of the same goal that compiles it; the report gives
 the success rate and the median time to success. ``--policy MODEL=DIR`` also plays a
 goal-conditioned policy (``neuroanimator train-policy``) on the same goals, with its training
-time beside, and per goal served. With ``--random-schedules N`` MPC follows N schedules per
-family: a random goal, replaced by another at a random time in the first third of the first
-one's horizon, judged at the end (the wall time includes the compilation: one per schedule
-horizon).
+time beside, and per goal served; ``--policy-mpc`` also runs MPC through the policy's
+emulator with its plans seeded by the policy (``control --policy DIR --closed-loop``). With
+``--random-schedules N`` MPC follows N schedules per family: a random goal, replaced by
+another at a random time in the first third of the first one's horizon, judged at the end (the
+wall time includes the compilation: one per schedule horizon).
 """
 
 from __future__ import annotations
@@ -179,15 +180,18 @@ def policy_run(policy, task) -> dict:
     }
 
 
-def solve_run(emu, task, seed: int, envelope_weight: float = 0.0) -> dict:
+def solve_run(emu, task, seed: int, envelope_weight: float = 0.0, policy=None) -> dict:
     """The task's own method as ``neuroanimator control`` runs it (``na.control.solve``, with
-    ``--envelope-weight``), after an untimed warm-up run of the same task that compiles its
+    ``--envelope-weight``; with ``policy``, MPC seeded by it as ``control --policy DIR
+    --closed-loop`` runs), after an untimed warm-up run of the same task that compiles its
     planner."""
-    plan = na.control.plan_for(task.closed_loop, envelope_weight=envelope_weight)
+    closed = task.closed_loop or policy is not None
+    plan = na.control.plan_for(closed, envelope_weight=envelope_weight)
     t0 = time.perf_counter()
-    na.control.solve(emu, task, plan, key=jax.random.key(seed + 1000))
+    kw = {"closed_loop": closed, "policy": policy}
+    na.control.solve(emu, task, plan, key=jax.random.key(seed + 1000), **kw)
     warm_s = _r(time.perf_counter() - t0)
-    res = na.control.solve(emu, task, plan, key=jax.random.key(seed))
+    res = na.control.solve(emu, task, plan, key=jax.random.key(seed), **kw)
     figures = {k: v for k, v in res.figures.items() if k not in ("history", "history_s")}
     return {**_outcome(res), "warmup_run_s": warm_s, "method": res.method, **figures}
 
@@ -215,11 +219,15 @@ def random_goal_report(args) -> dict:
                 b, teacher, task, k, args.budget_s
             )
         if model in policies:
-            pol, _ = na.control.load_policy(policies[model])
+            pol, pemu = na.control.load_policy(policies[model])
             if pol.task != name:
                 raise SystemExit(f"{policies[model]} is a policy for {pol.task!r}, not {name!r}")
             cpol = pol.compile()  # one host kernel for every goal
             methods["policy"] = lambda task, k, cpol=cpol: policy_run(cpol, task)
+            if args.policy_mpc:
+                methods["mpc+policy"] = lambda task, k, pol=pol, pemu=pemu: solve_run(
+                    pemu, task, k, args.envelope_weight, pol
+                )
         for method, fn in methods.items():
             runs, labels = [], set()
             for k, goal in enumerate(goals):
@@ -237,7 +245,7 @@ def random_goal_report(args) -> dict:
                 "median_time_to_success_s": _r(float(np.median(times))) if times else None,
                 "runs": runs,
             }
-            if method == "policy":
+            if method in ("policy", "mpc+policy"):
                 trained = pol.metadata
                 row["policy"] = policies[model]
                 row["training_s"] = _r(trained["seconds"])
@@ -314,6 +322,12 @@ def main(argv: list[str] | None = None) -> dict:
         default=[],
         metavar="MODEL=DIR",
         help="with --random-goals: also play the goal-conditioned policy in DIR on the goals",
+    )
+    ap.add_argument(
+        "--policy-mpc",
+        action="store_true",
+        help="with --policy: also MPC through the policy's emulator, its plans seeded by the "
+        "policy's",
     )
     ap.add_argument(
         "--policy-only",

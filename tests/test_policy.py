@@ -190,6 +190,55 @@ def test_policy_training_refuses_families_without_goals():
         na.control.train_policy(na.load("pendulum"), "reach", _tiny(iterations=0))
 
 
+def test_policy_plan_is_the_policy_played_on_the_emulator(trained):
+    """``emulated_plan`` against a step-by-step loop of the policy and the emulator's step,
+    from the middle of a task (the time to go counts down from there)."""
+    from neuroanimator.control.policy import emulated_plan
+
+    emu, res = trained
+    task = na.control.goal_task("pendulum", "reach", "30,-20,10")
+    s = np.array([0.2, -0.1, 0.3, 0.5, 0.0, -0.2])
+    t, dt, T = 25, emu.spec.dt_super, task.horizon
+    plan = emulated_plan(res.policy, emu, task, s, t)
+    assert plan.shape == (T - t, 3)
+    x, target = jnp.asarray(s, jnp.float32), jnp.asarray(task.target, jnp.float32)
+    for k in range(T - t):
+        u = res.policy(x, target, jnp.float32((T - t - k) * dt))
+        np.testing.assert_allclose(plan[k], np.asarray(u), rtol=2e-4, atol=2e-5)
+        x = emu.step(x, u, jnp.zeros(emu.spec.nforce, jnp.float32))
+
+
+def test_mpc_seeded_by_a_policy_starts_from_its_plans(trained):
+    """The first plan's restart 0 is the policy's plan from the start; a re-plan at step t
+    keeps the warm start as restart 0 and has, as restart 1, the warm start's executed steps
+    followed by the policy's plan from the teacher's state then; a policy of another family
+    is refused."""
+    from neuroanimator.control.mpc import _policy_seeder
+    from neuroanimator.control.policy import emulated_plan
+    from neuroanimator.control.synthesize import _bounds, initial_params, squash
+
+    emu, res = trained
+    task = na.control.goal_task("pendulum", "reach", "30,-20,10")
+    cfg = na.control.plan_for(True, restarts=3)
+    seeded = _policy_seeder(emu, task, res.policy, None)
+    mid, half = _bounds(emu.teacher)
+    u = lambda p: np.asarray(squash(p, mid - half, mid + half))  # noqa: E731
+    first = seeded(initial_params, cfg, jax.random.key(0), None, task.start_state(), 0)
+    own = emulated_plan(res.policy, emu, task, task.start_state(), 0)
+    np.testing.assert_allclose(u(first[0]), own, atol=2e-3)
+    warm = u(first[0]).astype(np.float64)
+    s = np.array([0.2, -0.1, 0.3, 0.5, 0.0, -0.2])
+    again = seeded(initial_params, cfg, jax.random.key(1), warm, s, 10)
+    np.testing.assert_allclose(u(again[0]), warm, atol=2e-3)
+    np.testing.assert_allclose(u(again[1])[:10], warm[:10], atol=2e-3)
+    np.testing.assert_allclose(
+        u(again[1])[10:], emulated_plan(res.policy, emu, task, s, 10), atol=2e-3
+    )
+    truck, park = na.load("truck"), na.control.get_task("truck")
+    with pytest.raises(ConfigError, match="the policy is for pendulum reach"):
+        na.control.mpc(truck, park, key=jax.random.key(0), policy=res.policy)
+
+
 # ---- goal schedules ---------------------------------------------------------------------------
 def test_goal_schedule_checks_its_entries():
     sch = goal_schedule("pendulum", "reach", [(0.0, "30,0,0"), (1.0, [-30.0, 20.0, 0.0])])
@@ -258,8 +307,17 @@ def test_cli_trains_and_plays_a_policy(tmp_path):
     assert (
         out["method"] == "policy" and out["goal"] == "20,10,0" and isinstance(out["success"], bool)
     )
+    seeded = ok_json(
+        cli(
+            "control", "pendulum", "--policy", "pol", "--closed-loop", "--goal", "20,10,0",
+            "--iterations", 4, "--replan-iterations", 2, "--restarts", 2, "--replan-every", 20,
+            "--json", cwd=tmp_path,
+        )
+    )  # fmt: skip
+    assert seeded["method"] == "gradient-mpc+policy" and seeded["replans"] == 3
     for args, words in (
         (("control", "truck", "--policy", "pol"), "not 'truck'"),
+        (("control", "pendulum", "--policy", "pol", "--open-loop"), "no --emulator"),
         (("train-policy", "pendulum", "--task", "swing-up", "--out", "p2"), "no goal family"),
     ):
         r = cli(*args, cwd=tmp_path)

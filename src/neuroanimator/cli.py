@@ -826,7 +826,8 @@ def control(
         typer.Option(
             "--policy",
             help="A goal-conditioned policy (a directory written by train-policy): play it on "
-            "the teacher toward --goal, no optimization at run time.",
+            "the teacher toward --goal, no optimization at run time; with --closed-loop, MPC "
+            "through its emulator with its plans seeded by the policy's.",
         ),
     ] = None,
     closed_loop: Annotated[
@@ -902,9 +903,12 @@ def control(
         raise ConfigError("--refine must be 0 or more rounds")
     if video and out_dir is None:
         raise ConfigError("--video needs --out")
+    seed_mpc = policy is not None and closed_loop is True  # MPC seeded by the policy
     if policy is not None:
-        if emulator or refine or closed_loop is not None:
-            raise ConfigError("--policy brings its own emulator: no --emulator, --refine, --*-loop")
+        if emulator or refine or closed_loop is False:
+            raise ConfigError(
+                "--policy brings its own emulator: no --emulator, --refine, --open-loop"
+            )
         pol, emu = na.control.load_policy(policy)
         if emu.spec.name != model:
             raise ConfigError(f"{policy} is a policy for {emu.spec.name!r}, not {model!r}")
@@ -950,7 +954,7 @@ def control(
         envelope_weight=envelope_weight,
     )
     with _progress(as_json) as prog:
-        if policy is not None:
+        if policy is not None and not seed_mpc:
             bar = _lazy_bar(prog, f"{model} {task.name}: policy on the teacher (super steps)")
             res = na.control.run_policy(pol, task, progress_fn=bar)
             verdict, controls, method = res.verdict, res.verdict.controls, "policy"
@@ -991,8 +995,11 @@ def control(
                 replan_every=replan_every,
                 progress_fn=bar,
                 schedule=schedule,
+                policy=pol if seed_mpc else None,
             )
             verdict, controls, method, extra = res.verdict, res.controls, res.method, res.figures
+            if seed_mpc:
+                method, extra = method + "+policy", {**extra, "policy": str(policy)}
             if schedule is not None:
                 extra = {**extra, "goal_schedule": schedule.to_dict()}
     result = {

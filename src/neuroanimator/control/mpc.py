@@ -5,7 +5,9 @@ The plan keeps the task's absolute time axis (T super steps): at step t the alre
 steps are frozen and the emulated trajectory starts from the teacher's state at t, so the
 horizon shrinks towards the task's final time and a single compiled planner serves every
 re-plan. Each re-plan is warm-started from the previous plan (restart 0) and perturbed copies
-of it (the other restarts).
+of it (the other restarts). Given a goal-conditioned policy of the task's family, the first
+plan starts from the policy's own plan (played closed loop on the emulator), and every re-plan
+has it, from the teacher's state then, as its restart 1.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from .synthesize import (
     initial_params,
     judge,
     squash,
+    unsquash,
 )
 from .tasks import GoalSchedule, Task
 
@@ -88,6 +91,7 @@ def mpc(
     key: jax.Array,
     progress_fn: ProgressFn | None = None,
     schedule: GoalSchedule | None = None,
+    policy=None,
 ) -> MPCResult:
     """Run ``task`` closed loop on the teacher, re-planning on ``emulator``.
 
@@ -100,6 +104,9 @@ def mpc(
             triggers a re-plan at once with the first plan's iterations (warm-started from
             the plan for the previous goal), and ``task`` must be ``schedule.task`` (the last
             goal's, over the whole horizon, whose success test judges the end).
+        policy: a goal-conditioned ``Policy`` of the task's family (``train_policy``): the
+            first plan starts from its plan, and each re-plan tries its plan from the
+            teacher's state then beside the warm start (restart 1; with one restart, none).
     """
     config = config or MPCConfig()
     config.validate()
@@ -116,7 +123,8 @@ def mpc(
     mid, half = _bounds(teacher)
     lo, hi = mid - half, mid + half
     key, k0 = jax.random.split(key)
-    state = planner.init(initial_params(teacher, task, pc, key=k0))
+    seeded = _policy_seeder(emulator, task, policy, schedule)
+    state = planner.init(seeded(initial_params, pc, k0, None, task.start_state(), 0))
     s = task.start_state()
     executed = np.zeros((T, U))
     states = [s]
@@ -150,7 +158,7 @@ def mpc(
         if t < T:
             key, kw = jax.random.split(key)
             warm = dataclasses.replace(pc, init_scale=config.replan_noise)
-            state = planner.init(initial_params(teacher, task, warm, key=kw, warm=plan))
+            state = planner.init(seeded(initial_params, warm, kw, plan, s, t))
     verdict = judge(teacher, task, np.asarray(states), executed)
     return MPCResult(
         verdict=verdict,
@@ -162,3 +170,43 @@ def mpc(
         history=tuple(history),
         history_s=tuple(history_s),
     )
+
+
+def _policy_seeder(emulator: Emulator, task: Task, policy, schedule):
+    """seeded(initial_params, config, key, warm plan or None, teacher state, t) -> a plan's
+    starting parameters (R, T, U): ``initial_params``'s, with the policy's plan from the
+    state at ``t`` (the steps before ``t`` from ``warm``) as restart 0 of the first plan and
+    restart 1 of a re-plan (where there are two); without a policy, ``initial_params``'s."""
+    teacher = emulator.teacher
+
+    def plain(init, config, key, warm, s, t):
+        return init(teacher, task, config, key=key, warm=warm)
+
+    if policy is None:
+        return plain
+    if schedule is not None:
+        raise ConfigError("a policy seeds MPC toward one goal, not a goal schedule")
+    if policy.teacher.spec.name != task.model or policy.task != task.name:
+        raise ConfigError(
+            f"the policy is for {policy.teacher.spec.name} {policy.task}, "
+            f"the task is {task.model} {task.name}"
+        )
+    if task.target is None:
+        raise ConfigError(f"task {task.name!r} has no goal state for the policy")
+    from .policy import emulated_plan
+
+    mid, half = _bounds(teacher)
+
+    def seeded(init, config, key, warm, s, t):
+        own = emulated_plan(policy, emulator, task, s, t)
+        full = np.zeros((task.horizon, teacher.spec.ncontrol)) if warm is None else warm.copy()
+        full[t:] = own
+        if warm is None:
+            return init(teacher, task, config, key=key, warm=full)
+        params = init(teacher, task, config, key=key, warm=warm)
+        if params.shape[0] < 2:
+            return params
+        p = unsquash(jnp.asarray(full, jnp.float32), mid - half, mid + half)
+        return params.at[1].set(p)
+
+    return seeded

@@ -444,6 +444,26 @@ def _act(policy: Policy, s, target, tau):
     return policy(s, target, tau)
 
 
+def emulated_plan(policy: Policy, emulator: Emulator, task: Task, s, t: int) -> np.ndarray:
+    """The policy's plan for super steps ``t``.. of ``task`` from state ``s`` (S,) at step
+    ``t``: the controls (horizon − t, U) of the policy played closed loop on ``emulator`` to
+    the task's final time (what MPC starts a re-plan from, ``mpc(..., policy=)``)."""
+    T = task.horizon
+    target = jnp.asarray(task.target, jnp.float32)
+    u = _plan(policy, emulator, jnp.asarray(s, jnp.float32), target, jnp.asarray(t), T)
+    return np.asarray(u, np.float64)[: T - t]
+
+
+@eqx.filter_jit
+def _plan(policy: Policy, emulator: Emulator, s, target, t, steps: int):
+    """``steps`` controls of ``policy`` closed loop on ``emulator`` from ``s`` at step ``t`` of
+    a ``steps``-step task (past its final time the time to go is negative; callers cut
+    there): one compilation per horizon, ``t`` traced."""
+    dt = emulator.spec.dt_super
+    ctrl = lambda x, k: policy(x, target, (steps - t - k) * dt)  # noqa: E731
+    return rollout_feedback(emulator, s, ctrl, steps)[1]
+
+
 def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None) -> PolicyRun:
     """Play ``policy`` on the teacher for ``task`` (a task of the policy's family, e.g.
     ``goal_task(model, name, goal)``): one policy evaluation and one teacher super step at a

@@ -80,6 +80,7 @@ def solve(
     replan_every: int | None = None,
     progress_fn=None,
     schedule=None,
+    policy=None,
 ) -> Solution:
     """Solve ``task`` through ``emulator`` by gradient descent: MPC where ``closed_loop``
     (default: ``task.closed_loop``), else one open-loop plan; judged on the teacher.
@@ -89,7 +90,8 @@ def solve(
     ``schedule`` (``tasks.goal_schedule``; ``task`` its own) is followed by MPC. A goal that
     its family plans as its mirror image (``tasks.mirrored_task``) is: the image is solved,
     and its controls, mirrored back, are judged on the teacher against ``task`` itself
-    (``figures["mirrored_goal"]``)."""
+    (``figures["mirrored_goal"]``). A goal-conditioned ``policy`` of the task's family seeds
+    MPC's plans (``mpc``)."""
     if schedule is None and (image := mirrored_task(task)) is not None:
         other, reflection = image
         t0 = time.perf_counter()
@@ -101,6 +103,7 @@ def solve(
             closed_loop=closed_loop,
             replan_every=replan_every,
             progress_fn=progress_fn,
+            policy=policy,
         )
         controls = reflection.apply(
             np.zeros(len(reflection.state_index)),
@@ -125,6 +128,7 @@ def solve(
             key=key,
             progress_fn=progress_fn,
             schedule=schedule,
+            policy=policy,
         )
         figures = {
             "replans": res.replans,
@@ -133,6 +137,8 @@ def solve(
             "history_s": list(res.history_s),
         }
         return Solution("gradient-mpc", res.verdict, res.controls, res.wall_s, figures)
+    if policy is not None:
+        raise ConfigError("a policy seeds MPC's plans, not one open-loop plan")
     res = synthesize(emulator, task, plan, key=key, progress_fn=progress_fn)
     verdict = res.verdict or validate(emulator.teacher, task, res.controls)
     figures = {
