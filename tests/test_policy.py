@@ -215,7 +215,7 @@ def test_mpc_seeded_by_a_policy_starts_from_its_plans(trained):
     is refused."""
     from neuroanimator.control.mpc import _policy_seeder
     from neuroanimator.control.policy import emulated_plan
-    from neuroanimator.control.synthesize import _bounds, initial_params, squash
+    from neuroanimator.control.synthesize import _bounds, squash
 
     emu, res = trained
     task = na.control.goal_task("pendulum", "reach", "30,-20,10")
@@ -223,12 +223,12 @@ def test_mpc_seeded_by_a_policy_starts_from_its_plans(trained):
     seeded = _policy_seeder(emu, task, res.policy, None)
     mid, half = _bounds(emu.teacher)
     u = lambda p: np.asarray(squash(p, mid - half, mid + half))  # noqa: E731
-    first = seeded(initial_params, cfg, jax.random.key(0), None, task.start_state(), 0)
+    first = seeded(cfg, jax.random.key(0), None, task.start_state(), 0)
     own = emulated_plan(res.policy, emu, task, task.start_state(), 0)
     np.testing.assert_allclose(u(first[0]), own, atol=2e-3)
     warm = u(first[0]).astype(np.float64)
     s = np.array([0.2, -0.1, 0.3, 0.5, 0.0, -0.2])
-    again = seeded(initial_params, cfg, jax.random.key(1), warm, s, 10)
+    again = seeded(cfg, jax.random.key(1), warm, s, 10)
     np.testing.assert_allclose(u(again[0]), warm, atol=2e-3)
     np.testing.assert_allclose(u(again[1])[:10], warm[:10], atol=2e-3)
     np.testing.assert_allclose(

@@ -124,7 +124,7 @@ def mpc(
     lo, hi = mid - half, mid + half
     key, k0 = jax.random.split(key)
     seeded = _policy_seeder(emulator, task, policy, schedule)
-    state = planner.init(seeded(initial_params, pc, k0, None, task.start_state(), 0))
+    state = planner.init(seeded(pc, k0, None, task.start_state(), 0))
     s = task.start_state()
     executed = np.zeros((T, U))
     states = [s]
@@ -158,7 +158,7 @@ def mpc(
         if t < T:
             key, kw = jax.random.split(key)
             warm = dataclasses.replace(pc, init_scale=config.replan_noise)
-            state = planner.init(seeded(initial_params, warm, kw, plan, s, t))
+            state = planner.init(seeded(warm, kw, plan, s, t))
     verdict = judge(teacher, task, np.asarray(states), executed)
     return MPCResult(
         verdict=verdict,
@@ -173,14 +173,14 @@ def mpc(
 
 
 def _policy_seeder(emulator: Emulator, task: Task, policy, schedule):
-    """seeded(initial_params, config, key, warm plan or None, teacher state, t) -> a plan's
+    """seeded(config, key, warm plan or None, teacher state, t) -> a plan's
     starting parameters (R, T, U): ``initial_params``'s, with the policy's plan from the
     state at ``t`` (the steps before ``t`` from ``warm``) as restart 0 of the first plan and
     restart 1 of a re-plan (where there are two); without a policy, ``initial_params``'s."""
     teacher = emulator.teacher
 
-    def plain(init, config, key, warm, s, t):
-        return init(teacher, task, config, key=key, warm=warm)
+    def plain(config, key, warm, s, t):
+        return initial_params(teacher, task, config, key=key, warm=warm)
 
     if policy is None:
         return plain
@@ -197,13 +197,13 @@ def _policy_seeder(emulator: Emulator, task: Task, policy, schedule):
 
     mid, half = _bounds(teacher)
 
-    def seeded(init, config, key, warm, s, t):
+    def seeded(config, key, warm, s, t):
         own = emulated_plan(policy, emulator, task, s, t)
         full = np.zeros((task.horizon, teacher.spec.ncontrol)) if warm is None else warm.copy()
         full[t:] = own
         if warm is None:
-            return init(teacher, task, config, key=key, warm=full)
-        params = init(teacher, task, config, key=key, warm=warm)
+            return initial_params(teacher, task, config, key=key, warm=full)
+        params = initial_params(teacher, task, config, key=key, warm=warm)
         if params.shape[0] < 2:
             return params
         p = unsquash(jnp.asarray(full, jnp.float32), mid - half, mid + half)
