@@ -21,6 +21,7 @@ import numpy as np
 
 from ..emulator.emulator import Emulator
 from ..errors import ConfigError
+from .policy import emulated_plan
 from .synthesize import (
     Planner,
     ProgressFn,
@@ -186,15 +187,7 @@ def _policy_seeder(emulator: Emulator, task: Task, policy, schedule):
         return plain
     if schedule is not None:
         raise ConfigError("a policy seeds MPC toward one goal, not a goal schedule")
-    if policy.teacher.spec.name != task.model or policy.task != task.name:
-        raise ConfigError(
-            f"the policy is for {policy.teacher.spec.name} {policy.task}, "
-            f"the task is {task.model} {task.name}"
-        )
-    if task.target is None:
-        raise ConfigError(f"task {task.name!r} has no goal state for the policy")
-    from .policy import emulated_plan
-
+    policy.check_task(task, family=True)
     mid, half = _bounds(teacher)
 
     def seeded(config, key, warm, s, t):

@@ -96,6 +96,19 @@ class Policy(eqx.Module):
         y = self.net(self.in_norm(self.inputs(s, target, tau)))
         return squash(y, mid - half, mid + half)
 
+    def check_task(self, task: Task, *, family: bool = False) -> None:
+        """Refuse (``ConfigError``) a task of another model or without a goal state; with
+        ``family``, also a task of another family (what seeding a planner needs)."""
+        model = self.teacher.spec.name
+        if family and (task.model, task.name) != (model, self.task):
+            raise ConfigError(
+                f"the policy is for {model} {self.task}, the task is {task.model} {task.name}"
+            )
+        if task.model != model:
+            raise ConfigError(f"the policy is for {model!r}, the task for {task.model!r}")
+        if task.target is None:
+            raise ConfigError(f"task {task.name!r} has no goal state for the policy")
+
     def compile(self) -> CompiledPolicy:
         """This policy's host stepping handle (``CompiledPolicy``): make one, play many."""
         return CompiledPolicy(self)
@@ -473,10 +486,7 @@ def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None)
     compiled = policy if isinstance(policy, CompiledPolicy) else CompiledPolicy(policy)
     policy = compiled.policy
     teacher = policy.teacher
-    if task.model != teacher.spec.name:
-        raise ConfigError(f"the policy is for {teacher.spec.name!r}, the task for {task.model!r}")
-    if task.target is None:
-        raise ConfigError(f"task {task.name!r} has no goal state for the policy")
+    policy.check_task(task)
     t0 = time.perf_counter()
     target = np.asarray(task.target, np.float32)
     dt, T = teacher.spec.dt_super, task.horizon
