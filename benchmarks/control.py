@@ -32,7 +32,9 @@ With ``--random-goals N`` each model's goal family (``control.tasks.GoalFamily``
 its documented random range (``--goal-seed``), each by the task's own method (MPC where the task
 is closed loop) with the settings ``neuroanimator control MODEL --goal ...`` runs
 (``na.control.solve``'s defaults, not ``GRADIENT``'s: what a user gets), judged on the teacher,
-the time excluding an untimed warm-up run of the same goal that compiles it; the report gives
+the time excluding the compilation: an untimed warm-up run of the first goal of each horizon
+(the family's planner is compiled once per horizon, the goal values traced), and for each
+later goal its verdict's objective compiled before the timed run; the report gives
 the success rate and the median time to success. ``--policy MODEL=DIR`` also plays a
 goal-conditioned policy (``neuroanimator train-policy``) on the same goals, with its training
 time beside, and per goal served; ``--policy-mpc`` also runs MPC through the policy's
@@ -65,6 +67,7 @@ from neuroanimator.control import (  # noqa: E402
     synthesize,
     tasks_for,
 )
+from neuroanimator.control.synthesize import objective_batch  # noqa: E402
 from neuroanimator.emulator.io import zoo_path  # noqa: E402
 
 #: gradient settings per model: MPC iterations of the first plan, iterations per re-plan
@@ -180,16 +183,27 @@ def policy_run(policy, task) -> dict:
     }
 
 
-def solve_run(emu, task, seed: int, envelope_weight: float = 0.0, policy=None) -> dict:
+def solve_run(
+    emu, task, seed: int, envelope_weight: float = 0.0, policy=None, warmed: set | None = None
+) -> dict:
     """The task's own method as ``neuroanimator control`` runs it (``na.control.solve``, with
     ``--envelope-weight``; with ``policy``, MPC seeded by it as ``control --policy DIR
     --closed-loop`` runs), after an untimed warm-up run of the same task that compiles its
-    planner."""
+    planner. With ``warmed`` (goals of one family: the planner is compiled once per horizon,
+    the goal values traced) the warm-up runs only for a horizon not in it, and otherwise only
+    the verdict's objective, which is compiled per goal, is compiled before the timed run."""
     closed = task.closed_loop or policy is not None
     plan = na.control.plan_for(closed, envelope_weight=envelope_weight)
     t0 = time.perf_counter()
     kw = {"closed_loop": closed, "policy": policy}
-    na.control.solve(emu, task, plan, key=jax.random.key(seed + 1000), **kw)
+    if warmed is None or task.horizon not in warmed:
+        na.control.solve(emu, task, plan, key=jax.random.key(seed + 1000), **kw)
+        if warmed is not None:
+            warmed.add(task.horizon)
+    else:
+        sp = emu.spec
+        states = np.zeros((1, task.horizon + 1, sp.nstate))
+        objective_batch(task, states, np.zeros((1, task.horizon, sp.ncontrol)))
     warm_s = _r(time.perf_counter() - t0)
     res = na.control.solve(emu, task, plan, key=jax.random.key(seed), **kw)
     figures = {k: v for k, v in res.figures.items() if k not in ("history", "history_s")}
@@ -212,7 +226,9 @@ def random_goal_report(args) -> dict:
         methods = {}
         if not args.policy_only:
             emu = na.load(paths.get(model, model))
-            methods["task"] = lambda task, k, emu=emu: solve_run(emu, task, k, args.envelope_weight)
+            methods["task"] = lambda task, k, emu=emu, w=set(): solve_run(
+                emu, task, k, args.envelope_weight, warmed=w
+            )
         for b in args.goal_baselines:
             teacher = na.models.make(model)
             methods[b] = lambda task, k, b=b, teacher=teacher: baseline(
@@ -225,8 +241,8 @@ def random_goal_report(args) -> dict:
             cpol = pol.compile()  # one host kernel for every goal
             methods["policy"] = lambda task, k, cpol=cpol: policy_run(cpol, task)
             if args.policy_mpc:
-                methods["mpc+policy"] = lambda task, k, pol=pol, pemu=pemu: solve_run(
-                    pemu, task, k, args.envelope_weight, pol
+                methods["mpc+policy"] = lambda task, k, pol=pol, pemu=pemu, w=set(): solve_run(
+                    pemu, task, k, args.envelope_weight, pol, warmed=w
                 )
         for method, fn in methods.items():
             runs, labels = [], set()

@@ -38,6 +38,30 @@ def test_traced_family_objective_is_the_tasks_own(model, name):
         assert float(f(jnp.asarray(goal, jnp.float32))) == pytest.approx(want, rel=2e-5)
 
 
+def test_verdicts_of_a_familys_goals_share_one_compilation():
+    """``objective_batch`` (every verdict's objective) of goal tasks evaluates the family's
+    objective with the goal traced: the task's own value, one compilation for all goals."""
+    from neuroanimator.control.synthesize import _family_objectives, objective_batch
+
+    teacher = na.models.make("truck")
+    rng = np.random.default_rng(2)
+    tasks = [
+        na.control.goal_task("truck", "park", g, 8.0) for g in random_goals("truck", "park", 3, 7)
+    ]
+    T = tasks[0].horizon
+    s = teacher.sample_states(rng, 2 * (T + 1)).reshape(2, T + 1, -1)
+    u = teacher.sample_controls(rng, 2, T)
+    before = _family_objectives._cache_size()
+    for task in tasks:
+        got = objective_batch(task, s, u)
+        want = [
+            float(task.objective(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)))
+            for a, b in zip(s, u, strict=True)
+        ]
+        np.testing.assert_allclose(got, want, rtol=2e-5)
+    assert _family_objectives._cache_size() == before + 1
+
+
 @pytest.mark.parametrize(("model", "name"), FAMILIES)
 def test_random_goals_lie_in_the_documented_range(model, name):
     for goal in random_goals(model, name, 200, seed=4):

@@ -381,11 +381,24 @@ def _objectives(states, controls, *, task: Task):
     return jax.vmap(task.objective)(states, controls)
 
 
+@functools.partial(jax.jit, static_argnames=("family", "horizon"))
+def _family_objectives(states, controls, goal, *, family: GoalFamily, horizon: int):
+    return jax.vmap(family.objective(goal, horizon))(states, controls)
+
+
 def objective_batch(task: Task, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
-    """Task objective of trajectories: states (B, T+1, S), controls (B, T, U) -> (B,)."""
-    out = _objectives(
-        jnp.asarray(states, jnp.float32), jnp.asarray(controls, jnp.float32), task=task
-    )
+    """Task objective of trajectories: states (B, T+1, S), controls (B, T, U) -> (B,). A task
+    made from a goal family is evaluated by the family's objective with the goal values
+    traced, as its planner does: one compilation per family and horizon serves every goal
+    (compiling ``task.objective`` for each new goal cost 0.25-0.3 s, measured on the lander,
+    ten times a policy's whole play)."""
+    s, u = jnp.asarray(states, jnp.float32), jnp.asarray(controls, jnp.float32)
+    family = goal_family(task)
+    if family is None:
+        out = _objectives(s, u, task=task)
+    else:
+        goal = jnp.asarray(task.goal, jnp.float32)
+        out = _family_objectives(s, u, goal, family=family, horizon=task.horizon)
     return np.asarray(out, np.float64)
 
 
