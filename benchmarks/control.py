@@ -116,20 +116,18 @@ def gradient_open(emu, task, seed: int, iterations: int) -> dict:
     }
 
 
-_WARM: set = set()
-
-
 def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
+    """MPC of one seed; seed 0 (each task's first) runs an untimed warm-up that compiles the
+    planner, which the later seeds reuse (JAX's compilations)."""
     g = _settings(task.model)
     n = min(iterations, g["mpc_iterations"])
     plan = SynthConfig(iterations=n, chunk=g["mpc_chunk"], restarts=g["restarts"])
     cfg = MPCConfig(plan=plan, replan_every=g["replan_every"])
     warm_s = None
-    if (id(emu), task) not in _WARM:  # compile once: later seeds reuse JAX's compilations
+    if seed == 0:
         t0 = time.perf_counter()
         mpc(emu, task, cfg, key=jax.random.key(seed + 1000))
         warm_s = _r(time.perf_counter() - t0)
-        _WARM.add((id(emu), task))
     res = mpc(emu, task, cfg, key=jax.random.key(seed))
     return {
         **_outcome(res),
