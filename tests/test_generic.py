@@ -71,8 +71,12 @@ def test_generic_pendulum_matches_the_hand_written_one():
 
 @pytest.mark.parametrize(
     "path,options",
-    [(MJCF / "free_box.xml", {"push_bodies": ("box",)}), (GYM / "half_cheetah.xml", {})],
-    ids=["free_box", "half_cheetah"],
+    [
+        (MJCF / "free_box.xml", {"push_bodies": ("box",)}),
+        (GYM / "half_cheetah.xml", {}),
+        (GYM / "humanoid.xml", {}),  # fixed tendons: they move with the body
+    ],
+    ids=["free_box", "half_cheetah", "humanoid"],
 )
 def test_frame_removes_a_true_symmetry(path, options):
     """Moving the start moves the teacher's whole trajectory the same way, and moving or (for
@@ -103,9 +107,24 @@ def t_forces(t, f, angle):
     return t.transform_forces(f, angle) if t.frame_layout is not None else f
 
 
-def test_worlds_with_obstacles_keep_the_fixed_frame():
+def test_worlds_with_obstacles_keep_the_fixed_frame(tmp_path):
     assert na.models.make(GYM / "reacher.xml").fixed_frame  # an arena fixed in the world
     assert na.models.make(MJCF / "hinge_chain.xml").fixed_frame
+    # a tendon from a site on the world pulls toward a fixed place; one between the box and
+    # its flap moves with them
+    xml = (MJCF / "free_box.xml").read_text()
+    for anchor, fixed in (("world", True), ("box", False)):
+        site = '<site name="anchor" pos="0.5 0 1"/>'
+        body = xml.replace('<geom name="floor"', site + '<geom name="floor"')
+        if anchor == "box":
+            body = xml.replace('<geom type="box" size="0.2', site + '<geom type="box" size="0.2')
+        body = body.replace(
+            '<geom type="box" pos="0.1', '<site name="tip"/><geom type="box" pos="0.1'
+        )
+        tendon = '<tendon><spatial><site site="anchor"/><site site="tip"/></spatial></tendon>'
+        p = tmp_path / f"{anchor}.xml"
+        p.write_text(body.replace("<actuator>", tendon + "<actuator>"))
+        assert na.models.make(p).fixed_frame == fixed, anchor
 
 
 def test_options_set_super_step_simulator_and_bounds():

@@ -10,10 +10,11 @@ What is derived, and how (documented for users in ``GenericMjcf``'s docstring):
   quaternions); controls: the actuators, bounded by their ``ctrlrange`` (an unbounded actuator
   gets ``±ctrl_bound``); forces: optional pushes (x, y, z) on named bodies.
 - frame: where the world is flat ground under vertical gravity (only horizontal planes are
-  fixed in it, no equality constraints and no tendons through it), the dynamics do not depend
-  on where the model stands: a free root gets the free-body operators (horizontal position and
-  heading removed), unlimited horizontal slides of the root are expressed relative to the
-  current state (``to_local`` zeroes them, the network predicts their change).
+  fixed in it, no equality constraints and no tendon with a site or wrapping geom on it), the
+  dynamics do not depend on where the model stands: a free root gets the free-body operators
+  (horizontal position and heading removed), unlimited horizontal slides of the root are
+  expressed relative to the current state (``to_local`` zeroes them, the network predicts
+  their change).
 - features: sin/cos of unlimited hinges, the rotation matrix of ball joints, the free-body
   encoding of a free root, everything else as it is; invariant coordinates left out.
 - key points: the origins of every body that moves, and every site on one; the length is the
@@ -309,7 +310,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         the dynamics are then the same wherever the model stands on the ground."""
         m = self.model
         g = m.opt.gravity
-        if abs(g[0]) > 1e-12 or abs(g[1]) > 1e-12 or m.neq or m.ntendon:
+        if abs(g[0]) > 1e-12 or abs(g[1]) > 1e-12 or m.neq or self._tendon_through_world():
             return False
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
@@ -319,6 +320,23 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             if abs(abs(d.geom_xmat[gi].reshape(3, 3)[2, 2]) - 1.0) > 1e-9:
                 return False
         return True
+
+    def _tendon_through_world(self) -> bool:
+        """Whether a tendon's path touches the world: a site or wrapping geom on a body
+        welded to it. Tendons of joints (fixed tendons: the humanoid's abdomen and legs) and
+        spatial ones between moving bodies move with the model."""
+        m, W = self.model, mujoco.mjtWrap
+        for w in range(int(m.nwrap)):
+            typ, obj = int(m.wrap_type[w]), int(m.wrap_objid[w])
+            if typ == W.mjWRAP_SITE:
+                body = m.site_bodyid[obj]
+            elif typ in (W.mjWRAP_SPHERE, W.mjWRAP_CYLINDER):
+                body = m.geom_bodyid[obj]
+            else:  # a joint, a pulley: no place in space
+                continue
+            if m.body_weldid[body] == 0:
+                return True
+        return False
 
     def _choose_frame(self) -> None:
         """Pick the frame operators the world allows (see the module docstring)."""
