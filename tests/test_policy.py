@@ -51,7 +51,7 @@ def test_verdicts_of_a_familys_goals_share_one_compilation():
     T = tasks[0].horizon
     s = teacher.sample_states(rng, 2 * (T + 1)).reshape(2, T + 1, -1)
     u = teacher.sample_controls(rng, 2, T)
-    before = _family_objectives._cache_size()
+    _family_objectives.clear_cache()
     for task in tasks:
         got = objective_batch(task, s, u)
         want = [
@@ -59,7 +59,7 @@ def test_verdicts_of_a_familys_goals_share_one_compilation():
             for a, b in zip(s, u, strict=True)
         ]
         np.testing.assert_allclose(got, want, rtol=2e-5)
-    assert _family_objectives._cache_size() == before + 1
+    assert _family_objectives._cache_size() == 1
 
 
 @pytest.mark.parametrize(("model", "name"), FAMILIES)
