@@ -125,6 +125,15 @@ def test_worlds_with_obstacles_keep_the_fixed_frame(tmp_path):
         p = tmp_path / f"{anchor}.xml"
         p.write_text(body.replace("<actuator>", tendon + "<actuator>"))
         assert na.models.make(p).fixed_frame == fixed, anchor
+    # an equality constraint to the world likewise; between the model's own parts not
+    for name, eq, fixed in (
+        ("weld", '<weld body1="box"/>', True),
+        ("connect", '<connect body1="flap" body2="box" anchor="0.2 0 0"/>', False),
+        ("joint", '<joint joint1="hinge" polycoef="0.1 0 0 0 0"/>', False),
+    ):
+        p = tmp_path / f"eq_{name}.xml"
+        p.write_text(xml.replace("<actuator>", f"<equality>{eq}</equality><actuator>"))
+        assert na.models.make(p).fixed_frame == fixed, name
 
 
 def test_options_set_super_step_simulator_and_bounds():

@@ -10,8 +10,8 @@ What is derived, and how (documented for users in ``GenericMjcf``'s docstring):
   quaternions); controls: the actuators, bounded by their ``ctrlrange`` (an unbounded actuator
   gets ``±ctrl_bound``); forces: optional pushes (x, y, z) on named bodies.
 - frame: where the world is flat ground under vertical gravity (only horizontal planes are
-  fixed in it, no equality constraints and no tendon with a site or wrapping geom on it), the
-  dynamics do not depend on where the model stands: a free root gets the free-body operators
+  fixed in it, no equality constraint to it and no tendon with a site or wrapping geom on it),
+  the dynamics do not depend on where the model stands: a free root gets the free-body operators
   (horizontal position and heading removed), unlimited horizontal slides of the root are
   expressed relative to the current state (``to_local`` zeroes them, the network predicts
   their change).
@@ -310,7 +310,9 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         the dynamics are then the same wherever the model stands on the ground."""
         m = self.model
         g = m.opt.gravity
-        if abs(g[0]) > 1e-12 or abs(g[1]) > 1e-12 or m.neq or self._tendon_through_world():
+        if abs(g[0]) > 1e-12 or abs(g[1]) > 1e-12:
+            return False
+        if self._tendon_through_world() or self._constraint_through_world():
             return False
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
@@ -335,6 +337,25 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             else:  # a joint, a pulley: no place in space
                 continue
             if m.body_weldid[body] == 0:
+                return True
+        return False
+
+    def _constraint_through_world(self) -> bool:
+        """Whether an equality constraint ties the model to the world: a connect or weld
+        with a body (or a site on one) welded to it, or a kind with no such reading (flex).
+        Joint and tendon equalities, and connects or welds between moving bodies (a closed
+        chain), move with the model."""
+        m, E = self.model, mujoco.mjtEq
+        for i in range(int(m.neq)):
+            typ = int(m.eq_type[i])
+            if typ in (E.mjEQ_JOINT, E.mjEQ_TENDON):
+                continue
+            if typ not in (E.mjEQ_CONNECT, E.mjEQ_WELD):
+                return True
+            ids = (int(m.eq_obj1id[i]), int(m.eq_obj2id[i]))
+            if int(m.eq_objtype[i]) == mujoco.mjtObj.mjOBJ_SITE:
+                ids = tuple(int(m.site_bodyid[k]) for k in ids)
+            if any(m.body_weldid[b] == 0 for b in ids):
                 return True
         return False
 
