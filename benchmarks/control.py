@@ -33,8 +33,8 @@ its documented random range (``--goal-seed``), each by the task's own method (MP
 is closed loop) with the settings ``neuroanimator control MODEL --goal ...`` runs
 (``na.control.solve``'s defaults, not ``GRADIENT``'s: what a user gets), judged on the teacher,
 the time excluding the compilation: an untimed warm-up run of the first goal of each horizon
-(the family's planner is compiled once per horizon, the goal values traced), and for each
-later goal its verdict's objective compiled before the timed run; the report gives
+(the family's planner and its verdict's objective are compiled once per horizon, the goal
+values traced); the report gives
 the success rate and the median time to success. ``--policy MODEL=DIR`` also plays a
 goal-conditioned policy (``neuroanimator train-policy``) on the same goals, with its training
 time beside, and per goal served; ``--policy-mpc`` also runs MPC through the policy's
@@ -67,7 +67,6 @@ from neuroanimator.control import (  # noqa: E402
     synthesize,
     tasks_for,
 )
-from neuroanimator.control.synthesize import objective_batch  # noqa: E402
 from neuroanimator.emulator.io import zoo_path  # noqa: E402
 
 #: gradient settings per model: MPC iterations of the first plan, iterations per re-plan
@@ -187,9 +186,9 @@ def solve_run(
     """The task's own method as ``neuroanimator control`` runs it (``na.control.solve``, with
     ``--envelope-weight``; with ``policy``, MPC seeded by it as ``control --policy DIR
     --closed-loop`` runs), after an untimed warm-up run of the same task that compiles its
-    planner. With ``warmed`` (goals of one family: the planner is compiled once per horizon,
-    the goal values traced) the warm-up runs only for a horizon not in it, and otherwise only
-    the verdict's objective, which is compiled per goal, is compiled before the timed run."""
+    planner. With ``warmed`` (goals of one family: the planner and the verdict's objective
+    are compiled once per horizon, the goal values traced) the warm-up runs only for a
+    horizon not in it."""
     closed = task.closed_loop or policy is not None
     plan = na.control.plan_for(closed, envelope_weight=envelope_weight)
     t0 = time.perf_counter()
@@ -198,10 +197,6 @@ def solve_run(
         na.control.solve(emu, task, plan, key=jax.random.key(seed + 1000), **kw)
         if warmed is not None:
             warmed.add(task.horizon)
-    else:
-        sp = emu.spec
-        states = np.zeros((1, task.horizon + 1, sp.nstate))
-        objective_batch(task, states, np.zeros((1, task.horizon, sp.ncontrol)))
     warm_s = _r(time.perf_counter() - t0)
     res = na.control.solve(emu, task, plan, key=jax.random.key(seed), **kw)
     figures = {k: v for k, v in res.figures.items() if k not in ("history", "history_s")}

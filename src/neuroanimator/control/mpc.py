@@ -190,16 +190,18 @@ def _policy_seeder(emulator: Emulator, task: Task, policy, schedule):
     policy.check_task(task, family=True)
     mid, half = _bounds(teacher)
 
-    def seeded(config, key, warm, s, t):
-        own = emulated_plan(policy, emulator, task, s, t)
+    def with_policy(warm, s, t):  # warm's steps before t, then the policy's plan from s
         full = np.zeros((task.horizon, teacher.spec.ncontrol)) if warm is None else warm.copy()
-        full[t:] = own
+        full[t:] = emulated_plan(policy, emulator, task, s, t)
+        return full
+
+    def seeded(config, key, warm, s, t):
         if warm is None:
-            return initial_params(teacher, task, config, key=key, warm=full)
+            return initial_params(teacher, task, config, key=key, warm=with_policy(None, s, t))
         params = initial_params(teacher, task, config, key=key, warm=warm)
-        if params.shape[0] < 2:
+        if params.shape[0] < 2:  # one restart: the warm start only, no policy rollout
             return params
-        p = unsquash(jnp.asarray(full, jnp.float32), mid - half, mid + half)
+        p = unsquash(jnp.asarray(with_policy(warm, s, t), jnp.float32), mid - half, mid + half)
         return params.at[1].set(p)
 
     return seeded
