@@ -4,6 +4,7 @@ one, policy training, storage and its refusals, MPC following a changing goal, a
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -207,6 +208,90 @@ def test_policy_saves_loads_and_refuses_bad_directories(trained, tmp_path):
         na.control.load_policy(path)
 
 
+def test_a_clocked_policy_sees_its_phase_and_keeps_its_clock(tmp_path):
+    """A clock (``PolicyConfig.clock``) adds sin and cos of 2π·(time to go)/period to the
+    inputs: one period later they repeat; the clock is saved and loaded with the policy, the
+    host kernel computes the same controls, and a bad period is refused in the config and in
+    a policy directory."""
+    emu = na.load("pendulum")
+    res = na.control.train_policy(emu, "reach", _tiny(iterations=20, clock=(0.5, 2.0)))
+    pol = res.policy
+    assert pol.clock == (0.5, 2.0) and pol.metadata["config"]["clock"] == [0.5, 2.0]
+    s = jnp.asarray([0.3, -0.2, 0.1, 0.5, 0.0, -0.4], jnp.float32)
+    g = jnp.asarray([1.0, 0.5, -0.5, 0, 0, 0], jnp.float32)
+    x, later = pol.inputs(s, g, 1.25), pol.inputs(s, g, 3.25)  # one period of both clocks on
+    plain = dataclasses.replace(pol, clock=())
+    n = plain.inputs(s, g, 1.25).shape[0]
+    assert x.shape == (n + 4,)
+    np.testing.assert_allclose(x[n:], later[n:], atol=1e-5)
+    np.testing.assert_allclose(
+        x[n:],
+        np.r_[np.sin([5 * np.pi, 1.25 * np.pi]), np.cos([5 * np.pi, 1.25 * np.pi])],
+        atol=1e-5,
+    )
+    assert float(later[n - 1] - x[n - 1]) == pytest.approx(2.0)  # the time to go itself
+    got = pol.compile().act(np.asarray(s), np.asarray(g), 1.25)
+    np.testing.assert_allclose(got, np.asarray(pol(s, g, 1.25)), rtol=1e-5, atol=1e-6)
+    path = na.control.save_policy(pol, emu, tmp_path / "pol")
+    back, _ = na.control.load_policy(path)
+    assert back.clock == (0.5, 2.0)
+    np.testing.assert_allclose(np.asarray(back(s, g, 0.7)), np.asarray(pol(s, g, 0.7)))
+    meta = json.loads((path / "policy.json").read_text())
+    meta["network"]["clock"] = [0.5, -1.0]
+    (path / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(EmulatorError, match="clock"):
+        na.control.load_policy(path)
+    with pytest.raises(ConfigError, match="clock"):
+        na.control.train_policy(emu, "reach", _tiny(clock=(0.0,)))
+
+
+def test_a_mirrored_goal_is_played_as_its_image():
+    """The dolphin's family plays a point to the right as its mirror image (``mirror``): the
+    policy's training goals are all images (none to the right), and its play toward a point
+    on the right is the exact mirror of its play toward the image on the left (the teacher is
+    symmetric), with the policy's gait fitted first (``gait``) and its family's clock."""
+    from neuroanimator.control.policy import Policy, _goal_pool, _imitate
+    from neuroanimator.control.tasks.dolphin import swim_gait
+    from neuroanimator.emulator.networks import MLP
+    from neuroanimator.emulator.transforms import Normalizer
+
+    teacher = na.models.make("dolphin")
+    family = _goal_families("dolphin")["swim"]
+    base = na.control.get_task("dolphin")
+    pool = _goal_pool("dolphin", base, family, 32, 0)
+    assert np.all(pool.values[:, 1] >= 0)
+    unit = Normalizer(jnp.zeros(1), jnp.ones(1))
+    draft = Policy(
+        MLP(1, 6, (16,), "tanh", False, key=jax.random.key(0)),
+        unit,
+        teacher,
+        "swim",
+        clock=family.clock,
+    )
+    s0 = jnp.asarray(teacher.rest_state(), jnp.float32)
+    n = draft.inputs(s0, s0, 1.0).shape[0]
+    norm = Normalizer(jnp.zeros(n), jnp.ones(n))
+    net = MLP(n, 6, (16,), "tanh", False, key=jax.random.key(1))
+    pol = Policy(net, norm, teacher, "swim", clock=family.clock)
+    # the gait is what the fitted policy plays: closer to it than the untrained one
+    seen = (jnp.tile(s0, (4, 1)), jnp.tile(s0, (4, 1)), jnp.linspace(0.1, 3.0, 4))
+    fitted = _imitate(pol, swim_gait, seen, 200)
+    taus = jnp.linspace(0.1, 3.0, 4)
+    want = jax.vmap(swim_gait)(taus)
+    err = [
+        float(jnp.mean((jax.vmap(p, (None, None, 0))(s0, s0, taus) - want) ** 2))
+        for p in (pol, fitted)
+    ]
+    assert err[1] < 0.5 * err[0], err
+    right = na.control.goal_task("dolphin", "swim", "1.2,-0.6,0", seconds=1.0)
+    left = na.control.goal_task("dolphin", "swim", "1.2,0.6,0", seconds=1.0)
+    a, b = na.control.run_policy(fitted, right), na.control.run_policy(fitted, left)
+    refl = teacher.reflection()
+    ms, mu, _ = refl.apply(b.verdict.states, b.verdict.controls, np.zeros((8, teacher.spec.nforce)))
+    np.testing.assert_allclose(a.verdict.controls, mu, atol=1e-6)
+    np.testing.assert_allclose(a.verdict.states, ms, atol=1e-6)
+
+
 def test_policy_training_refuses_families_without_goals():
     with pytest.raises(ConfigError, match="no goal family"):
         na.control.train_policy(na.load("pendulum"), "swing-up", _tiny())
@@ -343,6 +428,8 @@ def test_cli_trains_and_plays_a_policy(tmp_path):
         (("control", "truck", "--policy", "pol"), "not 'truck'"),
         (("control", "pendulum", "--policy", "pol", "--open-loop"), "no --emulator"),
         (("train-policy", "pendulum", "--task", "swing-up", "--out", "p2"), "no goal family"),
+        (("train-policy", "pendulum", "--out", "p2", "--clock", "1,x"), "--clock must be"),
+        (("train-policy", "pendulum", "--out", "p2", "--clock", "-1"), "clock periods"),
     ):
         r = cli(*args, cwd=tmp_path)
         assert r.returncode == 1 and words in r.stderr, r.stderr

@@ -1082,6 +1082,13 @@ def train_policy(
     learning_rate: Annotated[
         float, typer.Option(help="Adam's initial learning rate (decayed to a tenth).")
     ] = 1e-3,
+    clock: Annotated[
+        str | None,
+        typer.Option(
+            help="Periods (s) of a clock the policy sees, comma separated (a gait's rhythm); "
+            "'' for none; default: the task family's."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the training goals and weights.")] = 0,
     check: Annotated[
         int, typer.Option(help="Random held-out goals the policy is then played on the teacher.")
@@ -1097,6 +1104,10 @@ def train_policy(
     widths = _widths(hidden)
     if minutes is not None and not minutes > 0:
         raise ConfigError("--minutes must be positive")
+    try:
+        periods = None if clock is None else tuple(float(c) for c in clock.split(",") if c.strip())
+    except ValueError:
+        raise ConfigError(f"--clock must be comma-separated seconds, got {clock!r}") from None
     if check < 0:
         raise ConfigError("--check must be 0 or more goals")
     if out_dir.exists() and not (out_dir / "policy.json").is_file():
@@ -1109,6 +1120,7 @@ def train_policy(
         seconds=None if minutes is None else 60.0 * minutes,
         patience=patience,
         learning_rate=learning_rate,
+        clock=periods,
         seed=seed,
     )
     with _progress(as_json) as prog:

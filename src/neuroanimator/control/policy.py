@@ -58,7 +58,7 @@ from ..errors import ConfigError, EmulatorError
 from ..models.base import AbstractTeacher
 from .objectives import wrapped_difference
 from .synthesize import Verdict, _bounds, judge, squash
-from .tasks import Task, get_task
+from .tasks import Task, get_task, mirrored_task
 from .tasks.core import GoalFamily, _goal_families
 
 FORMAT = "neuroanimator-policy-1"
@@ -75,6 +75,8 @@ class Policy(eqx.Module):
     teacher: AbstractTeacher = eqx.field(static=True)
     task: str = eqx.field(static=True)
     metadata_json: str = eqx.field(static=True, default="{}")
+    #: periods (s) of a clock the network also sees: sin and cos of 2π·(time to go)/period each
+    clock: tuple[float, ...] = eqx.field(static=True, default=())
 
     @property
     def metadata(self) -> dict:
@@ -82,14 +84,20 @@ class Policy(eqx.Module):
 
     def inputs(self, s, target, tau):
         """The network's input (before normalization): the local state's features, the goal
-        in the local frame minus the local state, the time to go."""
+        in the local frame minus the local state, the time to go, and the clock's phases
+        (sin, cos per period: a rhythm the policy can lock a gait to)."""
         sp = self.teacher.spec
         xs, _, _ = self.teacher.to_local(
             s, jnp.zeros(sp.ncontrol, s.dtype), jnp.zeros(sp.nforce, s.dtype)
         )
         g = self.teacher.to_local_next(s, target)
         d = wrapped_difference(g, xs, tuple(sp.angle_state))
-        return jnp.concatenate([self.teacher.features(xs), d, jnp.reshape(tau, (1,))])
+        tau = jnp.reshape(tau, (1,)).astype(s.dtype)
+        parts = [self.teacher.features(xs), d, tau]
+        if self.clock:
+            w = tau * jnp.asarray([2 * np.pi / p for p in self.clock], s.dtype)
+            parts += [jnp.sin(w), jnp.cos(w)]
+        return jnp.concatenate(parts)
 
     def __call__(self, s, target, tau):
         mid, half = _bounds(self.teacher)
@@ -177,6 +185,13 @@ class PolicyConfig:
             each state component's typical spread (robustness to where the teacher really is).
         hold: seconds before the final time over which the objective is averaged (as if
             the task ended at each of those super steps): reach the goal and stay there.
+        clock: periods (s) of a clock given to the network as the sine and cosine of the
+            time to go over each; () for none; None for the family's (``GoalFamily.clock``).
+            A gait (the dolphin's strokes) needs a rhythm that a network of the state alone
+            has to invent; with a clock it has one.
+        imitate: for a family with a ``gait``, the optimizer steps fitting the network to
+            play it before training through the emulator (0: none); the learning rate then
+            warms up over ``WARMUP`` steps.
         seed: seed of the goals, the starts' noise and the initial weights.
     """
 
@@ -192,6 +207,8 @@ class PolicyConfig:
     check_every: int = 100
     patience: int = 8
     hold: float = 0.5
+    clock: tuple[float, ...] | None = None
+    imitate: int = 500
     seed: int = 0
 
     def validate(self) -> None:
@@ -203,6 +220,8 @@ class PolicyConfig:
             raise ConfigError("seconds must be positive")
         if any(h < 1 for h in self.hidden) or self.patience < 1:
             raise ConfigError("hidden widths and patience must be positive")
+        if not all(np.isfinite(p) and p > 0 for p in self.clock or ()):
+            raise ConfigError("clock periods must be positive seconds")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,17 +267,25 @@ class _Goals:
     start: np.ndarray
 
 
+#: optimizer steps over which the learning rate of a policy fitted to a gait first rises
+WARMUP = 200
+
 #: training goals come from their own seed stream, (this, seed): never the goals that
 #: ``random_goals(model, name, n, seed)`` draws for benchmarks with any integer seed
 GOAL_STREAM = 0x706F6C
 
 
 def _goal_pool(model: str, task: Task, family: GoalFamily, n: int, seed: int) -> _Goals:
+    """``n`` random goals of the family; a goal the family plays as its mirror image
+    (``GoalFamily.mirror``) enters as that image, which is what the policy will be asked."""
     rng = np.random.default_rng((GOAL_STREAM, seed))
     values, targets, horizons, starts = [], [], [], []
     for _ in range(n):
         v = family.sample(rng)
-        t = family.build(v, None)
+        t = dataclasses.replace(family.build(v, None), goal=tuple(v))
+        if (image := mirrored_task(t)) is not None:
+            t = image[0]
+            v = list(t.goal)
         if t.target is None:
             raise ConfigError(f"{model} {task.name}: goals need a target")
         values.append(v)
@@ -333,13 +360,25 @@ def train_policy(
             n_in, teacher.spec.ncontrol, config.hidden, config.activation, skip=False, key=key
         )
 
-    draft = Policy(network(1), Normalizer(jnp.zeros(1), jnp.ones(1)), teacher, base.name)
-    norm = _input_normalizer(draft, pool, steps, emulator.spec.dt_super, spread, rng)
-    policy = Policy(network(int(norm.mean.shape[0])), norm, teacher, base.name)
+    clock = tuple(float(p) for p in (family.clock if config.clock is None else config.clock))
+    unit = Normalizer(jnp.zeros(1), jnp.ones(1))
+    draft = Policy(network(1), unit, teacher, base.name, clock=clock)
+    norm, seen = _input_normalizer(draft, pool, steps, emulator.spec.dt_super, spread, rng)
+    policy = Policy(network(int(norm.mean.shape[0])), norm, teacher, base.name, clock=clock)
+    fitted = family.gait is not None and config.imitate > 0
+    if fitted:
+        policy = _imitate(policy, family.gait, seen, config.imitate)
 
     emu = fold(emulator)
     loss = _policy_loss(emu, family, steps, round(config.hold / emulator.spec.dt_super))
-    sched = optax.cosine_decay_schedule(config.learning_rate, config.iterations, alpha=0.1)
+    lr = config.learning_rate
+    if fitted:  # a warm-up, so that the first steps do not throw the fitted gait away
+        warm = max(1, min(WARMUP, config.iterations // 2))
+        sched = optax.warmup_cosine_decay_schedule(
+            0.0, lr, warm, max(config.iterations, warm + 1), 0.1 * lr
+        )
+    else:
+        sched = optax.cosine_decay_schedule(lr, config.iterations, alpha=0.1)
     opt = optax.chain(optax.clip_by_global_norm(config.clip), optax.adam(sched))
     params, static = eqx.partition(policy, eqx.is_inexact_array)
     opt_state = opt.init(params)
@@ -409,7 +448,11 @@ def train_policy(
     metadata = {
         "model": teacher.spec.name,
         "task": base.name,
-        "config": {**dataclasses.asdict(config), "hidden": list(config.hidden)},
+        "config": {
+            **dataclasses.asdict(config),
+            "hidden": list(config.hidden),
+            "clock": list(clock),
+        },
         "steps": steps,
         "iterations": it,
         "seconds": seconds,
@@ -445,8 +488,38 @@ def _input_normalizer(draft: Policy, pool: _Goals, steps: int, dt: float, spread
     pick = rng.integers(0, steps + 1, n)
     s = jnp.asarray(traj[np.arange(n), pick], jnp.float32)
     tau = jnp.asarray(rng.uniform(0, steps * dt, n), jnp.float32)
-    x = jax.vmap(draft.inputs)(s, jnp.asarray(pool.targets[:n]), tau)
-    return Normalizer.fit(np.asarray(x))
+    g = jnp.asarray(pool.targets[:n])
+    x = jax.vmap(draft.inputs)(s, g, tau)
+    return Normalizer.fit(np.asarray(x)), (s, g, tau)
+
+
+def _imitate(policy: Policy, gait, seen, iterations: int) -> Policy:
+    """``policy`` fitted (Adam, ``iterations`` steps) to play ``gait(tau)`` -> controls at
+    the states, goals and times to go it will meet (``seen``): a start that already moves,
+    from which the gradient through the rollouts steers (a network that starts still has no
+    gradient toward a gait whose thrust grows with the square of its amplitude)."""
+    s, g, tau = seen
+    reps = 8  # each state at several times to go, so the whole rhythm is seen
+    s, g = jnp.tile(s, (reps, 1)), jnp.tile(g, (reps, 1))
+    tau = jnp.concatenate([tau, *[jnp.roll(tau, k) + 0.37 * k for k in range(1, reps)]])
+    want = jax.vmap(gait)(tau)
+    opt = optax.adam(3e-3)
+    params, static = eqx.partition(policy, eqx.is_inexact_array)
+
+    @jax.jit
+    def step(params, state):
+        def f(p):
+            u = jax.vmap(eqx.combine(p, static))(s, g, tau)
+            return jnp.mean((u - want) ** 2)
+
+        v, grad = jax.value_and_grad(f)(params)
+        upd, state = opt.update(grad, state, params)
+        return optax.apply_updates(params, upd), state, v
+
+    state = opt.init(params)
+    for _ in range(iterations):
+        params, state, _ = step(params, state)
+    return eqx.combine(params, static)
 
 
 @eqx.filter_jit
@@ -480,22 +553,31 @@ def _plan(policy: Policy, emulator: Emulator, s, target, t, steps: int):
 def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None) -> PolicyRun:
     """Play ``policy`` on the teacher for ``task`` (a task of the policy's family, e.g.
     ``goal_task(model, name, goal)``): one policy evaluation and one teacher super step at a
-    time, from the task's start, for its horizon; judged by the task's success test. Give
-    the policy's ``CompiledPolicy`` (``policy.compile()``) to play several tasks with one;
-    a ``Policy`` is compiled for this play."""
+    time, from the task's start, for its horizon; judged by the task's success test. A goal
+    that its family plays as the mirror image (``mirrored_task``; what the policy was trained
+    on) is played so: the policy sees the mirrored state and goal, and its controls are
+    mirrored back. Give the policy's ``CompiledPolicy`` (``policy.compile()``) to play
+    several tasks with one; a ``Policy`` is compiled for this play."""
     compiled = policy if isinstance(policy, CompiledPolicy) else CompiledPolicy(policy)
     policy = compiled.policy
     teacher = policy.teacher
     policy.check_task(task)
     t0 = time.perf_counter()
-    target = np.asarray(task.target, np.float32)
+    image = mirrored_task(task)
+    target = np.asarray((task if image is None else image[0]).target, np.float32)
     dt, T = teacher.spec.dt_super, task.horizon
     s = task.start_state()
     states, controls = [s], []
     acting = 0.0
+    nf = teacher.spec.nforce
     for t in range(T):
         ta = time.perf_counter()
-        u = compiled.act(s, target, (T - t) * dt)
+        if image is None:
+            u = compiled.act(s, target, (T - t) * dt)
+        else:
+            reflect = image[1].apply
+            sm = reflect(s, np.zeros(teacher.spec.ncontrol), np.zeros(nf))[0]
+            u = reflect(s, compiled.act(sm, target, (T - t) * dt), np.zeros(nf))[1]
         acting += time.perf_counter() - ta
         s = teacher.simulate(s[None], u[None, None])[0, -1]
         states.append(s)
@@ -519,6 +601,7 @@ def save_policy(policy: Policy, emulator: Emulator, path: str | os.PathLike) -> 
             "n_out": int(policy.net.weights[-1].shape[0]),
             "hidden": list(policy.net.hidden),
             "activation": policy.net.activation,
+            "clock": list(policy.clock),
         },
         "normalizer": policy.in_norm.to_json(),
         "training": policy.metadata,
@@ -563,6 +646,7 @@ def load_policy(path: str | os.PathLike) -> tuple[Policy, Emulator]:
         )
         norm = Normalizer.from_json(meta["normalizer"])
         task = str(meta["task"])
+        clock = tuple(float(v) for v in netm.get("clock", ()))
     except EmulatorError:
         raise
     except FileNotFoundError:
@@ -573,8 +657,11 @@ def load_policy(path: str | os.PathLike) -> tuple[Policy, Emulator]:
         raise EmulatorError(f"{p}/policy.json: normalizer sizes do not match the network")
     # trained with the weights (``train_policy``), the input scale may change sign
     _check_finite(p, arrays, {"input": norm}, "policy.json", trained_scale=True)
+    if not all(np.isfinite(v) and v > 0 for v in clock):
+        raise EmulatorError(f"{p}/policy.json: clock periods must be positive seconds")
     _family(emulator.spec.name, task)
-    policy = Policy(net, norm, emulator.teacher, task, json.dumps(meta.get("training", {})))
+    training = json.dumps(meta.get("training", {}))
+    policy = Policy(net, norm, emulator.teacher, task, training, clock)
     x = policy.inputs(*(jnp.zeros(emulator.spec.nstate),) * 2, 0.0)
     if x.shape != (netm["n_in"],):
         raise EmulatorError(

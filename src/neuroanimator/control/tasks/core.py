@@ -262,6 +262,12 @@ class GoalFamily:
             solved, then the controls are mirrored back: ``mirrored_task``), None where it
             plans the goal itself. For a family whose emulator is measured to plan one side
             of a symmetric motion more reliably than the other.
+        gait: ``gait(time to go) -> controls (U,)`` (traceable), a rhythm that a policy of
+            the family is first fitted to play (``PolicyConfig.imitate``) before it is
+            trained through the emulator, or None: for a task whose motion a still policy
+            has no gradient toward (swimming strokes).
+        clock: periods (s) of the clock a policy of the family sees by default
+            (``PolicyConfig.clock``); () for none.
     """
 
     doc: str
@@ -271,6 +277,8 @@ class GoalFamily:
     objective: Callable[[Any, int], Objective] | None = None
     mirror: Callable[[list[float]], list[float] | None] | None = None
     defaults: tuple[float, ...] = ()
+    gait: Callable[[Any], Any] | None = None
+    clock: tuple[float, ...] = ()
 
 
 def goal_task(

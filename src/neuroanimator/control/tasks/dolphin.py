@@ -168,6 +168,33 @@ def _mirror_right(goal) -> list[float] | None:
     return [x, -y, z] if y < 0 else None
 
 
+#: the period (s) of the swimming stroke a policy is started from (``swim_gait``)
+GAIT_PERIOD = 0.8
+
+
+def swim_gait(tau):
+    """The stroke a ``swim`` policy first learns to play, as a function of the time to go
+    ``tau`` (s; may be traced): the typical-use rhythm (``Dolphin.sample_controls``) at
+    ``GAIT_PERIOD``, amplitude 0.8, the rear pair lagging the mid pair by a quarter period,
+    the front pair relaxed: straight swimming, from which the policy learns to steer."""
+    import jax.numpy as jnp
+
+    w = -2 * np.pi * tau / GAIT_PERIOD
+    mid, rear = jnp.sin(w), jnp.sin(w - 0.5 * np.pi)
+    z = jnp.zeros_like(w)
+    a = 0.8
+    return jnp.stack(
+        [
+            z,
+            z,
+            a * jnp.maximum(mid, 0),
+            a * jnp.maximum(-mid, 0),
+            a * jnp.maximum(rear, 0),
+            a * jnp.maximum(-rear, 0),
+        ]
+    )
+
+
 #: goal families: task name -> GoalFamily
 GOALS = {
     "swim": GoalFamily(
@@ -177,6 +204,8 @@ GOALS = {
         _random_goal,
         swim_objective,
         _mirror_right,
+        gait=swim_gait,
+        clock=(GAIT_PERIOD,),
     )
 }
 
