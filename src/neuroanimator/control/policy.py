@@ -569,15 +569,13 @@ def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None)
     s = task.start_state()
     states, controls = [s], []
     acting = 0.0
-    nf = teacher.spec.nforce
     for t in range(T):
         ta = time.perf_counter()
         if image is None:
             u = compiled.act(s, target, (T - t) * dt)
         else:
-            reflect = image[1].apply
-            sm = reflect(s, np.zeros(teacher.spec.ncontrol), np.zeros(nf))[0]
-            u = reflect(s, compiled.act(sm, target, (T - t) * dt), np.zeros(nf))[1]
+            mirror = image[1]
+            u = mirror.control(compiled.act(mirror.state(s), target, (T - t) * dt))
         acting += time.perf_counter() - ta
         s = teacher.simulate(s[None], u[None, None])[0, -1]
         states.append(s)

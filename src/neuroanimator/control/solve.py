@@ -105,11 +105,7 @@ def solve(
             progress_fn=progress_fn,
             policy=policy,
         )
-        controls = reflection.apply(
-            np.zeros(len(reflection.state_index)),
-            sol.controls,
-            np.zeros(len(reflection.force_index)),
-        )[1]
+        controls = reflection.control(sol.controls)
         verdict = validate(emulator.teacher, task, controls)
         figures = {**sol.figures, "mirrored_goal": list(other.goal)}
         return Solution(sol.method, verdict, controls, time.perf_counter() - t0, figures)

@@ -103,15 +103,20 @@ class Reflection:
 
     def apply(self, s, u, f):
         """Mirror states (..., S), controls (..., U) and forces (..., F) (numpy arrays)."""
+        return self.state(s), self.control(u), _mirror(f, self.force_index, self.force_sign)
 
-        def pick(a, index, sign):
-            return np.asarray(a)[..., list(index)] * np.asarray(sign, dtype=np.float64)
+    def state(self, s):
+        """Mirror states (..., S) alone."""
+        return _mirror(s, self.state_index, self.state_sign)
 
-        return (
-            pick(s, self.state_index, self.state_sign),
-            pick(u, self.control_index, self.control_sign),
-            pick(f, self.force_index, self.force_sign),
-        )
+    def control(self, u):
+        """Mirror controls (..., U) alone."""
+        return _mirror(u, self.control_index, self.control_sign)
+
+
+def _mirror(a, index, sign):
+    """``sign * a[..., index]`` (a ``Reflection``'s map of one kind of array)."""
+    return np.asarray(a)[..., list(index)] * np.asarray(sign, dtype=np.float64)
 
 
 def _xp(a: Any):

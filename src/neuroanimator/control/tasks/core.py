@@ -320,8 +320,7 @@ def mirrored_task(task: Task):
         return None
     seconds = task.horizon * teacher.spec.dt_super
     other = dataclasses.replace(family.build(image, seconds), goal=tuple(image))
-    nu, nf = len(reflection.control_index), len(reflection.force_index)
-    start, _, _ = reflection.apply(task.start_state(), np.zeros(nu), np.zeros(nf))
+    start = reflection.state(task.start_state())
     if other.horizon != task.horizon or not np.allclose(start, other.start_state(), atol=1e-9):
         return None
     return other, reflection
