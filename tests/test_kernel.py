@@ -143,6 +143,25 @@ def test_sin_cos_are_float_accurate(fn, ref):
     assert np.max(np.abs(k.rollout(x[:2], z[:2], z[:2])[:, 1] - exact[:2])) < 1.2e-7
 
 
+def test_atan2_is_float_accurate_and_keeps_nan():
+    """The batched kernel's own atan2 (a libm call would keep its loop from vectorizing):
+    within about one float32 ulp of π of the float64 value in every octant, over magnitudes
+    from 1e-9 to 1e9 and on the axes; a NaN input gives NaN."""
+    rng = np.random.default_rng(0)
+    ang = np.linspace(-np.pi, np.pi, 64 * 256)
+    r = np.exp(rng.uniform(-20, 20, ang.size))
+    y, x = r * np.sin(ang), r * np.cos(ang)
+    x[:8], y[:4] = 0.0, 0.0
+    s = np.concatenate([y.reshape(-1, 32), x.reshape(-1, 32)], 1).astype(np.float32)
+    z = np.zeros((s.shape[0], 1, 1), np.float32)
+    k = StepKernel(lambda s, u, f: jnp.concatenate([jnp.arctan2(s[:32], s[32:])] * 2), 64, 1, 1)
+    exact = np.arctan2(s[:, :32].astype(np.float64), s[:, 32:].astype(np.float64))
+    assert np.max(np.abs(k.rollout(s, z, z)[:, 1, :32] - exact)) < 3e-7  # batched kernel
+    assert np.max(np.abs(k.rollout(s[:2], z[:2], z[:2])[:, 1, :32] - exact[:2])) < 3e-7
+    s[0, 3] = np.nan
+    assert np.isnan(k.rollout(s[: kernel.LANES], z[: kernel.LANES], z[: kernel.LANES])[0, 1, 3])
+
+
 def test_unknown_primitive_is_refused():
     with pytest.raises(Unsupported, match="cumsum"):
         StepKernel(lambda s, u, f: jnp.cumsum(s), 4, 1, 1)

@@ -163,9 +163,11 @@ _UNARY = {
     "optimization_barrier": "{0}",
     "reduce_precision": "{0}",
 }
-#: in the batched kernel, where loops over the lanes must vectorize, this module's own sin and
-#: cos (libm's are scalar calls; in the one-sample kernel they are faster, measured)
+#: in the batched kernel, where loops over the lanes must vectorize, this module's own sin,
+#: cos and atan2 (libm's are scalar calls, and one call in a loop keeps the whole loop from
+#: vectorizing; in the one-sample kernel libm's sin and cos are faster, measured)
 _UNARY_LANES = {"sin": "_sin({0})", "cos": "_cos({0})"}
+_BINARY_LANES = {"atan2": "_atan2({0}, {1})"}
 _BINARY = {
     "add": "({0} + {1})",
     "sub": "({0} - {1})",
@@ -647,7 +649,8 @@ class _Gen:
             fmt = (_UNARY_LANES if self.lanes else _UNARY).get(name, _UNARY[name])
             return [self.elementwise(fmt, ins, aval)]
         if name in _BINARY:
-            return [self.elementwise(_BINARY[name], ins, aval)]
+            fmt = (_BINARY_LANES if self.lanes else _BINARY).get(name, _BINARY[name])
+            return [self.elementwise(fmt, ins, aval)]
         if name == "integer_pow":
             y = int(eqn.params["y"])
             body = " * ".join(["{0}"] * abs(y)) if y else "ONE"
@@ -789,6 +792,39 @@ def _cos(x):
     s, c, q = _sincos(x)
     v = s if q - 2.0 * np.floor(q * 0.5) == 1.0 else c
     return -v if abs(q - 1.5) < 1.0 else v
+"""
+
+#: atan2 as arithmetic only, for the same reason: the angle of (|x|, |y|) folded into [0, π/4]
+#: by the smaller over the larger, and into [0, π/8] by atan(a) = π/4 + atan((a − 1)/(a + 1))
+#: (one division for both), then t + t³·P(t²) with P of degree 3, a least-squares fit of this
+#: module's (relative error below 8e-8 in float32 on [0, tan(π/8)]); the octant puts it back.
+#: NaN in, NaN out; atan2(0, 0) = 0 (the signs of zeros are not looked at)
+_ATAN2 = """
+_AT = (np.float32(-0.33332955), np.float32(0.19977926), np.float32(-0.13879854),
+       np.float32(0.0806032))
+_TAN_PI8 = np.float32(0.41421356237309503)
+_PI4F = np.float32(0.7853981633974483)
+_PI2F = np.float32(1.5707963267948966)
+_PIF = np.float32(3.141592653589793)
+
+
+@njit(inline="always", **_OPTS)
+def _atan2(y, x):
+    ax = abs(x)
+    ay = abs(y)
+    mx = ax if ax > ay else ay
+    mn = ay if ax > ay else ax
+    big = mn > _TAN_PI8 * mx
+    num = mn - mx if big else mn
+    den = mn + mx if big else mx
+    t = num / den if den > ZERO else ZERO
+    z = t * t
+    r = t + t * z * (_AT[0] + z * (_AT[1] + z * (_AT[2] + z * _AT[3])))
+    r = r + _PI4F if big else r
+    r = _PI2F - r if ay > ax else r
+    r = _PIF - r if x < ZERO else r
+    r = -r if y < ZERO else r
+    return r if x == x and y == y else x + y
 """
 
 _PRELUDE = """\
@@ -1085,7 +1121,7 @@ class StepKernel:
         body = "\n".join("    " + ln for ln in lines) or "    pass"
         template = _PRELUDE + (_LANES if lanes else _SCALAR)
         source = template.format(
-            math=_TANH + _SINCOS,
+            math=_TANH + _SINCOS + _ATAN2,
             step_codes=f"{STEP_OK}, {STEP_NONFINITE}, {STEP_SHAPE}",
             body=body,
             nwork=max(1, nwork),
