@@ -86,20 +86,22 @@ zoo-truck: $(STAMP)
 	$(BIN)/neuroanimator generate truck --out runs/truck-heldout.h5 --trajectories 2048 --steps 24 --seed 3 --chunk 512
 	$(BIN)/neuroanimator uncertainty $(ZOO)/truck --data runs/truck-heldout.h5
 
-# The lander: data ~5 min, then one stage ~9 min on two cores, which stops by itself (40 epochs
-# without progress; 571 epochs). 20 % of the trajectories are landing approaches (see the Lander
-# docstring). Trained on 2026-12-18 with four times the data of the one before
-# (runs/lander-land.h5, 20480 trajectories), the patient schedule the pendulum's uses, and the
-# height feature capped (Lander.features); a 4-step unrolled stage after it (--lr 3e-5) made the
-# median error at 1 s worse (2.14 % vs 1.71 %, measured before the cap) and is not run. The
-# shipped one was trained with --out runs/lander-x4-cap and copied into the zoo, as its
-# emulator.json records.
+# The lander: data ~3.5-5 min, then one stage ~6-9 min on two cores, which stops by itself (40
+# epochs without progress; 495 epochs), then a 4-step unrolled stage (~5 min, 238 epochs, stops
+# by itself). 20 % of the trajectories are landing approaches (see the Lander docstring).
+# Retrained on 2026-12-20 for the clearance features of encoding version 3 (Lander.features);
+# with them the unrolled stage lowers the median error at 1 s from 1.53 % to 1.34 % (before
+# them it had raised it, 1.71 % to 2.14 %, and was not run). The shipped one is the second
+# stage's output copied into the zoo, as its emulator.json records.
 zoo-lander: $(STAMP)
 	$(BIN)/neuroanimator generate lander --out runs/lander-x4.h5 --trajectories 81920 --steps 32 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-x4-cap \
+	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-clr \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
 	  --max-epochs 3000 --max-seconds 1500 --patience 40 --decay-patience 20 --seed 0
-	cp runs/lander-x4-cap/emulator.json runs/lander-x4-cap/weights.npz $(ZOO)/lander/
+	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-clr-u4 \
+	  --init runs/lander-clr --unroll 4 --lr 3e-5 --batch-size 256 --steps-per-epoch 250 \
+	  --max-seconds 600 --patience 30 --decay-patience 10 --seed 0
+	cp runs/lander-clr-u4/emulator.json runs/lander-clr-u4/weights.npz $(ZOO)/lander/
 	$(BIN)/neuroanimator generate lander --out runs/lander-heldout.h5 --trajectories 2048 --steps 32 --seed 3 --chunk 1024
 	$(BIN)/neuroanimator uncertainty $(ZOO)/lander --data runs/lander-heldout.h5
 

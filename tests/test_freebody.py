@@ -164,6 +164,29 @@ def test_lander_emulator_is_invariant_to_height_above_the_ceiling(free_emulator)
     assert np.abs((d - g2) - (c - g1)).max() > 1e-3
 
 
+def test_lander_clearances_are_those_of_its_lowest_point():
+    """The lander's encoding ends with the clearance of its lowest point (a foot's sphere or a
+    hull corner) and that clearance moved by vz·Δt, both capped: against the teacher's own
+    key points of typical states, in numpy and in jax; zero for a lander standing level."""
+    from neuroanimator.models.lander import CLEARANCE_CEILING, REST_HEIGHT
+
+    t = na.models.make("lander")
+    s = t.sample_states(np.random.default_rng(3), 256)
+    s[:64, 2] = REST_HEIGHT + np.linspace(-0.2, 1.0, 64)  # near and at the ground
+    z = np.asarray(t.points(s))[..., 2]
+    low = np.minimum(z[:, :8].min(-1), z[:, 8:].min(-1) - 0.12)
+    x = np.stack([t.to_local(si, np.zeros(4), np.zeros(3))[0] for si in s])
+    feats = t.features(x)
+    np.testing.assert_allclose(feats[:, -2], np.minimum(low, CLEARANCE_CEILING), atol=1e-12)
+    end = np.minimum(low + s[:, 9] * t.spec.dt_super, CLEARANCE_CEILING)
+    np.testing.assert_allclose(feats[:, -1], end, atol=1e-12)
+    np.testing.assert_allclose(t.features(jnp.asarray(x, jnp.float32)), feats, atol=1e-5)
+    assert np.any(feats[:, -2] < CLEARANCE_CEILING) and np.any(feats[:, -2] == CLEARANCE_CEILING)
+    stand = np.zeros(13)
+    stand[2], stand[3] = REST_HEIGHT, 1.0
+    assert abs(t.features(stand)[-2]) < 1e-12
+
+
 def test_emulator_rollout_paths_agree(teacher, free_emulator):
     """fold, batch_rollout, rollout_jax and the compiled handle against a loop over step, for
     a model that is not fixed in the world (the frame operators run inside every step)."""

@@ -15,9 +15,9 @@ The translation:
   just renames elements;
 - elementwise ops on small arrays become scalar statements; on large ones (hidden layers) a
   loop over a workspace buffer, one loop for a chain of them whose values are read once (a
-  layer's bias and activation: one pass over the layer, not two); sin, cos and tanh are
-  evaluated by arithmetic of this module (float32-accurate), not libm calls, so that loops
-  over them vectorize;
+  layer's bias and activation: one pass over the layer, not two); tanh, and in the batched
+  kernel sin, cos and atan2, are evaluated by arithmetic of this module (float32-accurate),
+  not libm calls, so that loops over them vectorize;
 - ``dot_general`` becomes scalar sums when small, else a loop nest.
 
 Two kernels come from one translation. The one-sample kernel (``step``, small batches) is

@@ -14,6 +14,7 @@ from .sampling import held_pushes, held_values
 GRAVITY = 1.62  # m/s², lunar
 REST_HEIGHT = 1.22  # m, hull centre above the ground standing on its feet
 FEATURE_CEILING = 10.0  # m: the network encoding's height stops here (see Lander.features)
+CLEARANCE_CEILING = 2.0  # m: and its clearances here
 MAX_THRUST = 2430.0  # N (assets/lander.xml)
 MASS = 560.0  # kg
 HOVER = MASS * GRAVITY / MAX_THRUST  # throttle that balances the weight, ≈ 0.37
@@ -23,6 +24,8 @@ POINTS = np.array(
     + [[x, y, -1.1] for x in (-1.1, 1.1) for y in (-1.1, 1.1)],
     dtype=np.float64,
 )
+#: how far below each key point the lander's surface reaches (the feet are spheres of 0.12 m)
+POINT_RADII = np.array([0.0] * 8 + [0.12] * 4, dtype=np.float64)
 
 
 def _throttle(rng, batch, steps, max_hold, p, mean, sd) -> np.ndarray:
@@ -173,21 +176,47 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         return held_pushes(rng, batch, steps, 1, 3, self.FORCE_STD, 0.2, 6)
 
     # ---- encodings and points ---------------------------------------------------------------
-    #: 2: the height feature stops at ``FEATURE_CEILING`` (1: the height itself)
-    encoding_version = 2
+    #: 3: the clearances joined the encoding (2: the height feature stops at
+    #: ``FEATURE_CEILING``; 1: the height itself)
+    encoding_version = 3
 
     def features(self, x):
         """Height (capped at ``FEATURE_CEILING``), tilt (rotation matrix of the heading-free
-        quaternion), heading-frame velocity, body angular velocity: (..., 13) -> (..., 16).
+        quaternion), heading-frame velocity, body angular velocity, and the clearance of the
+        lowest point of the lander (a foot's sphere or a hull corner) above the ground, now and
+        ballistically at the end of the super step (z + vz·Δt), both capped at
+        ``CLEARANCE_CEILING``: (..., 13) -> (..., 18).
 
         Nothing in the lander's dynamics depends on its height far above the ground (gravity
         is uniform, there is no air), so the encoding does not either: a lander 40 m up is
         emulated as one 10 m up, which typical use (at most 30 m) covers. Below the ceiling
         the height tells the network where the ground is; no point of the lander reaches it
-        within a super step from the ceiling below ~65 m/s."""
+        within a super step from the ceiling below ~65 m/s. Where the ground is for the lowest
+        point is the minimum over twelve points turned by the tilt, a kink a small network
+        forms poorly from the height and the tilt; the clearances give it directly, at a
+        resolution near the ground that the height, spread over 30 m of typical use, lacks.
+        Without them (encoding version 2) the emulator's one-step vertical speed along a
+        landing planned through it erred by 0.36-0.40 m/s 0.4-0.6 m above touch-down, and its
+        median held-out error at 1 / 2 s was 1.89 / 7.38 %; with them, on the same data and
+        schedule, 1.53 / 5.91 % (1.34 / 5.46 % after an unrolled stage; README, Truck and
+        lander)."""
         xp = _xp(x)
         f = self.free_features(x)
-        return xp.concatenate([xp.minimum(f[..., :1], FEATURE_CEILING), f[..., 1:]], axis=-1)
+        L = self.frame_layout
+        z = x[..., L.pos + 2 : L.pos + 3]
+        # the world z of each key point relative to the hull centre: row 3 of R times the point
+        zrow = f[..., 7:10]
+        low = z + xp.min(zrow @ (POINTS.T) - POINT_RADII, axis=-1, keepdims=True)
+        end = low + x[..., L.linvel + 2 : L.linvel + 3] * self.spec.dt_super
+        return xp.concatenate(
+            [
+                xp.minimum(f[..., :1], FEATURE_CEILING),
+                f[..., 1:],
+                xp.minimum(low, CLEARANCE_CEILING),
+                xp.minimum(end, CLEARANCE_CEILING),
+            ],
+            axis=-1,
+        )
 
     def control_features(self, x, u):
         """The controls and the main thrust as a vector in the heading frame, along the body
