@@ -204,9 +204,9 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         f = self.free_features(x)
         L = self.frame_layout
         z = x[..., L.pos + 2 : L.pos + 3]
-        # the world z of each key point relative to the hull centre: row 3 of R times the point
-        zrow = f[..., 7:10]
-        low = z + xp.min(zrow @ (POINTS.T) - POINT_RADII, axis=-1, keepdims=True)
+        # the world z of each key point relative to the hull centre: R's last row times it
+        zrow = quat_to_mat(x[..., L.quat : L.quat + 4])[..., 2, :]
+        low = z + xp.min(zrow @ POINTS.T - POINT_RADII, axis=-1, keepdims=True)
         end = low + x[..., L.linvel + 2 : L.linvel + 3] * self.spec.dt_super
         return xp.concatenate(
             [
