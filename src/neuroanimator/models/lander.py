@@ -206,7 +206,10 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         z = x[..., L.pos + 2 : L.pos + 3]
         # the world z of each key point relative to the hull centre: R's last row times it
         zrow = quat_to_mat(x[..., L.quat : L.quat + 4])[..., 2, :]
-        low = z + xp.min(zrow @ POINTS.T - POINT_RADII, axis=-1, keepdims=True)
+        # the constants in the state's own precision (a float32 step stays float32, and a
+        # float64 export traces no mixed-precision op)
+        points, radii = (xp.asarray(a, dtype=zrow.dtype) for a in (POINTS.T, POINT_RADII))
+        low = z + xp.min(zrow @ points - radii, axis=-1, keepdims=True)
         end = low + x[..., L.linvel + 2 : L.linvel + 3] * self.spec.dt_super
         return xp.concatenate(
             [
