@@ -220,7 +220,7 @@ class PolicyConfig:
             raise ConfigError("seconds must be positive")
         if any(h < 1 for h in self.hidden) or self.patience < 1:
             raise ConfigError("hidden widths and patience must be positive")
-        if not all(np.isfinite(p) and p > 0 for p in self.clock or ()):
+        if not _valid_clock(self.clock or ()):
             raise ConfigError("clock periods must be positive seconds")
 
 
@@ -265,6 +265,11 @@ class _Goals:
     targets: np.ndarray
     horizons: np.ndarray
     start: np.ndarray
+
+
+def _valid_clock(periods) -> bool:
+    """Whether every clock period is a finite, positive number of seconds."""
+    return all(np.isfinite(p) and p > 0 for p in periods)
 
 
 #: optimizer steps over which the learning rate of a policy fitted to a gait first rises
@@ -565,17 +570,20 @@ def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None)
     t0 = time.perf_counter()
     image = mirrored_task(task)
     target = np.asarray((task if image is None else image[0]).target, np.float32)
+    act = compiled.act
+    if image is not None:  # the policy sees the mirrored state; its controls are mirrored back
+        mirror = image[1]
+
+        def act(s, g, tau):
+            return mirror.control(compiled.act(mirror.state(s), g, tau))
+
     dt, T = teacher.spec.dt_super, task.horizon
     s = task.start_state()
     states, controls = [s], []
     acting = 0.0
     for t in range(T):
         ta = time.perf_counter()
-        if image is None:
-            u = compiled.act(s, target, (T - t) * dt)
-        else:
-            mirror = image[1]
-            u = mirror.control(compiled.act(mirror.state(s), target, (T - t) * dt))
+        u = act(s, target, (T - t) * dt)
         acting += time.perf_counter() - ta
         s = teacher.simulate(s[None], u[None, None])[0, -1]
         states.append(s)
@@ -655,7 +663,7 @@ def load_policy(path: str | os.PathLike) -> tuple[Policy, Emulator]:
         raise EmulatorError(f"{p}/policy.json: normalizer sizes do not match the network")
     # trained with the weights (``train_policy``), the input scale may change sign
     _check_finite(p, arrays, {"input": norm}, "policy.json", trained_scale=True)
-    if not all(np.isfinite(v) and v > 0 for v in clock):
+    if not _valid_clock(clock):
         raise EmulatorError(f"{p}/policy.json: clock periods must be positive seconds")
     _family(emulator.spec.name, task)
     training = json.dumps(meta.get("training", {}))
