@@ -287,3 +287,26 @@ def test_step_takes_any_array_like_and_compiles_once():
         with pytest.raises(kernel.BadShape):
             k.step(*bad)
     assert k.step(np.full(6, np.nan, np.float32), u, f) is None
+
+
+def test_constant_matrices_multiply_by_columns_from_aligned_storage():
+    """In the one-sample kernel a layer's matrix is stored by columns padded to whole
+    64-byte vectors, at an aligned offset of a constant buffer that starts on a cache line
+    (the batched kernel's constants too); rows not a multiple of the vector and a column
+    count not a multiple of the unroll give JAX's results."""
+    rng = np.random.default_rng(7)
+    W1 = rng.normal(size=(37, 19)).astype(np.float32) / 4  # 37 rows: padded to 48
+    W2 = rng.normal(size=(33, 37)).astype(np.float32) / 8
+
+    def fn(s, u, f):
+        x = jnp.concatenate([s, u, f])  # (19,)
+        return s + 0.1 * (W2 @ jnp.tanh(W1 @ x))[:15]
+
+    k = _check(fn, 15, 3, 1, atol=2e-5, rtol=2e-5)
+    loops = re.findall(r"^\s*for r_ in range\((\d+)\):", k.source, re.M)
+    assert sorted(set(map(int, loops))) == [48], loops
+    offsets = [int(m) for m in re.findall(r"mb_ = (\d+) \+", k.source)]
+    assert offsets and all(o % kernel.ALIGN == 0 for o in offsets), offsets
+    assert k.c.ctypes.data % 64 == 0
+    _, c, _ = k.lanes()
+    assert c.ctypes.data % 64 == 0

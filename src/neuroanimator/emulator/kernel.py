@@ -21,7 +21,8 @@ The translation:
 - ``dot_general`` becomes scalar sums when small, else a loop nest.
 
 Two kernels come from one translation. The one-sample kernel (``step``, small batches) is
-straight-line code with blocked dot loops. The batched kernel (``LANES`` samples per pass)
+straight-line code with loops over a layer's columns (``_Gen._dot_columns``), its constants
+aligned to cache lines. The batched kernel (``LANES`` samples per pass)
 keeps a workspace row per value and a column per sample: scalar statements run in loops over
 the samples that vectorize across them, and the layers are matrix products (``np.dot``, i.e.
 BLAS) of the weights with a (k, LANES) block, so each weight is read once per pass instead of
@@ -66,6 +67,14 @@ SMALL_DOT = 64
 #: multiply-adds and with a constant up to LANE_DOT_C, with at most LANE_DOT_K terms per sum,
 #: are scalarized (more statements cost compile time: numba's grows faster than linearly)
 SMALL_DOT_LANES, LANE_DOT_C, LANE_DOT_K = 64, 256, 32
+#: in the one-sample kernel a constant matrix of at least AXPY_ROWS rows and AXPY_UNROLL
+#: columns multiplies by columns, AXPY_UNROLL at a time (``_Gen._dot_columns``)
+AXPY_ROWS, AXPY_UNROLL = 32, 8
+#: elements (float32: 64 bytes, one cache line and one AVX-512 vector) at whose multiples the
+#: matrices read by columns, their outputs, the constant buffer and the workspace start:
+#: measured on the Xeon, the one-sample kernel's step took 20-25 % longer for the pendulum
+#: and the lander when the constants happened to start 4 or 16 bytes off a 32-byte boundary
+ALIGN = 16
 #: samples per pass of the batched kernel, the batch from which it runs, and the wider pass
 #: it makes where every thread has that many samples or more (BLAS then multiplies each
 #: layer's weights into a (k, 128) block instead of (k, 32): measured by ``bench`` on 2 cores
@@ -240,14 +249,21 @@ class _Gen:
         self.lines.append(f"{v} = {expr}")
         return v
 
-    def const(self, arr: np.ndarray) -> int:
+    def const(self, arr: np.ndarray, align: bool = False) -> int:
+        """The offset of ``arr`` in the constant buffer; ``align``: at a multiple of ``ALIGN``
+        elements (the buffer itself starts on a cache line), for a matrix read in vectors."""
         arr = np.ascontiguousarray(arr, dtype=np.float32).ravel()
         key = (arr.shape, arr.tobytes())
-        if key not in self._const_memo:
-            self._const_memo[key] = self.nconst
+        at = self._const_memo.get(key)
+        if at is None or (align and at % ALIGN):
+            if align and self.nconst % ALIGN:
+                pad = ALIGN - self.nconst % ALIGN
+                self.consts.append(np.zeros(pad, np.float32))
+                self.nconst += pad
+            at = self._const_memo[key] = self.nconst
             self.consts.append(arr)
             self.nconst += arr.size
-        return self._const_memo[key]
+        return at
 
     def iconst(self, arr: np.ndarray) -> int:
         arr = np.ascontiguousarray(arr, dtype=np.int64).ravel()
@@ -256,7 +272,10 @@ class _Gen:
         self.niconst += arr.size
         return off
 
-    def work(self, n: int) -> int:
+    def work(self, n: int, align: bool = False) -> int:
+        """A new workspace buffer of ``n`` elements; ``align``: at a multiple of ``ALIGN``."""
+        if align:
+            self.nwork += -self.nwork % ALIGN
         off = self.nwork
         self.nwork += int(n)
         return off
@@ -453,10 +472,14 @@ class _Gen:
         else:
             vec, vidx, mat, midx, NO, NR = rhs, ri, lhs, li, NJ, NI
         vb, vo = self.buffer(vec, vidx)  # (b, o, k)
-        mb, mo = self.buffer(mat, midx)  # (b, row, k)
+        if not isinstance(mat, _Sym) and NR >= AXPY_ROWS and NK >= AXPY_UNROLL:
+            buf = self._dot_columns(mat, midx, (NB, NO, NR, NK), vb, vo)
+            out = buf if rows_are_rhs else buf.transpose(0, 2, 1)
+            return _Sym(np.ascontiguousarray(out).reshape(out_shape), dtype)
         off = self.work(NB * NO * NR)
-        R8 = NR - NR % 8
         L = self.lines
+        mb, mo = self.buffer(mat, midx)  # (b, row, k)
+        R8 = NR - NR % 8
         L.append(f"for b_ in range({NB}):")
         L.append(f"    for o_ in range({NO}):")
         L.append(f"        vb_ = {vo} + (b_ * {NO} + o_) * {NK}")
@@ -488,6 +511,47 @@ class _Gen:
         out = buf if rows_are_rhs else buf.transpose(0, 2, 1)
         return _Sym(np.ascontiguousarray(out).reshape(out_shape), dtype)
 
+    def _dot_columns(self, mat, midx, dims, vb: str, vo: int) -> np.ndarray:
+        """A constant matrix (b, row, k) times traced vectors (b, o, k), one sample: the
+        matrix is stored by columns, each padded with zeros to whole aligned vectors, and
+        the output is the sum over k of the columns scaled by the vector's elements,
+        ``AXPY_UNROLL`` columns at a time. The loop over the rows vectorizes with no
+        remainder and reads the weights in one aligned stream, with no sum across a
+        vector's elements per row (which the dot products of 8 rows at once needed, plus a
+        scalar tail where k is not a multiple of 16). Returns the output's elements
+        (b, o, row). Measured on the AVX-512 Xeon, the one-sample step with the constants
+        aligned in both: 10-13 % less time for the pendulum, the truck and the lander and
+        24 % for the dolphin (3.55 -> 2.69 µs, its 228 kB of weights read from L2)."""
+        NB, NO, NR, NK = dims
+        U = AXPY_UNROLL
+        NP = NR + -NR % ALIGN  # columns padded with zeros to whole aligned vectors
+        cols = np.zeros((NB, NK, NP), np.float32)
+        cols[:, :, :NR] = np.asarray(mat, np.float32).ravel()[midx.transpose(0, 2, 1)]
+        mo = self.const(cols, align=True)
+        off = self.work(NB * NO * NP, align=True)
+        KU = NK - NK % U
+        L = self.lines
+        L.append(f"for b_ in range({NB}):")
+        L.append(f"    for o_ in range({NO}):")
+        L.append(f"        vb_ = {vo} + (b_ * {NO} + o_) * {NK}")
+        L.append(f"        ob_ = {off} + (b_ * {NO} + o_) * {NP}")
+        L.append(f"        for r_ in range({NP}):")
+        L.append("            w[ob_ + r_] = ZERO")
+        L.append(f"        for k_ in range(0, {KU}, {U}):")
+        L.append("            " + "; ".join(f"x{q}_ = {vb}[vb_ + k_ + {q}]" for q in range(U)))
+        L.append(f"            mb_ = {mo} + (b_ * {NK} + k_) * {NP}")
+        L.append(f"            for r_ in range({NP}):")
+        terms = " + ".join(f"x{q}_ * c[mb_ + {q * NP} + r_]" for q in range(U))
+        L.append(f"                w[ob_ + r_] += {terms}")
+        if KU < NK:
+            L.append(f"        for k_ in range({KU}, {NK}):")
+            L.append(f"            x_ = {vb}[vb_ + k_]")
+            L.append(f"            mb_ = {mo} + (b_ * {NK} + k_) * {NP}")
+            L.append(f"            for r_ in range({NP}):")
+            L.append("                w[ob_ + r_] += x_ * c[mb_ + r_]")
+        buf = np.array([f"w[{off + i}]" for i in range(NB * NO * NP)], dtype=object)
+        return buf.reshape(NB, NO, NP)[:, :, :NR]
+
     def _dot_lanes(self, lhs, rhs, li, ri, dims, out_shape, dtype) -> _Sym:
         """The dot over all lanes at once. With one operand constant (a layer's weights) it is
         a matrix product per batch entry and free row, ``np.dot`` of the (rows, k) constant
@@ -502,7 +566,7 @@ class _Gen:
             tb, to = self.buffer(t, tidx)
             if tb != "w":  # a traced value naming only constants: copy it into the lanes
                 to = self.materialize(t.elems.ravel()[tidx.ravel()])
-            mo = self.const(np.asarray(m, np.float32).ravel()[midx.ravel()])
+            mo = self.const(np.asarray(m, np.float32).ravel()[midx.ravel()], align=True)
             off = self.work(NB * NT * NM)
             blk = _Block()
             for b in range(NB):
@@ -839,6 +903,13 @@ INF = np.float32(np.inf)
 HALF = np.float32(0.5)
 STEP_OK, STEP_NONFINITE, STEP_SHAPE = {step_codes}
 _OPTS = dict(cache=True, nogil=True, fastmath={{"contract", "reassoc"}}, error_model="numpy")
+
+
+@njit(**_OPTS)
+def _zeros(n):  # n float32 zeros starting on a cache line (64 bytes)
+    buf = np.zeros(n + {align}, np.float32)
+    o = (-(buf.ctypes.data // 4)) % {align}
+    return buf[o:o + n]
 {math}
 
 """
@@ -867,7 +938,7 @@ def _sample(w, s0, u, f, out, c, ci, b):
 
 @njit(**_OPTS)
 def rollout(s0, u, f, out, c, ci):
-    w = np.zeros({nwork}, np.float32)
+    w = _zeros({nwork})
     for b in range(s0.shape[0]):
         _sample(w, s0, u, f, out, c, ci, b)
 
@@ -877,7 +948,7 @@ def rollout(s0, u, f, out, c, ci):
 def step(s, u, f, out, c, ci):
     if s.shape[0] != {S} or u.shape[0] != {U} or f.shape[0] != {F} or out.shape[0] != {O}:
         return STEP_SHAPE
-    w = np.zeros({nwork}, np.float32)
+    w = _zeros({nwork})
     ok = True
     for j in range({S}):
         ok = ok and np.isfinite(s[j])
@@ -904,7 +975,7 @@ def _step(w, c, ci, nl_):
 
 @njit(**_OPTS)
 def rollout(s0, u, f, out, c, ci):
-    w = np.zeros({nwork} * {L}, np.float32)
+    w = _zeros({nwork} * {L})
     for b0 in range(0, s0.shape[0], {L}):
         n = min({L}, s0.shape[0] - b0)
         for l in range(n):
@@ -1023,6 +1094,15 @@ def _lane_body(lines: list, lanes: int, nwork: int) -> tuple[list[str], int]:
     return out, nwork + len(cross)
 
 
+def _aligned(a: np.ndarray) -> np.ndarray:
+    """A copy of the 1-D array ``a`` whose data starts on a cache line (64 bytes)."""
+    buf = np.zeros(a.size + ALIGN, a.dtype)
+    o = (-(buf.ctypes.data // a.itemsize)) % ALIGN
+    out = buf[o : o + a.size]
+    out[:] = a
+    return out
+
+
 def _cache_dir() -> Path:
     root = os.environ.get("NEUROANIMATOR_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "neuroanimator"
@@ -1123,6 +1203,7 @@ class StepKernel:
         source = template.format(
             math=_TANH + _SINCOS + _ATAN2,
             step_codes=f"{STEP_OK}, {STEP_NONFINITE}, {STEP_SHAPE}",
+            align=ALIGN,
             body=body,
             nwork=max(1, nwork),
             L=lanes,
@@ -1137,7 +1218,7 @@ class StepKernel:
             lo=lo,
             hi=hi,
         )
-        c = np.concatenate(g.consts) if g.consts else np.zeros(1, np.float32)
+        c = _aligned(np.concatenate(g.consts) if g.consts else np.zeros(1, np.float32))
         ci = np.concatenate(g.iconsts) if g.iconsts else np.zeros(1, np.int64)
         return source, c, ci
 
