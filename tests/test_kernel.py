@@ -297,10 +297,12 @@ def test_constant_matrices_multiply_by_columns_from_aligned_storage():
     rng = np.random.default_rng(7)
     W1 = rng.normal(size=(37, 19)).astype(np.float32) / 4  # 37 rows: padded to 48
     W2 = rng.normal(size=(33, 37)).astype(np.float32) / 8
+    A = rng.normal(size=(2, 40, 19)).astype(np.float32) / 4  # a batch of two: 40 rows each
 
     def fn(s, u, f):
         x = jnp.concatenate([s, u, f])  # (19,)
-        return s + 0.1 * (W2 @ jnp.tanh(W1 @ x))[:15]
+        y = jnp.einsum("bik,bk->bi", A, jnp.stack([x, jnp.sin(x)]))
+        return s + 0.1 * (W2 @ jnp.tanh(W1 @ x))[:15] + 0.01 * y[:, :15].sum(0)
 
     k = _check(fn, 15, 3, 1, atol=2e-5, rtol=2e-5)
     loops = re.findall(r"^\s*for r_ in range\((\d+)\):", k.source, re.M)
