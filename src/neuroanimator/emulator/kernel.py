@@ -68,7 +68,9 @@ SMALL_DOT = 64
 #: are scalarized (more statements cost compile time: numba's grows faster than linearly)
 SMALL_DOT_LANES, LANE_DOT_C, LANE_DOT_K = 64, 256, 32
 #: in the one-sample kernel a constant matrix of at least AXPY_ROWS rows and AXPY_UNROLL
-#: columns multiplies by columns, AXPY_UNROLL at a time (``_Gen._dot_columns``)
+#: columns multiplies by columns, AXPY_UNROLL at a time (``_Gen._dot_columns``; 4 or 16 at a
+#: time measured slower for the pendulum or the truck, and the truck's 19-row output layer
+#: no faster by columns)
 AXPY_ROWS, AXPY_UNROLL = 32, 8
 #: elements (float32: 64 bytes, one cache line and one AVX-512 vector) at whose multiples the
 #: matrices read by columns, their outputs, the constant buffer and the workspace start:
