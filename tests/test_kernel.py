@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -312,3 +314,34 @@ def test_constant_matrices_multiply_by_columns_from_aligned_storage():
     assert k.c.ctypes.data % 64 == 0
     _, c, _ = k.lanes()
     assert c.ctypes.data % 64 == 0
+
+
+def test_kernels_unused_for_a_month_are_pruned_when_one_is_written(tmp_path, monkeypatch):
+    """Writing a new kernel removes the cached kernels last used over CACHE_MAX_AGE_DAYS ago
+    (source and numba's files), keeps one whose marker says it was used since, and marks
+    its own use."""
+    monkeypatch.setenv("NEUROANIMATOR_CACHE", str(tmp_path))
+    d = tmp_path / "kernels"
+    (d / "__pycache__").mkdir(parents=True)
+    then = time.time() - (kernel.CACHE_MAX_AGE_DAYS + 10) * 86400
+
+    def cached(name):
+        src = d / f"na_kernel_{name}.py"
+        src.write_text("# an old kernel\n")
+        os.utime(src, (then, then))
+        nbi = d / "__pycache__" / f"na_kernel_{name}._step-63.py311.nbi"
+        nbi.write_text("")
+        return src, nbi
+
+    stale, used = cached("0" * 16), cached("1" * 16)
+    used[0].with_suffix(".used").touch()
+    k = StepKernel(lambda s, u, f: s * 1.2345678 + u[0] - f[0], 3, 1, 1)
+    np.testing.assert_allclose(
+        k.step(np.ones(3, np.float32), np.ones(1, np.float32), np.zeros(1, np.float32)),
+        np.full(3, 2.2345678),
+        rtol=1e-6,
+    )
+    assert not stale[0].exists() and not stale[1].exists()
+    assert used[0].exists() and used[1].exists()
+    mine = d / f"{k._mod.__name__}.py"
+    assert mine.exists() and mine.with_suffix(".used").exists()

@@ -47,6 +47,7 @@ import os
 import re
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -1121,13 +1122,53 @@ def _cache_dir() -> Path:
     return d
 
 
+#: a cached kernel (its source and numba's machine code) not used for this many days is
+#: removed when a new kernel is written: every emulator, and every version of this module's
+#: translation, writes kernels of its own, and the cache would otherwise only grow
+CACHE_MAX_AGE_DAYS = 30
+_DAY = 86400.0
+
+
+def _last_used(src: Path) -> float:
+    """When the kernel of source ``src`` was last loaded: the mtime of its ``.used`` marker
+    (not of the source, whose mtime numba's cache checks), else of the source."""
+    try:
+        return src.with_suffix(".used").stat().st_mtime
+    except OSError:
+        return src.stat().st_mtime
+
+
+def _prune(directory: Path, now: float) -> None:
+    """Remove the kernels in ``directory`` last used over ``CACHE_MAX_AGE_DAYS`` ago: their
+    source, marker and numba's cache files. Best effort: another process may be pruning or
+    loading at the same time (a kernel removed under it is compiled again)."""
+    cutoff = now - CACHE_MAX_AGE_DAYS * _DAY
+    for src in directory.glob("na_kernel_*.py"):
+        try:
+            if _last_used(src) >= cutoff:
+                continue
+            src.unlink()
+            src.with_suffix(".used").unlink(missing_ok=True)
+            for cached in (directory / "__pycache__").glob(f"{src.stem}.*"):
+                cached.unlink()
+        except OSError:
+            pass
+
+
 def _load(source: str):
     name = "na_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
     if name in sys.modules:
         return sys.modules[name]
     path = _cache_dir() / f"{name}.py"
+    now, used = time.time(), path.with_suffix(".used")
     if not path.exists() or path.read_text() != source:
         write_text_atomic(path, source)
+        _prune(path.parent, now)
+    try:
+        if not used.exists() or now - used.stat().st_mtime > _DAY:
+            used.touch()  # in use: kept by ``_prune``
+    except OSError:
+        pass
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
