@@ -483,10 +483,7 @@ class _Gen:
         L = self.lines
         mb, mo = self.buffer(mat, midx)  # (b, row, k)
         R8 = NR - NR % 8
-        L.append(f"for b_ in range({NB}):")
-        L.append(f"    for o_ in range({NO}):")
-        L.append(f"        vb_ = {vo} + (b_ * {NO} + o_) * {NK}")
-        L.append(f"        ob_ = {off} + (b_ * {NO} + o_) * {NR}")
+        self._vector_loops(NB, NO, NK, vo, off, NR)
         if R8:
             L.append(f"        for r_ in range(0, {R8}, 8):")
             L.append(f"            mb_ = {mo} + (b_ * {NR} + r_) * {NK}")
@@ -514,6 +511,16 @@ class _Gen:
         out = buf if rows_are_rhs else buf.transpose(0, 2, 1)
         return _Sym(np.ascontiguousarray(out).reshape(out_shape), dtype)
 
+    def _vector_loops(self, NB: int, NO: int, NK: int, vo: int, off: int, width: int) -> None:
+        """The loops of a one-sample product over its batch entries ``b_`` and traced vectors
+        ``o_``: ``vb_``, the vector's offset (``NK`` elements from ``vo``), and ``ob_``, its
+        output's (``width`` elements from ``off``)."""
+        L = self.lines
+        L.append(f"for b_ in range({NB}):")
+        L.append(f"    for o_ in range({NO}):")
+        L.append(f"        vb_ = {vo} + (b_ * {NO} + o_) * {NK}")
+        L.append(f"        ob_ = {off} + (b_ * {NO} + o_) * {width}")
+
     def _dot_columns(self, mat, midx, dims, vb: str, vo: int) -> np.ndarray:
         """A constant matrix (b, row, k) times traced vectors (b, o, k), one sample: the
         matrix is stored by columns, each padded with zeros to whole aligned vectors, and
@@ -534,10 +541,7 @@ class _Gen:
         off = self.work(NB * NO * NP, align=True)
         KU = NK - NK % U
         L = self.lines
-        L.append(f"for b_ in range({NB}):")
-        L.append(f"    for o_ in range({NO}):")
-        L.append(f"        vb_ = {vo} + (b_ * {NO} + o_) * {NK}")
-        L.append(f"        ob_ = {off} + (b_ * {NO} + o_) * {NP}")
+        self._vector_loops(NB, NO, NK, vo, off, NP)
         L.append(f"        for r_ in range({NP}):")
         L.append("            w[ob_ + r_] = ZERO")
         L.append(f"        for k_ in range(0, {KU}, {U}):")
