@@ -168,13 +168,20 @@ def browser(site):
 SIMULATED_S = "parseFloat(document.getElementById('simtime').textContent) >= {}"
 
 
+def _problem(message) -> bool:
+    """A console error or warning of the page's, not the GL driver's note that software
+    compositing reads each WebGL frame back ("GPU stall due to ReadPixels", a performance
+    message that CHROMIUM_ARGS's --disable-gpu-compositing brings with it)."""
+    if message.type not in ("error", "warning"):
+        return False
+    return not ("GL Driver Message" in message.text and "Performance" in message.text)
+
+
 def _open(browser, model: str, mode: str = "live"):
     b, url = browser
     page = b.new_page(viewport={"width": 1280, "height": 720})
     problems: list[str] = []
-    page.on(
-        "console", lambda m: problems.append(m.text) if m.type in ("error", "warning") else None
-    )
+    page.on("console", lambda m: problems.append(m.text) if _problem(m) else None)
     page.on("pageerror", lambda e: problems.append(str(e)))
     t0 = time.perf_counter()
     page.goto(f"{url}?model={model}&mode={mode}")

@@ -326,7 +326,15 @@ def chromium_path() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-CHROMIUM_ARGS = ("--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader")
+# WebGL on SwiftShader (this machine has no GPU), and the page composited in software, as
+# Chromium does where it finds no usable GPU: compositing through SwiftShader as well took
+# 1.4-1.8 of the 2 cores at 60 Hz for any scene (benchmarks/viewer.py, 2026-12-20).
+CHROMIUM_ARGS = (
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-gpu-compositing",
+)
 
 
 def screenshots(
