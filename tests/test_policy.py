@@ -292,6 +292,56 @@ def test_a_mirrored_goal_is_played_as_its_image():
     np.testing.assert_allclose(a.verdict.states, ms, atol=1e-6)
 
 
+def test_plans_beat_their_start_and_give_the_pairs_a_policy_is_fitted_to():
+    """``_plan_pairs``: open-loop plans on the emulator toward goals of the family, one per
+    goal, lower the family's objective from where they start (the middle of the bounds for a
+    family without a gait); the pairs are each plan's emulated states before its horizon, the
+    goal's final state, the time to go and the plan's control there."""
+    from neuroanimator.control import policy as P
+    from neuroanimator.control.synthesize import _bounds
+    from neuroanimator.emulator.rollout import fold
+
+    emu = fold(na.load("pendulum"))
+    base, fam = P._family("pendulum", "reach")
+    pool = P._goal_pool("pendulum", base, fam, 3, 0)
+    steps, dt = int(pool.horizons.max()), emu.spec.dt_super
+    s, g, tau, u = P._plan_pairs(emu, fam, pool, 3, steps, 2, 40)
+    h = pool.horizons.astype(int)
+    assert s.shape == (h.sum(), emu.spec.nstate) and u.shape == (h.sum(), emu.spec.ncontrol)
+    first = np.r_[0, np.cumsum(h)[:-1]]
+    np.testing.assert_allclose(np.asarray(s)[first], pool.start, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(g)[first], pool.targets)
+    np.testing.assert_allclose(np.asarray(tau)[first], h * dt, rtol=1e-6)
+    held = P._held_objective(fam, steps, 2)
+    mid, _ = _bounds(emu.teacher)
+    f = jnp.zeros((steps, emu.spec.nforce))
+    for i, k in enumerate(first):
+        plan = jnp.zeros((steps, emu.spec.ncontrol)).at[: h[i]].set(u[k : k + h[i]])
+        states = rollout_jax(emu, jnp.asarray(pool.start[i]), plan, f)
+        np.testing.assert_allclose(
+            np.asarray(states[: h[i]]), np.asarray(s[k : k + h[i]]), rtol=1e-4, atol=1e-4
+        )
+        still = rollout_jax(emu, jnp.asarray(pool.start[i]), jnp.broadcast_to(mid, plan.shape), f)
+        v = jnp.asarray(pool.values[i])
+        planned = float(held(v, states, plan, int(h[i])))
+        assert planned < 0.5 * float(held(v, still, jnp.broadcast_to(mid, plan.shape), int(h[i])))
+
+
+def test_a_policy_fitted_to_plans_is_checked_before_training_on():
+    """With ``plans`` the network is first fitted to the plans; that start is validated
+    (iteration 0) and competes with what training through the emulator makes of it."""
+    emu = na.load("pendulum")
+    res = na.control.train_policy(
+        emu, "reach", _tiny(iterations=20, plans=4, plan_iterations=20, imitate=50)
+    )
+    assert [r["iteration"] for r in res.history] == [0, 20]
+    assert res.history[0]["train_objective"] is None
+    md = res.policy.metadata
+    assert md["config"]["plans"] == 4 and md["config"]["imitate"] == 50
+    with pytest.raises(ConfigError, match="plans"):
+        na.control.train_policy(emu, "reach", _tiny(plans=-1))
+
+
 def test_policy_training_refuses_families_without_goals():
     with pytest.raises(ConfigError, match="no goal family"):
         na.control.train_policy(na.load("pendulum"), "swing-up", _tiny())
@@ -490,9 +540,12 @@ def test_plans_toward_goals_of_one_family_share_one_compilation():
 @pytest.mark.parametrize(("model", "name"), FAMILIES[2:])
 def test_free_body_and_dolphin_policies_train_and_play(model, name):  # ~15 s each
     emu = na.load(model)
-    cfg = na.control.PolicyConfig(hidden=(16,), batch=4, goals=8, iterations=4, check_every=2)
+    cfg = na.control.PolicyConfig(
+        hidden=(16,), batch=4, goals=8, iterations=4, check_every=2, plans=2, plan_iterations=2
+    )
     res = na.control.train_policy(emu, name, cfg)
-    assert len(res.history) == 2 and np.isfinite(res.history[-1]["validation_objective"])
+    assert [r["iteration"] for r in res.history] == [0, 2, 4]  # 0: the start fitted to plans
+    assert np.isfinite(res.history[-1]["validation_objective"])
     task = na.control.goal_task(model, name, random_goals(model, name, 1, 3)[0])
     run = na.control.run_policy(res.policy, task)
     assert run.verdict.states.shape == (task.horizon + 1, emu.spec.nstate)

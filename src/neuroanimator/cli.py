@@ -1070,7 +1070,13 @@ def train_policy(
     task_name: Annotated[
         str | None, typer.Option("--task", help="Task family (default: the model's first).")
     ] = None,
-    iterations: Annotated[int, typer.Option(help="Most optimizer steps.")] = 3000,
+    iterations: Annotated[
+        int | None,
+        typer.Option(
+            help="Most optimizer steps through the emulator; default 3000, or 0 where the "
+            "family's policies start from plans (the dolphin's)."
+        ),
+    ] = None,
     minutes: Annotated[
         float | None, typer.Option(help="Most wall-clock minutes of training.")
     ] = None,
@@ -1087,6 +1093,13 @@ def train_policy(
         typer.Option(
             help="Periods (s) of a clock the policy sees, comma separated (a gait's rhythm); "
             "'' for none; default: the task family's."
+        ),
+    ] = None,
+    plans: Annotated[
+        int | None,
+        typer.Option(
+            help="Random goals planned open loop on the emulator that the policy is first "
+            "fitted to play (0: none); default: the task family's (256 for the dolphin)."
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the training goals and weights.")] = 0,
@@ -1121,6 +1134,7 @@ def train_policy(
         patience=patience,
         learning_rate=learning_rate,
         clock=periods,
+        plans=plans,
         seed=seed,
     )
     with _progress(as_json) as prog:

@@ -6,6 +6,14 @@ task family from around each goal's start, minimizing the family's own objective
 paper's gradient through the emulator, amortized over goals instead of spent on each), and is
 then run closed loop on the teacher one super step at a time, with no optimization at run time.
 
+Where a family asks for it (``GoalFamily.plans``: the dolphin's swim), the network starts from
+plans instead of from nothing: open-loop plans on the emulator toward random goals of the
+family (each its own control sequence, optimized by Adam through the emulator as the planner
+does), and the network is first fitted to play them at the states they pass through, with
+noise on those states, before the gradient through its own closed-loop rollouts takes over.
+Trained through its closed-loop rollouts alone, the dolphin's policy learned to swim less
+rather than to turn (0-2 of 8 held-out points reached, against 7 of 8 fitted to 256 plans).
+
 What the network sees, for any model: the current state in the model's own frame, encoded as
 the emulator encodes it (``teacher.features``); the goal's final state (``Task.target``) in
 that same frame minus the current local state, angles compared by their wrapped difference
@@ -52,12 +60,12 @@ from ..emulator.io import (
     save,
 )
 from ..emulator.networks import MLP
-from ..emulator.rollout import fold, rollout_feedback
+from ..emulator.rollout import fold, rollout_feedback, rollout_jax
 from ..emulator.transforms import Normalizer
 from ..errors import ConfigError, EmulatorError
 from ..models.base import AbstractTeacher
 from .objectives import wrapped_difference
-from .synthesize import Verdict, _bounds, judge, squash
+from .synthesize import SynthConfig, Verdict, _bounds, judge, squash, unsquash
 from .tasks import Task, get_task, mirrored_task
 from .tasks.core import GoalFamily, _goal_families
 
@@ -174,7 +182,10 @@ class PolicyConfig:
     Attributes:
         hidden, activation: the policy network (an MLP, as the emulator's).
         batch: goals (each with its start) per optimizer step.
-        iterations: most optimizer steps; ``seconds``: most wall-clock seconds (None: no
+        iterations: most optimizer steps through the emulator (0: none, the start fitted to
+            plans is the policy); None for ``ITERATIONS``, or 0 where the policy starts from
+            plans (trained on through the emulator from them, the dolphin's reached 1 of its
+            8 check points instead of 7); ``seconds``: most wall-clock seconds (None: no
             limit). Training also stops by itself when the validation objective has not
             improved for ``patience`` checks (one every ``check_every`` steps); the best
             checked policy is kept.
@@ -189,16 +200,22 @@ class PolicyConfig:
             time to go over each; () for none; None for the family's (``GoalFamily.clock``).
             A gait (the dolphin's strokes) needs a rhythm that a network of the state alone
             has to invent; with a clock it has one.
-        imitate: for a family with a ``gait``, the optimizer steps fitting the network to
-            play it before training through the emulator (0: none); the learning rate then
-            warms up over ``WARMUP`` steps.
+        plans: random goals of the family first planned open loop on the emulator (from its
+            gait where it has one, kept near it), whose plans the network is fitted to play
+            before training through the emulator; 0 for none; None for the family's
+            (``GoalFamily.plans``). ``plan_iterations``: the plans' Adam steps.
+        imitate: optimizer steps fitting the network to its start before training through the
+            emulator: to the plans (minibatches of ``FIT_BATCH`` pairs) where there are any,
+            else to the family's ``gait`` (0: none); None for ``PLAN_FIT_STEPS`` with plans
+            and ``GAIT_FIT_STEPS`` with a gait. After a fit the learning rate warms up over
+            ``WARMUP`` steps.
         seed: seed of the goals, the starts' noise and the initial weights.
     """
 
     hidden: tuple[int, ...] = (128, 128)
     activation: str = "tanh"
     batch: int = 128
-    iterations: int = 3000
+    iterations: int | None = None
     seconds: float | None = None
     learning_rate: float = 1e-3
     clip: float = 1.0
@@ -208,12 +225,16 @@ class PolicyConfig:
     patience: int = 8
     hold: float = 0.5
     clock: tuple[float, ...] | None = None
-    imitate: int = 500
+    plans: int | None = None
+    plan_iterations: int = 300
+    imitate: int | None = None
     seed: int = 0
 
     def validate(self) -> None:
-        if self.batch < 1 or self.iterations < 1 or self.goals < 1 or self.check_every < 1:
-            raise ConfigError("batch, iterations, goals and check_every must be at least 1")
+        if self.batch < 1 or self.goals < 1 or self.check_every < 1:
+            raise ConfigError("batch, goals and check_every must be at least 1")
+        if self.iterations is not None and self.iterations < 0:
+            raise ConfigError("iterations must be 0 or more")
         if self.learning_rate <= 0 or self.clip <= 0 or self.start_noise < 0 or self.hold < 0:
             raise ConfigError("learning_rate and clip must be positive, start_noise and hold >= 0")
         if self.seconds is not None and not self.seconds > 0:
@@ -222,6 +243,8 @@ class PolicyConfig:
             raise ConfigError("hidden widths and patience must be positive")
         if not _valid_clock(self.clock or ()):
             raise ConfigError("clock periods must be positive seconds")
+        if (self.plans or 0) < 0 or self.plan_iterations < 1 or (self.imitate or 0) < 0:
+            raise ConfigError("plans and imitate must be 0 or more, plan_iterations at least 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,8 +295,17 @@ def _valid_clock(periods) -> bool:
     return all(np.isfinite(p) and p > 0 for p in periods)
 
 
+#: optimizer steps through the emulator by default (``PolicyConfig.iterations``)
+ITERATIONS = 3000
 #: optimizer steps over which the learning rate of a policy fitted to a gait first rises
 WARMUP = 200
+#: the fit to a start: optimizer steps to a gait, and to plans (``PolicyConfig.imitate``);
+#: pairs per step of the fit to plans; the plans' weight on staying near the gait (mean
+#: squared control difference); the noise on the plans' states as the network is fitted to
+#: them, as a fraction of each state component's spread over the pairs (so that it learns
+#: to return to them: on the dolphin's 8 check points, 7 reached with it, 5 without)
+GAIT_FIT_STEPS, PLAN_FIT_STEPS, FIT_BATCH = 500, 4000, 2048
+PLAN_GAIT_WEIGHT, PLAN_STATE_NOISE = 0.1, 0.02
 
 #: training goals come from their own seed stream, (this, seed): never the goals that
 #: ``random_goals(model, name, n, seed)`` draws for benchmarks with any integer seed
@@ -305,25 +337,35 @@ def _goal_pool(model: str, task: Task, family: GoalFamily, n: int, seed: int) ->
     )
 
 
-def _policy_loss(emulator: Emulator, family: GoalFamily, steps: int, hold: int):
-    """loss(policy, s0 (B, S), goal values (B, count), targets (B, S), horizons (B,)) -> the
-    mean task objective of the closed-loop emulated rollouts, each cut at its own horizon
-    (states after it are held at the final one, controls after it are zero), averaged over
-    the last ``hold`` + 1 cut-off times before the horizon: the policy learns to reach the
-    goal and stay there, not to pass through it at one instant (which the teacher, slightly
-    different from the emulator, would miss)."""
-    dt = emulator.spec.dt_super
+def _held_objective(family: GoalFamily, steps: int, hold: int):
+    """objective(goal values, states (steps+1, S), controls (steps, U), horizon) -> the
+    family's objective of a rollout cut at its own horizon (states after it held at the
+    final one, controls after it zero), averaged over the last ``hold`` + 1 cut-off times
+    before the horizon: reach the goal and stay there, not pass through it at one instant
+    (which the teacher, slightly different from the emulator, would miss)."""
 
     def cut(values, states, u, h):
         k = jnp.minimum(jnp.arange(steps + 1), h)
         u = jnp.where((jnp.arange(steps) < h)[:, None], u, 0.0)
         return family.objective(values, steps)(states[k], u)
 
+    def held(values, states, u, horizon):
+        ends = jnp.maximum(horizon - jnp.arange(hold + 1), 1)
+        return jnp.mean(jax.vmap(cut, in_axes=(None, None, None, 0))(values, states, u, ends))
+
+    return held
+
+
+def _policy_loss(emulator: Emulator, family: GoalFamily, steps: int, hold: int):
+    """loss(policy, s0 (B, S), goal values (B, count), targets (B, S), horizons (B,)) -> the
+    mean ``_held_objective`` of the closed-loop emulated rollouts."""
+    dt = emulator.spec.dt_super
+    held = _held_objective(family, steps, hold)
+
     def one(policy, s0, values, target, horizon):
         ctrl = lambda s, t: policy(s, target, (horizon - t) * dt)  # noqa: E731
         states, u = rollout_feedback(emulator, s0, ctrl, steps)
-        ends = jnp.maximum(horizon - jnp.arange(hold + 1), 1)
-        return jnp.mean(jax.vmap(cut, in_axes=(None, None, None, 0))(values, states, u, ends))
+        return held(values, states, u, horizon)
 
     def loss(policy, s0, values, targets, horizons):
         per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))(policy, s0, values, targets, horizons)
@@ -370,20 +412,40 @@ def train_policy(
     draft = Policy(network(1), unit, teacher, base.name, clock=clock)
     norm, seen = _input_normalizer(draft, pool, steps, emulator.spec.dt_super, spread, rng)
     policy = Policy(network(int(norm.mean.shape[0])), norm, teacher, base.name, clock=clock)
-    fitted = family.gait is not None and config.imitate > 0
-    if fitted:
-        policy = _imitate(policy, family.gait, seen, config.imitate)
-
     emu = fold(emulator)
-    loss = _policy_loss(emu, family, steps, round(config.hold / emulator.spec.dt_super))
+    hold = round(config.hold / emulator.spec.dt_super)
+    n_plans = family.plans if config.plans is None else config.plans
+    fit_steps = config.imitate
+    if fit_steps is None:
+        fit_steps = PLAN_FIT_STEPS if n_plans else GAIT_FIT_STEPS
+    fitted = bool(fit_steps) and (bool(n_plans) or family.gait is not None)
+    iterations = config.iterations
+    if iterations is None:
+        iterations = 0 if n_plans else ITERATIONS
+    if not iterations and not (n_plans and fit_steps):
+        raise ConfigError("a policy trained for 0 iterations needs plans to be fitted to")
+    if n_plans:
+        if progress_fn is not None:
+            progress_fn(0, iterations, f"planning {n_plans} goals on the emulator")
+        pairs = _plan_pairs(emu, family, pool, n_plans, steps, hold, config.plan_iterations)
+        if progress_fn is not None:
+            progress_fn(0, iterations, f"fitting the policy to {n_plans} plans")
+        sched = optax.cosine_decay_schedule(2e-3, max(fit_steps, 1), alpha=0.05)
+        policy = _fit(
+            policy, *pairs, fit_steps, sched, batch=FIT_BATCH, noise=PLAN_STATE_NOISE, rng=rng
+        )
+    elif fitted:
+        policy = _imitate(policy, family.gait, seen, fit_steps)
+
+    loss = _policy_loss(emu, family, steps, hold)
     lr = config.learning_rate
     if fitted:  # a warm-up, so that the first steps do not throw the fitted gait away
-        warm = max(1, min(WARMUP, config.iterations // 2))
+        warm = max(1, min(WARMUP, iterations // 2))
         sched = optax.warmup_cosine_decay_schedule(
-            0.0, lr, warm, max(config.iterations, warm + 1), 0.1 * lr
+            0.0, lr, warm, max(iterations, warm + 1), 0.1 * lr
         )
     else:
-        sched = optax.cosine_decay_schedule(lr, config.iterations, alpha=0.1)
+        sched = optax.cosine_decay_schedule(lr, max(iterations, 1), alpha=0.1)
     opt = optax.chain(optax.clip_by_global_norm(config.clip), optax.adam(sched))
     params, static = eqx.partition(policy, eqx.is_inexact_array)
     opt_state = opt.init(params)
@@ -413,7 +475,7 @@ def train_policy(
         history.append(
             {
                 "iteration": it,
-                "train_objective": float(v),
+                "train_objective": float(v) if it else None,  # None: the fitted start
                 "validation_objective": vl,
                 "seconds": time.perf_counter() - t_start,
             }
@@ -430,7 +492,9 @@ def train_policy(
             return True
         return False
 
-    while it < config.iterations:
+    if fitted or not iterations:  # the fitted start competes: training on may not beat it
+        check()
+    while it < iterations:
         idx = rng.integers(0, len(pool.values), config.batch)
         noise = rng.standard_normal((config.batch, pool.start.shape[1])).astype(np.float32)
         s0 = pool.start[idx] + config.start_noise * spread * noise
@@ -439,11 +503,11 @@ def train_policy(
         )
         it += 1
         out_of_time = config.seconds is not None and time.perf_counter() - t_start > config.seconds
-        if (it % config.check_every == 0 or it == config.iterations or out_of_time) and check():
+        if (it % config.check_every == 0 or it == iterations or out_of_time) and check():
             break
         if progress_fn is not None:
             last = history[-1]["validation_objective"] if history else None
-            progress_fn(it, config.iterations, "" if last is None else f"objective {last:.4g}")
+            progress_fn(it, iterations, "" if last is None else f"objective {last:.4g}")
         if out_of_time:
             stopped = "time budget"
             break
@@ -457,6 +521,9 @@ def train_policy(
             **dataclasses.asdict(config),
             "hidden": list(config.hidden),
             "clock": list(clock),
+            "plans": int(n_plans),
+            "imitate": int(fit_steps),
+            "iterations": int(iterations),
         },
         "steps": steps,
         "iterations": it,
@@ -507,24 +574,109 @@ def _imitate(policy: Policy, gait, seen, iterations: int) -> Policy:
     reps = 8  # each state at several times to go, so the whole rhythm is seen
     s, g = jnp.tile(s, (reps, 1)), jnp.tile(g, (reps, 1))
     tau = jnp.concatenate([tau, *[jnp.roll(tau, k) + 0.37 * k for k in range(1, reps)]])
-    want = jax.vmap(gait)(tau)
-    opt = optax.adam(3e-3)
+    return _fit(policy, s, g, tau, jax.vmap(gait)(tau), iterations, 3e-3)
+
+
+def _fit(
+    policy: Policy,
+    s,
+    g,
+    tau,
+    want,
+    iterations: int,
+    learning_rate,
+    *,
+    batch=None,
+    noise: float = 0.0,
+    rng=None,
+) -> Policy:
+    """``policy`` fitted by Adam (``learning_rate``: a number or a schedule) to give the
+    controls ``want`` (N, U) at the states ``s`` (N, S), goal states ``g`` and times to go
+    ``tau`` (N,), mean squared error: on all N pairs each step, or on ``batch`` drawn with
+    ``rng``; with ``noise``, the states moved by Gaussian noise of that fraction of each
+    component's spread over ``s`` (drawn anew each step)."""
     params, static = eqx.partition(policy, eqx.is_inexact_array)
+    opt = optax.adam(learning_rate)
+    spread = noise * (jnp.std(s, axis=0) + 1e-6)
+    whole = batch is None or batch >= len(s)
 
     @jax.jit
-    def step(params, state):
+    def step(params, state, idx, key):
+        x, y, t, w = (s, g, tau, want) if whole else (s[idx], g[idx], tau[idx], want[idx])
+        if noise:
+            x = x + spread * jax.random.normal(key, x.shape, x.dtype)
+
         def f(p):
-            u = jax.vmap(eqx.combine(p, static))(s, g, tau)
-            return jnp.mean((u - want) ** 2)
+            return jnp.mean((jax.vmap(eqx.combine(p, static))(x, y, t) - w) ** 2)
 
         v, grad = jax.value_and_grad(f)(params)
         upd, state = opt.update(grad, state, params)
         return optax.apply_updates(params, upd), state, v
 
-    state = opt.init(params)
+    state, idx = opt.init(params), None
+    key = jax.random.key(0 if rng is None else int(rng.integers(2**31)))
     for _ in range(iterations):
-        params, state, _ = step(params, state)
+        key, sub = jax.random.split(key)
+        if not whole:
+            idx = jnp.asarray(rng.integers(0, len(s), batch))
+        params, state, _ = step(params, state, idx, sub)
     return eqx.combine(params, static)
+
+
+def _plan_pairs(
+    emulator: Emulator,
+    family: GoalFamily,
+    pool: _Goals,
+    n: int,
+    steps: int,
+    hold: int,
+    iterations: int,
+):
+    """Open-loop plans on ``emulator`` (folded) for the first ``n`` goals of ``pool``, all in
+    one compiled Adam loop (the planner's learning rate; each goal's ``_held_objective``
+    over its own horizon), started from the family's gait where it has one and kept near it
+    (weight ``PLAN_GAIT_WEIGHT``), else from the middle of the control bounds. Returns the
+    pairs a policy is fitted to: the states each plan passes through on the emulator before
+    its horizon (M, S), the goal states (M, S), the times to go (M,) and the plans' controls
+    there (M, U)."""
+    dt = emulator.spec.dt_super
+    sp = emulator.teacher.spec
+    mid, half = _bounds(emulator.teacher)
+    low, high = mid - half, mid + half
+    n = min(int(n), len(pool.values))
+    values, hz = jnp.asarray(pool.values[:n]), jnp.asarray(pool.horizons[:n])
+    s0, targets = jnp.asarray(pool.start[:n]), jnp.asarray(pool.targets[:n])
+    tau = ((hz[:, None] - jnp.arange(steps)[None, :]) * dt).astype(jnp.float32)  # (n, T)
+    if family.gait is not None:
+        guide, weight = jax.vmap(jax.vmap(family.gait))(tau), PLAN_GAIT_WEIGHT
+    else:
+        guide, weight = jnp.broadcast_to(mid, (n, steps, sp.ncontrol)), 0.0
+    live = jnp.arange(steps)[None, :] < hz[:, None]  # (n, T): before each horizon
+    f = jnp.zeros((steps, sp.nforce), jnp.float32)
+    held = _held_objective(family, steps, hold)
+
+    def one(p, s, v, h, g, m):
+        u = squash(p, low, high)
+        near = jnp.sum(jnp.where(m[:, None], (u - g) ** 2, 0.0)) / (h * sp.ncontrol)
+        return held(v, rollout_jax(emulator, s, u, f), u, h) + weight * near
+
+    opt = optax.adam(SynthConfig().learning_rate)
+
+    @jax.jit
+    def step(p, state):
+        grad = jax.grad(lambda q: jnp.sum(jax.vmap(one)(q, s0, values, hz, guide, live)))(p)
+        upd, state = opt.update(grad, state, p)
+        return optax.apply_updates(p, upd), state
+
+    p = unsquash(guide, low, high, margin=0.05)
+    state = opt.init(p)
+    for _ in range(iterations):
+        p, state = step(p, state)
+    u = squash(p, low, high)
+    states = jax.vmap(lambda a, b: rollout_jax(emulator, a, b, f))(s0, u)[:, :-1]
+    pick = np.asarray(live)
+    goal = jnp.broadcast_to(targets[:, None, :], states.shape)
+    return tuple(jnp.asarray(np.asarray(a)[pick]) for a in (states, goal, tau, u))
 
 
 @eqx.filter_jit

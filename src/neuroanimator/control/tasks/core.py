@@ -268,6 +268,10 @@ class GoalFamily:
             has no gradient toward (swimming strokes).
         clock: periods (s) of the clock a policy of the family sees by default
             (``PolicyConfig.clock``); () for none.
+        plans: how many random goals a policy of the family is first fitted to the
+            emulator's open-loop plans for, by default (``PolicyConfig.plans``); 0 for none:
+            for a family whose policy the gradient through its own rollouts alone does not
+            teach (the dolphin's turns).
     """
 
     doc: str
@@ -279,6 +283,7 @@ class GoalFamily:
     defaults: tuple[float, ...] = ()
     gait: Callable[[Any], Any] | None = None
     clock: tuple[float, ...] = ()
+    plans: int = 0
 
 
 def goal_task(

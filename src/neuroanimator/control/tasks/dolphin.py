@@ -206,6 +206,9 @@ GOALS = {
         _mirror_right,
         gait=swim_gait,
         clock=(GAIT_PERIOD,),
+        # trained through its closed-loop rollouts alone, 0-2 of 8 held-out points reached;
+        # fitted to 256 plans first, 7 of 8 (README: the dolphin's policy)
+        plans=256,
     )
 }
 
