@@ -330,16 +330,38 @@ def test_plans_beat_their_start_and_give_the_pairs_a_policy_is_fitted_to():
 def test_a_policy_fitted_to_plans_is_checked_before_training_on():
     """With ``plans`` the network is first fitted to the plans; that start is validated
     (iteration 0) and competes with what training through the emulator makes of it."""
+    from neuroanimator.control import policy as P
+    from neuroanimator.emulator.rollout import fold
+
     emu = na.load("pendulum")
-    res = na.control.train_policy(
-        emu, "reach", _tiny(iterations=20, plans=4, plan_iterations=20, imitate=50)
-    )
+    cfg = _tiny(iterations=20, plans=4, plan_iterations=20, imitate=50, plan_rounds=1)
+    res = na.control.train_policy(emu, "reach", cfg)
     assert [r["iteration"] for r in res.history] == [0, 20]
     assert res.history[0]["train_objective"] is None
     md = res.policy.metadata
     assert md["config"]["plans"] == 4 and md["config"]["imitate"] == 50
+    assert md["config"]["plan_rounds"] == 1
     with pytest.raises(ConfigError, match="plans"):
         na.control.train_policy(emu, "reach", _tiny(plans=-1))
+    with pytest.raises(ConfigError, match="0 iterations"):
+        na.control.train_policy(emu, "reach", _tiny(iterations=0, plans=0))
+    # a correction round re-plans from where the policy's own plays on the emulator are
+    folded, pol = fold(emu), res.policy
+    base, fam = P._family("pendulum", "reach")
+    pool = P._goal_pool("pendulum", base, fam, 3, 0)
+    steps, dt = int(pool.horizons.max()), emu.spec.dt_super
+    s, _, tau, _ = P._replan_pairs(
+        folded, fam, pol, pool, 1, 2, steps, 2, cfg, np.random.default_rng(3)
+    )
+    hz = pool.horizons[[1, 2]]
+    t = np.maximum((np.random.default_rng(3).uniform(0.1, 0.6, 2) * hz).astype(int), 1)
+    first = np.r_[0, hz[0] - t[0]]
+    np.testing.assert_allclose(np.asarray(tau)[first], (hz - t) * dt, rtol=1e-5)
+    for i, k in enumerate([1, 2]):
+        g = jnp.asarray(pool.targets[k])
+        ctrl = lambda x, j, g=g, h=hz[i]: pol(x, g, (h - j) * dt)  # noqa: E731
+        play = rollout_feedback(folded, jnp.asarray(pool.start[k]), ctrl, steps)[0]
+        np.testing.assert_allclose(np.asarray(s)[first[i]], np.asarray(play[t[i]]), atol=1e-4)
 
 
 def test_policy_training_refuses_families_without_goals():
@@ -541,7 +563,14 @@ def test_plans_toward_goals_of_one_family_share_one_compilation():
 def test_free_body_and_dolphin_policies_train_and_play(model, name):  # ~15 s each
     emu = na.load(model)
     cfg = na.control.PolicyConfig(
-        hidden=(16,), batch=4, goals=8, iterations=4, check_every=2, plans=2, plan_iterations=2
+        hidden=(16,),
+        batch=4,
+        goals=8,
+        iterations=4,
+        check_every=2,
+        plans=2,
+        plan_iterations=2,
+        imitate=10,
     )
     res = na.control.train_policy(emu, name, cfg)
     assert [r["iteration"] for r in res.history] == [0, 2, 4]  # 0: the start fitted to plans

@@ -204,6 +204,10 @@ class PolicyConfig:
             gait where it has one, kept near it), whose plans the network is fitted to play
             before training through the emulator; 0 for none; None for the family's
             (``GoalFamily.plans``). ``plan_iterations``: the plans' Adam steps.
+            ``plan_rounds``: rounds of correction after the fit (DAgger's): the fitted
+            policy is played on the emulator toward ``plans // 2`` new goals, re-planned from
+            a state of each play (10-60 % of its way), and fitted again to all the plans so
+            far, so that it learns to recover where its own plays drift.
         imitate: optimizer steps fitting the network to its start before training through the
             emulator: to the plans (minibatches of ``FIT_BATCH`` pairs) where there are any,
             else to the family's ``gait`` (0: none); None for ``PLAN_FIT_STEPS`` with plans
@@ -227,6 +231,7 @@ class PolicyConfig:
     clock: tuple[float, ...] | None = None
     plans: int | None = None
     plan_iterations: int = 300
+    plan_rounds: int = 2
     imitate: int | None = None
     seed: int = 0
 
@@ -243,8 +248,10 @@ class PolicyConfig:
             raise ConfigError("hidden widths and patience must be positive")
         if not _valid_clock(self.clock or ()):
             raise ConfigError("clock periods must be positive seconds")
-        if (self.plans or 0) < 0 or self.plan_iterations < 1 or (self.imitate or 0) < 0:
-            raise ConfigError("plans and imitate must be 0 or more, plan_iterations at least 1")
+        if (self.plans or 0) < 0 or (self.imitate or 0) < 0 or self.plan_rounds < 0:
+            raise ConfigError("plans, plan_rounds and imitate must be 0 or more")
+        if self.plan_iterations < 1:
+            raise ConfigError("plan_iterations must be at least 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -305,6 +312,9 @@ WARMUP = 200
 #: them, as a fraction of each state component's spread over the pairs (so that it learns
 #: to return to them: on the dolphin's 8 check points, 7 reached with it, 5 without)
 GAIT_FIT_STEPS, PLAN_FIT_STEPS, FIT_BATCH = 500, 4000, 2048
+#: each correction round's fit (``PolicyConfig.plan_rounds``): half the first fit's steps,
+#: from this learning rate
+REPLAN_LEARNING_RATE = 1e-3
 PLAN_GAIT_WEIGHT, PLAN_STATE_NOISE = 0.1, 0.02
 
 #: training goals come from their own seed stream, (this, seed): never the goals that
@@ -434,6 +444,24 @@ def train_policy(
         policy = _fit(
             policy, *pairs, fit_steps, sched, batch=FIT_BATCH, noise=PLAN_STATE_NOISE, rng=rng
         )
+        m = max(1, n_plans // 2)
+        for r in range(config.plan_rounds if fit_steps else 0):
+            if progress_fn is not None:
+                progress_fn(0, iterations, f"correction round {r + 1} of {config.plan_rounds}")
+            first = (n_plans + r * m) % len(pool.values)
+            new = _replan_pairs(emu, family, policy, pool, first, m, steps, hold, config, rng)
+            pairs = tuple(jnp.concatenate([a, b]) for a, b in zip(pairs, new, strict=True))
+            again = max(1, fit_steps // 2)
+            sched = optax.cosine_decay_schedule(REPLAN_LEARNING_RATE, again, 0.05)
+            policy = _fit(
+                policy,
+                *pairs,
+                again,
+                sched,
+                batch=FIT_BATCH,
+                noise=PLAN_STATE_NOISE,
+                rng=rng,
+            )
     elif fitted:
         policy = _imitate(policy, family.gait, seen, fit_steps)
 
@@ -621,6 +649,39 @@ def _fit(
             idx = jnp.asarray(rng.integers(0, len(s), batch))
         params, state, _ = step(params, state, idx, sub)
     return eqx.combine(params, static)
+
+
+def _replan_pairs(
+    emulator,
+    family,
+    policy,
+    pool: _Goals,
+    first: int,
+    m: int,
+    steps: int,
+    hold: int,
+    config: PolicyConfig,
+    rng,
+):
+    """One correction round's pairs: ``policy`` played closed loop on ``emulator`` toward
+    the pool's goals ``first``.. (``m`` of them, wrapping round), and each goal planned again
+    (``_plan_pairs``) from the state its play reached at a random 10-60 % of its horizon,
+    over the time left."""
+    idx = (first + np.arange(m)) % len(pool.values)
+    dt = emulator.spec.dt_super
+    hz = pool.horizons[idx]
+
+    def play(s, g, h):
+        ctrl = lambda x, t: policy(x, g, (h - t) * dt)  # noqa: E731
+        return rollout_feedback(emulator, s, ctrl, steps)[0]
+
+    traj = jax.jit(jax.vmap(play))(
+        jnp.asarray(pool.start[idx]), jnp.asarray(pool.targets[idx]), jnp.asarray(hz)
+    )
+    t = np.maximum((rng.uniform(0.1, 0.6, m) * hz).astype(int), 1)
+    starts = np.asarray(traj)[np.arange(m), t].astype(np.float32)
+    rest = _Goals(pool.values[idx], pool.targets[idx], (hz - t).astype(np.int32), starts)
+    return _plan_pairs(emulator, family, rest, m, steps, hold, config.plan_iterations)
 
 
 def _plan_pairs(
