@@ -12,7 +12,8 @@ family (each its own control sequence, optimized by Adam through the emulator as
 does), and the network is first fitted to play them at the states they pass through, with
 noise on those states, before the gradient through its own closed-loop rollouts takes over.
 Trained through its closed-loop rollouts alone, the dolphin's policy learned to swim less
-rather than to turn (0-2 of 8 held-out points reached, against 7 of 8 fitted to 256 plans).
+rather than to turn (0-2 of 8 held-out points reached); fitted to 256 plans and corrected in
+three rounds (``PolicyConfig.plan_rounds``), 7 of 8, and 31 of 50 random goals.
 
 What the network sees, for any model: the current state in the model's own frame, encoded as
 the emulator encodes it (``teacher.features``); the goal's final state (``Task.target``) in
@@ -185,7 +186,7 @@ class PolicyConfig:
         iterations: most optimizer steps through the emulator (0: none, the start fitted to
             plans is the policy); None for ``ITERATIONS``, or 0 where the policy starts from
             plans (trained on through the emulator from them, the dolphin's reached 1 of its
-            8 check points instead of 7); ``seconds``: most wall-clock seconds (None: no
+            8 check points instead of 5); ``seconds``: most wall-clock seconds (None: no
             limit). Training also stops by itself when the validation objective has not
             improved for ``patience`` checks (one every ``check_every`` steps); the best
             checked policy is kept.
@@ -231,7 +232,7 @@ class PolicyConfig:
     clock: tuple[float, ...] | None = None
     plans: int | None = None
     plan_iterations: int = 300
-    plan_rounds: int = 2
+    plan_rounds: int = 3
     imitate: int | None = None
     seed: int = 0
 
@@ -310,7 +311,8 @@ WARMUP = 200
 #: pairs per step of the fit to plans; the plans' weight on staying near the gait (mean
 #: squared control difference); the noise on the plans' states as the network is fitted to
 #: them, as a fraction of each state component's spread over the pairs (so that it learns
-#: to return to them: on the dolphin's 8 check points, 7 reached with it, 5 without)
+#: to return to them: on the dolphin's 8 check points, 7 reached with it, 5 without, in
+#: throwaway runs without correction rounds)
 GAIT_FIT_STEPS, PLAN_FIT_STEPS, FIT_BATCH = 500, 4000, 2048
 #: each correction round's fit (``PolicyConfig.plan_rounds``): half the first fit's steps,
 #: from this learning rate
@@ -420,8 +422,6 @@ def train_policy(
     clock = tuple(float(p) for p in (family.clock if config.clock is None else config.clock))
     unit = Normalizer(jnp.zeros(1), jnp.ones(1))
     draft = Policy(network(1), unit, teacher, base.name, clock=clock)
-    norm, seen = _input_normalizer(draft, pool, steps, emulator.spec.dt_super, spread, rng)
-    policy = Policy(network(int(norm.mean.shape[0])), norm, teacher, base.name, clock=clock)
     emu = fold(emulator)
     hold = round(config.hold / emulator.spec.dt_super)
     n_plans = family.plans if config.plans is None else config.plans
@@ -434,10 +434,15 @@ def train_policy(
         iterations = 0 if n_plans else ITERATIONS
     if not iterations and not (n_plans and fit_steps):
         raise ConfigError("a policy trained for 0 iterations needs plans to be fitted to")
-    if n_plans:
+    if n_plans:  # the inputs' statistics from the plans: the states the policy is to meet
         if progress_fn is not None:
             progress_fn(0, iterations, f"planning {n_plans} goals on the emulator")
         pairs = _plan_pairs(emu, family, pool, n_plans, steps, hold, config.plan_iterations)
+        norm, seen = Normalizer.fit(np.asarray(jax.vmap(draft.inputs)(*pairs[:3]))), None
+    else:
+        norm, seen = _input_normalizer(draft, pool, steps, emulator.spec.dt_super, spread, rng)
+    policy = Policy(network(int(norm.mean.shape[0])), norm, teacher, base.name, clock=clock)
+    if n_plans:
         if progress_fn is not None:
             progress_fn(0, iterations, f"fitting the policy to {n_plans} plans")
         sched = optax.cosine_decay_schedule(2e-3, max(fit_steps, 1), alpha=0.05)
