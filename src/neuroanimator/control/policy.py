@@ -527,6 +527,8 @@ def train_policy(
 
     if fitted or not iterations:  # the fitted start competes: training on may not beat it
         check()
+        if not iterations:
+            stopped = "fitted to plans, no iterations through the emulator"
     while it < iterations:
         idx = rng.integers(0, len(pool.values), config.batch)
         noise = rng.standard_normal((config.batch, pool.start.shape[1])).astype(np.float32)
