@@ -345,23 +345,33 @@ def test_a_policy_fitted_to_plans_is_checked_before_training_on():
         na.control.train_policy(emu, "reach", _tiny(plans=-1))
     with pytest.raises(ConfigError, match="0 iterations"):
         na.control.train_policy(emu, "reach", _tiny(iterations=0, plans=0))
-    # a correction round re-plans from where the policy's own plays on the emulator are
+    # a correction round plays goals, and re-plans those it plays worst from where its own
+    # plays on the emulator are, 10-60 % of the way
     folded, pol = fold(emu), res.policy
     base, fam = P._family("pendulum", "reach")
     pool = P._goal_pool("pendulum", base, fam, 3, 0)
     steps, dt = int(pool.horizons.max()), emu.spec.dt_super
-    s, _, tau, _ = P._replan_pairs(
+    held = P._held_objective(fam, steps, 2)
+    s, g, tau, _ = P._replan_pairs(
         folded, fam, pol, pool, 1, 2, steps, 2, cfg, np.random.default_rng(3)
     )
-    hz = pool.horizons[[1, 2]]
-    t = np.maximum((np.random.default_rng(3).uniform(0.1, 0.6, 2) * hz).astype(int), 1)
-    first = np.r_[0, hz[0] - t[0]]
-    np.testing.assert_allclose(np.asarray(tau)[first], (hz - t) * dt, rtol=1e-5)
-    for i, k in enumerate([1, 2]):
-        g = jnp.asarray(pool.targets[k])
-        ctrl = lambda x, j, g=g, h=hz[i]: pol(x, g, (h - j) * dt)  # noqa: E731
-        play = rollout_feedback(folded, jnp.asarray(pool.start[k]), ctrl, steps)[0]
-        np.testing.assert_allclose(np.asarray(s)[first[i]], np.asarray(play[t[i]]), atol=1e-4)
+    starts = 0
+    plays = {}
+    for k in range(3):
+        tg = jnp.asarray(pool.targets[k])
+        ctrl = lambda x, j, tg=tg, h=pool.horizons[k]: pol(x, tg, (h - j) * dt)  # noqa: E731
+        states, u = rollout_feedback(folded, jnp.asarray(pool.start[k]), ctrl, steps)
+        plays[k] = (states, float(held(jnp.asarray(pool.values[k]), states, u, pool.horizons[k])))
+    want = sorted(plays, key=lambda k: -plays[k][1])[:2]  # the two played worst
+    for k in want:
+        at = np.flatnonzero(np.all(np.asarray(g) == pool.targets[k], axis=1))
+        assert len(at), "a goal it plays worst is not re-planned"
+        first = at[0]
+        t = int(round(pool.horizons[k] - float(tau[first]) / dt))
+        assert 0.1 * pool.horizons[k] - 1 <= t <= 0.6 * pool.horizons[k]
+        np.testing.assert_allclose(np.asarray(s)[first], np.asarray(plays[k][0][t]), atol=1e-4)
+        starts += len(at)
+    assert starts == len(s)
 
 
 def test_policy_training_refuses_families_without_goals():

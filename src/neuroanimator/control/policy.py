@@ -13,7 +13,7 @@ does), and the network is first fitted to play them at the states they pass thro
 noise on those states, before the gradient through its own closed-loop rollouts takes over.
 Trained through its closed-loop rollouts alone, the dolphin's policy learned to swim less
 rather than to turn (0-2 of 8 held-out points reached); fitted to 256 plans and corrected in
-three rounds (``PolicyConfig.plan_rounds``), 7 of 8, and 31 of 50 random goals.
+three rounds (``PolicyConfig.plan_rounds``), 6 of 8, and 34 of 50 random goals.
 
 What the network sees, for any model: the current state in the model's own frame, encoded as
 the emulator encodes it (``teacher.features``); the goal's final state (``Task.target``) in
@@ -206,9 +206,10 @@ class PolicyConfig:
             before training through the emulator; 0 for none; None for the family's
             (``GoalFamily.plans``). ``plan_iterations``: the plans' Adam steps.
             ``plan_rounds``: rounds of correction after the fit (DAgger's): the fitted
-            policy is played on the emulator toward ``plans // 2`` new goals, re-planned from
-            a state of each play (10-60 % of its way), and fitted again to all the plans so
-            far, so that it learns to recover where its own plays drift.
+            policy is played on the emulator toward new goals, the ``plans // 2`` it plays
+            worst are re-planned from a state of each play (10-60 % of its way), and it is
+            fitted again to all the plans so far, so that it learns to recover where its own
+            plays drift.
         imitate: optimizer steps fitting the network to its start before training through the
             emulator: to the plans (minibatches of ``FIT_BATCH`` pairs) where there are any,
             else to the family's ``gait`` (0: none); None for ``PLAN_FIT_STEPS`` with plans
@@ -317,6 +318,9 @@ GAIT_FIT_STEPS, PLAN_FIT_STEPS, FIT_BATCH = 500, 4000, 2048
 #: each correction round's fit (``PolicyConfig.plan_rounds``): half the first fit's steps,
 #: from this learning rate
 REPLAN_LEARNING_RATE = 1e-3
+#: each correction round plays this many times as many goals as it re-plans, and re-plans
+#: those it plays worst
+REPLAN_CANDIDATES = 4
 PLAN_GAIT_WEIGHT, PLAN_STATE_NOISE = 0.1, 0.02
 
 #: training goals come from their own seed stream, (this, seed): never the goals that
@@ -453,7 +457,7 @@ def train_policy(
         for r in range(config.plan_rounds if fit_steps else 0):
             if progress_fn is not None:
                 progress_fn(0, iterations, f"correction round {r + 1} of {config.plan_rounds}")
-            first = (n_plans + r * m) % len(pool.values)
+            first = (n_plans + r * REPLAN_CANDIDATES * m) % len(pool.values)
             new = _replan_pairs(emu, family, policy, pool, first, m, steps, hold, config, rng)
             pairs = tuple(jnp.concatenate([a, b]) for a, b in zip(pairs, new, strict=True))
             again = max(1, fit_steps // 2)
@@ -671,22 +675,30 @@ def _replan_pairs(
     rng,
 ):
     """One correction round's pairs: ``policy`` played closed loop on ``emulator`` toward
-    the pool's goals ``first``.. (``m`` of them, wrapping round), and each goal planned again
-    (``_plan_pairs``) from the state its play reached at a random 10-60 % of its horizon,
-    over the time left."""
-    idx = (first + np.arange(m)) % len(pool.values)
+    ``REPLAN_CANDIDATES`` × ``m`` of the pool's goals from ``first`` on (wrapping round, at
+    most the whole pool), and the ``m`` it plays worst (``_held_objective``) planned again
+    (``_plan_pairs``), each from the state its play reached at a random 10-60 % of its
+    horizon, over the time left."""
+    idx = (first + np.arange(min(REPLAN_CANDIDATES * m, len(pool.values)))) % len(pool.values)
     dt = emulator.spec.dt_super
-    hz = pool.horizons[idx]
+    held = _held_objective(family, steps, hold)
 
-    def play(s, g, h):
+    def play(s, v, g, h):
         ctrl = lambda x, t: policy(x, g, (h - t) * dt)  # noqa: E731
-        return rollout_feedback(emulator, s, ctrl, steps)[0]
+        states, u = rollout_feedback(emulator, s, ctrl, steps)
+        return states, held(v, states, u, h)
 
-    traj = jax.jit(jax.vmap(play))(
-        jnp.asarray(pool.start[idx]), jnp.asarray(pool.targets[idx]), jnp.asarray(hz)
+    traj, worse = jax.jit(jax.vmap(play))(
+        jnp.asarray(pool.start[idx]),
+        jnp.asarray(pool.values[idx]),
+        jnp.asarray(pool.targets[idx]),
+        jnp.asarray(pool.horizons[idx]),
     )
+    pick = np.argsort(-np.asarray(worse), kind="stable")[:m]
+    idx, traj, m = idx[pick], np.asarray(traj)[pick], len(pick)
+    hz = pool.horizons[idx]
     t = np.maximum((rng.uniform(0.1, 0.6, m) * hz).astype(int), 1)
-    starts = np.asarray(traj)[np.arange(m), t].astype(np.float32)
+    starts = traj[np.arange(m), t].astype(np.float32)
     rest = _Goals(pool.values[idx], pool.targets[idx], (hz - t).astype(np.int32), starts)
     return _plan_pairs(emulator, family, rest, m, steps, hold, config.plan_iterations)
 
