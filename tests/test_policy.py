@@ -353,7 +353,7 @@ def test_a_policy_fitted_to_plans_is_checked_before_training_on():
     steps, dt = int(pool.horizons.max()), emu.spec.dt_super
     held = P._held_objective(fam, steps, 2)
     s, g, tau, _ = P._replan_pairs(
-        folded, fam, pol, pool, 1, 2, steps, 2, cfg, np.random.default_rng(3)
+        folded, fam, pol, pool, 1, 2, steps, 2, cfg.plan_iterations, np.random.default_rng(3)
     )
     starts = 0
     plays = {}

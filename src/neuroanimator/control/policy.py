@@ -458,7 +458,9 @@ def train_policy(
             if progress_fn is not None:
                 progress_fn(0, iterations, f"correction round {r + 1} of {config.plan_rounds}")
             first = (n_plans + r * REPLAN_CANDIDATES * m) % len(pool.values)
-            new = _replan_pairs(emu, family, policy, pool, first, m, steps, hold, config, rng)
+            new = _replan_pairs(
+                emu, family, policy, pool, first, m, steps, hold, config.plan_iterations, rng
+            )
             pairs = tuple(jnp.concatenate([a, b]) for a, b in zip(pairs, new, strict=True))
             again = max(1, fit_steps // 2)
             sched = optax.cosine_decay_schedule(REPLAN_LEARNING_RATE, again, 0.05)
@@ -633,62 +635,70 @@ def _fit(
     controls ``want`` (N, U) at the states ``s`` (N, S), goal states ``g`` and times to go
     ``tau`` (N,), mean squared error: on all N pairs each step, or on ``batch`` drawn with
     ``rng``; with ``noise``, the states moved by Gaussian noise of that fraction of each
-    component's spread over ``s`` (drawn anew each step)."""
-    params, static = eqx.partition(policy, eqx.is_inexact_array)
-    opt = optax.adam(learning_rate)
-    spread = noise * (jnp.std(s, axis=0) + 1e-6)
+    component's spread over ``s`` (drawn anew each step). One compiled step (``_fit_step``)
+    serves every fit of the same batch size."""
+    params = eqx.filter(policy, eqx.is_inexact_array)
+    state = _ADAM.init(params)
+    spread = jnp.float32(noise) * (jnp.std(s, axis=0) + 1e-6)
     whole = batch is None or batch >= len(s)
-
-    @jax.jit
-    def step(params, state, idx, key):
-        x, y, t, w = (s, g, tau, want) if whole else (s[idx], g[idx], tau[idx], want[idx])
-        if noise:
-            x = x + spread * jax.random.normal(key, x.shape, x.dtype)
-
-        def f(p):
-            return jnp.mean((jax.vmap(eqx.combine(p, static))(x, y, t) - w) ** 2)
-
-        v, grad = jax.value_and_grad(f)(params)
-        upd, state = opt.update(grad, state, params)
-        return optax.apply_updates(params, upd), state, v
-
-    state, idx = opt.init(params), None
     key = jax.random.key(0 if rng is None else int(rng.integers(2**31)))
-    for _ in range(iterations):
+    if callable(learning_rate):
+        rates = np.asarray(jax.vmap(learning_rate)(jnp.arange(max(iterations, 1))), np.float32)
+    else:
+        rates = np.full(max(iterations, 1), learning_rate, np.float32)
+    for i in range(iterations):
         key, sub = jax.random.split(key)
-        if not whole:
+        if whole:
+            x, y, t, w = s, g, tau, want
+        else:
             idx = jnp.asarray(rng.integers(0, len(s), batch))
-        params, state, _ = step(params, state, idx, sub)
-    return eqx.combine(params, static)
+            x, y, t, w = s[idx], g[idx], tau[idx], want[idx]
+        policy, state = _fit_step(policy, state, x, y, t, w, spread, sub, rates[i])
+    return policy
+
+
+#: the fits' optimizer: Adam's direction, scaled by each step's learning rate (``_fit_step``)
+_ADAM = optax.scale_by_adam()
+
+
+@eqx.filter_jit
+def _fit_step(policy: Policy, state, x, y, t, want, spread, key, rate):
+    """One Adam step of ``_fit``: the mean squared control error at the states ``x`` (moved
+    by noise of ``spread``), goal states ``y`` and times to go ``t``."""
+    x = x + spread * jax.random.normal(key, x.shape, x.dtype)
+
+    def f(p):
+        return jnp.mean((jax.vmap(p)(x, y, t) - want) ** 2)
+
+    grad = eqx.filter_grad(f)(policy)
+    direction, state = _ADAM.update(grad, state)
+    return eqx.apply_updates(policy, jax.tree.map(lambda d: -rate * d, direction)), state
 
 
 def _replan_pairs(
-    emulator,
-    family,
-    policy,
+    emulator: Emulator,
+    family: GoalFamily,
+    policy: Policy,
     pool: _Goals,
     first: int,
     m: int,
     steps: int,
     hold: int,
-    config: PolicyConfig,
-    rng,
+    iterations: int,
+    rng: np.random.Generator,
 ):
     """One correction round's pairs: ``policy`` played closed loop on ``emulator`` toward
     ``REPLAN_CANDIDATES`` × ``m`` of the pool's goals from ``first`` on (wrapping round, at
     most the whole pool), and the ``m`` it plays worst (``_held_objective``) planned again
-    (``_plan_pairs``), each from the state its play reached at a random 10-60 % of its
-    horizon, over the time left."""
+    (``_plan_pairs``, ``iterations`` optimizer steps), each from the state its play reached
+    at a random 10-60 % of its horizon, over the time left."""
     idx = (first + np.arange(min(REPLAN_CANDIDATES * m, len(pool.values)))) % len(pool.values)
-    dt = emulator.spec.dt_super
-    held = _held_objective(family, steps, hold)
-
-    def play(s, v, g, h):
-        ctrl = lambda x, t: policy(x, g, (h - t) * dt)  # noqa: E731
-        states, u = rollout_feedback(emulator, s, ctrl, steps)
-        return states, held(v, states, u, h)
-
-    traj, worse = jax.jit(jax.vmap(play))(
+    traj, worse = _play(
+        emulator,
+        family,
+        policy,
+        steps,
+        hold,
         jnp.asarray(pool.start[idx]),
         jnp.asarray(pool.values[idx]),
         jnp.asarray(pool.targets[idx]),
@@ -700,7 +710,23 @@ def _replan_pairs(
     t = np.maximum((rng.uniform(0.1, 0.6, m) * hz).astype(int), 1)
     starts = traj[np.arange(m), t].astype(np.float32)
     rest = _Goals(pool.values[idx], pool.targets[idx], (hz - t).astype(np.int32), starts)
-    return _plan_pairs(emulator, family, rest, m, steps, hold, config.plan_iterations)
+    return _plan_pairs(emulator, family, rest, m, steps, hold, iterations)
+
+
+@eqx.filter_jit
+def _play(emulator: Emulator, family: GoalFamily, policy: Policy, steps: int, hold: int, *goals):
+    """``policy`` played closed loop on ``emulator`` from the starts toward the goals
+    ``(starts (B, S), values (B, count), targets (B, S), horizons (B,))``: the states
+    (B, steps + 1, S) and each play's ``_held_objective``."""
+    dt = emulator.spec.dt_super
+    held = _held_objective(family, steps, hold)
+
+    def play(s, v, g, h):
+        ctrl = lambda x, t: policy(x, g, (h - t) * dt)  # noqa: E731
+        states, u = rollout_feedback(emulator, s, ctrl, steps)
+        return states, held(v, states, u, h)
+
+    return jax.vmap(play)(*goals)
 
 
 def _plan_pairs(
@@ -713,16 +739,15 @@ def _plan_pairs(
     iterations: int,
 ):
     """Open-loop plans on ``emulator`` (folded) for the first ``n`` goals of ``pool``, all in
-    one compiled Adam loop (the planner's learning rate; each goal's ``_held_objective``
-    over its own horizon), started from the family's gait where it has one and kept near it
-    (weight ``PLAN_GAIT_WEIGHT``), else from the middle of the control bounds. Returns the
-    pairs a policy is fitted to: the states each plan passes through on the emulator before
-    its horizon (M, S), the goal states (M, S), the times to go (M,) and the plans' controls
-    there (M, U)."""
+    one compiled Adam step (``_plan_step``: the planner's learning rate; each goal's
+    ``_held_objective`` over its own horizon), started from the family's gait where it has
+    one and kept near it (weight ``PLAN_GAIT_WEIGHT``), else from the middle of the control
+    bounds. Returns the pairs a policy is fitted to: the states each plan passes through on
+    the emulator before its horizon (M, S), the goal states (M, S), the times to go (M,) and
+    the plans' controls there (M, U)."""
     dt = emulator.spec.dt_super
     sp = emulator.teacher.spec
     mid, half = _bounds(emulator.teacher)
-    low, high = mid - half, mid + half
     n = min(int(n), len(pool.values))
     values, hz = jnp.asarray(pool.values[:n]), jnp.asarray(pool.horizons[:n])
     s0, targets = jnp.asarray(pool.start[:n]), jnp.asarray(pool.targets[:n])
@@ -732,31 +757,42 @@ def _plan_pairs(
     else:
         guide, weight = jnp.broadcast_to(mid, (n, steps, sp.ncontrol)), 0.0
     live = jnp.arange(steps)[None, :] < hz[:, None]  # (n, T): before each horizon
-    f = jnp.zeros((steps, sp.nforce), jnp.float32)
-    held = _held_objective(family, steps, hold)
-
-    def one(p, s, v, h, g, m):
-        u = squash(p, low, high)
-        near = jnp.sum(jnp.where(m[:, None], (u - g) ** 2, 0.0)) / (h * sp.ncontrol)
-        return held(v, rollout_jax(emulator, s, u, f), u, h) + weight * near
-
-    opt = optax.adam(SynthConfig().learning_rate)
-
-    @jax.jit
-    def step(p, state):
-        grad = jax.grad(lambda q: jnp.sum(jax.vmap(one)(q, s0, values, hz, guide, live)))(p)
-        upd, state = opt.update(grad, state, p)
-        return optax.apply_updates(p, upd), state
-
-    p = unsquash(guide, low, high, margin=0.05)
-    state = opt.init(p)
+    bounds = (jnp.asarray(mid - half), jnp.asarray(mid + half))
+    goals = (s0, values, hz, guide, live)
+    p = unsquash(guide, *bounds, margin=0.05)
+    state = _PLAN_ADAM.init(p)
     for _ in range(iterations):
-        p, state = step(p, state)
-    u = squash(p, low, high)
+        p, state = _plan_step(emulator, family, steps, hold, p, state, bounds, weight, goals)
+    u = squash(p, *bounds)
+    f = jnp.zeros((steps, sp.nforce), jnp.float32)
     states = jax.vmap(lambda a, b: rollout_jax(emulator, a, b, f))(s0, u)[:, :-1]
     pick = np.asarray(live)
     goal = jnp.broadcast_to(targets[:, None, :], states.shape)
     return tuple(jnp.asarray(np.asarray(a)[pick]) for a in (states, goal, tau, u))
+
+
+#: the open-loop plans' optimizer (``_plan_pairs``), at the planner's learning rate
+_PLAN_ADAM = optax.adam(SynthConfig().learning_rate)
+
+
+@eqx.filter_jit
+def _plan_step(emulator, family, steps, hold, p, state, bounds, weight, goals):
+    """One Adam step of every plan of ``_plan_pairs`` at once: the sum over the goals
+    ``(starts, values, horizons, guide controls, live mask)`` of each plan's
+    ``_held_objective``, plus ``weight`` × its mean squared distance from the guide before
+    its horizon."""
+    sp = emulator.teacher.spec
+    f = jnp.zeros((steps, sp.nforce), jnp.float32)
+    held = _held_objective(family, steps, hold)
+
+    def one(q, s, v, h, g, m):
+        u = squash(q, *bounds)
+        near = jnp.sum(jnp.where(m[:, None], (u - g) ** 2, 0.0)) / (h * sp.ncontrol)
+        return held(v, rollout_jax(emulator, s, u, f), u, h) + weight * near
+
+    grad = jax.grad(lambda q: jnp.sum(jax.vmap(one)(q, *goals)))(p)
+    upd, state = _PLAN_ADAM.update(grad, state, p)
+    return optax.apply_updates(p, upd), state
 
 
 @eqx.filter_jit
