@@ -213,6 +213,42 @@ let sim = null; // the running state
 const pressed = new Set();
 const drag = { active: false, index: -1, target: null };
 let dragLine = null;
+// the ground's grid (groundGrid), out to the fog's far end around the camera: a GridHelper of
+// 800 lines out to 200 m, most of them fogged away, held the lander's page to 44 frames a
+// second unpaced in SwiftShader, which also dropped the lines near the camera
+let ground = null;
+
+function groundGrid(near, far, every = 5) {
+  // the ground's lines around the origin (moved with the camera, `every` metres at a time):
+  // every `every` metres out to `far`, and every metre within `near`, fading out toward it,
+  // drawn as short pieces (SwiftShader drops lines that pass far behind the camera); one line a
+  // metre out to the fog's end took the truck's page to 48 frames a second
+  const v = [];
+  const c = [];
+  const line = new THREE.Color(0x343c46);
+  const bg = new THREE.Color(0x1b2129);
+  const tint = new THREE.Color();
+  const put = (x, y, major) => {
+    v.push(x, y, 0);
+    tint.copy(line);
+    if (!major) tint.lerp(bg, Math.min(1, Math.hypot(x, y) / near) ** 2);
+    c.push(tint.r, tint.g, tint.b);
+  };
+  for (let i = -far; i <= far; i++) {
+    const major = i % every === 0;
+    const r = major ? far : near;
+    const piece = major ? 10 : 2;
+    if (Math.abs(i) > r) continue;
+    for (let j = -r; j < r; j += piece) {
+      const k = Math.min(j + piece, r);
+      put(i, j, major); put(i, k, major); put(j, i, major); put(k, i, major);
+    }
+  }
+  const geo = new THREE.BufferGeometry();
+  geo.setAttribute('position', new THREE.Float32BufferAttribute(v, 3));
+  geo.setAttribute('color', new THREE.Float32BufferAttribute(c, 3));
+  return new THREE.LineSegments(geo, new THREE.LineBasicMaterial({ vertexColors: true }));
+}
 
 function keyName(e) {
   return e.key.length === 1 ? e.key.toLowerCase() : e.key;
@@ -319,10 +355,10 @@ function buildWorld() {
     scene.background = new THREE.Color(0x1b2129);
     scene.fog = sk.ground ? new THREE.Fog(0x1b2129, 6 * L + 4, 25 * L + 10) : null;
   }
+  ground = null;
   if (sk.ground) {
-    const grid = new THREE.GridHelper(400, 400, 0x55606c, 0x343c46);
-    grid.rotation.x = Math.PI / 2;
-    world.add(grid);
+    ground = groundGrid(Math.ceil(scene.fog.near), Math.ceil(scene.fog.far / 5) * 5);
+    world.add(ground);
   }
   if (sk.anchors) {
     for (const a of sk.anchors) {
@@ -453,6 +489,7 @@ function frame(now) {
     }
   }
   orbit.update();
+  if (ground) ground.position.set(5 * Math.round(camera.position.x / 5), 5 * Math.round(camera.position.y / 5), 0);
   const w = window.innerWidth;
   const h = window.innerHeight;
   if (!emuDraw) {
