@@ -357,7 +357,9 @@ function buildWorld() {
   }
   ground = null;
   if (sk.ground) {
-    ground = groundGrid(Math.ceil(scene.fog.near), Math.ceil(scene.fog.far / 5) * 5);
+    // beyond 70 % of the way through the fog a line is within 8 of 255 levels of the sky: left out
+    const reach = scene.fog.near + 0.7 * (scene.fog.far - scene.fog.near);
+    ground = groundGrid(Math.ceil(scene.fog.near), 5 * Math.ceil(reach / 5));
     world.add(ground);
   }
   if (sk.anchors) {
