@@ -13,7 +13,7 @@ does), and the network is first fitted to play them at the states they pass thro
 noise on those states, before the gradient through its own closed-loop rollouts takes over.
 Trained through its closed-loop rollouts alone, the dolphin's policy learned to swim less
 rather than to turn (0-2 of 8 held-out points reached); fitted to 256 plans and corrected in
-three rounds (``PolicyConfig.plan_rounds``), 6 of 8, and 34 of 50 random goals.
+five rounds (``PolicyConfig.plan_rounds``), 8 of 8, and 47 of 50 random goals.
 
 What the network sees, for any model: the current state in the model's own frame, encoded as
 the emulator encodes it (``teacher.features``); the goal's final state (``Task.target``) in
@@ -233,7 +233,7 @@ class PolicyConfig:
     clock: tuple[float, ...] | None = None
     plans: int | None = None
     plan_iterations: int = 300
-    plan_rounds: int = 3
+    plan_rounds: int = 5
     imitate: int | None = None
     seed: int = 0
 
@@ -738,19 +738,44 @@ def _plan_pairs(
     hold: int,
     iterations: int,
 ):
-    """Open-loop plans on ``emulator`` (folded) for the first ``n`` goals of ``pool``, all in
-    one compiled Adam step (``_plan_step``: the planner's learning rate; each goal's
+    """Open-loop plans on ``emulator`` (folded) for the first ``n`` goals of ``pool``, in
+    ``PLAN_GROUPS`` groups by horizon, each rolled out only as far as its longest horizon
+    (rounded up to ``PLAN_STEP_ROUND`` super steps, at most ``steps``) and planned in one
+    compiled Adam step (``_plan_step``: the planner's learning rate; each goal's
     ``_held_objective`` over its own horizon), started from the family's gait where it has
     one and kept near it (weight ``PLAN_GAIT_WEIGHT``), else from the middle of the control
-    bounds. Returns the pairs a policy is fitted to: the states each plan passes through on
-    the emulator before its horizon (M, S), the goal states (M, S), the times to go (M,) and
-    the plans' controls there (M, U)."""
+    bounds. Returns the pairs a policy is fitted to, goal after goal (the goals sorted by
+    horizon, stably): the states each plan passes through on the emulator before its horizon
+    (M, S), the goal states (M, S), the times to go (M,) and the plans' controls there
+    (M, U)."""
+    n = min(int(n), len(pool.values))
+    order = np.argsort(pool.horizons[:n], kind="stable")
+    parts = []
+    for idx in np.array_split(order, min(PLAN_GROUPS, n)):
+        longest = int(pool.horizons[idx].max())
+        t = min(steps, -(-longest // PLAN_STEP_ROUND) * PLAN_STEP_ROUND)
+        group = _Goals(*(np.asarray(a)[idx] for a in dataclasses.astuple(pool)))
+        parts.append(_plan_group(emulator, family, group, t, hold, iterations))
+    return tuple(jnp.concatenate(a) for a in zip(*parts, strict=True))
+
+
+#: ``_plan_pairs`` plans its goals in this many groups by horizon, each group's rollouts as
+#: long as its longest horizon rounded up to a multiple of PLAN_STEP_ROUND super steps (the
+#: multiple, so that rounds of plans meet the same shapes and reuse their compilations)
+PLAN_GROUPS, PLAN_STEP_ROUND = 2, 16
+
+
+def _plan_group(
+    emulator: Emulator, family: GoalFamily, pool: _Goals, steps: int, hold: int, iterations: int
+):
+    """``_plan_pairs`` for all of ``pool``'s goals at once, over rollouts of ``steps``: the
+    pairs goal after goal."""
     dt = emulator.spec.dt_super
     sp = emulator.teacher.spec
     mid, half = _bounds(emulator.teacher)
-    n = min(int(n), len(pool.values))
-    values, hz = jnp.asarray(pool.values[:n]), jnp.asarray(pool.horizons[:n])
-    s0, targets = jnp.asarray(pool.start[:n]), jnp.asarray(pool.targets[:n])
+    n = len(pool.values)
+    values, hz = jnp.asarray(pool.values), jnp.asarray(pool.horizons)
+    s0, targets = jnp.asarray(pool.start), jnp.asarray(pool.targets)
     tau = ((hz[:, None] - jnp.arange(steps)[None, :]) * dt).astype(jnp.float32)  # (n, T)
     if family.gait is not None:
         guide, weight = jax.vmap(jax.vmap(family.gait))(tau), PLAN_GAIT_WEIGHT
