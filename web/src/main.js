@@ -213,12 +213,13 @@ let sim = null; // the running state
 const pressed = new Set();
 const drag = { active: false, index: -1, target: null };
 let dragLine = null;
-// the ground's grid (groundGrid), out to the fog's far end around the camera: a GridHelper of
-// 800 lines out to 200 m, most of them fogged away, held the lander's page to 44 frames a
-// second unpaced in SwiftShader, which also dropped the lines near the camera
+// the ground's grid (groundGrid) around the camera, out to 70 % of the way through the fog: a
+// GridHelper of 800 lines out to 200 m, most of them fogged away, held the lander's page to 44
+// frames a second unpaced in SwiftShader, which also dropped the lines near the camera
 let ground = null;
+const GROUND_EVERY = 5; // metres between the far lines, and the steps the grid moves in
 
-function groundGrid(near, far, every = 5) {
+function groundGrid(near, far, every = GROUND_EVERY) {
   // the ground's lines around the origin (moved with the camera, `every` metres at a time):
   // every `every` metres out to `far`, and every metre within `near`, fading out toward it,
   // drawn as short pieces (SwiftShader drops lines that pass far behind the camera); one line a
@@ -359,7 +360,7 @@ function buildWorld() {
   if (sk.ground) {
     // beyond 70 % of the way through the fog a line is within 8 of 255 levels of the sky: left out
     const reach = scene.fog.near + 0.7 * (scene.fog.far - scene.fog.near);
-    ground = groundGrid(Math.ceil(scene.fog.near), 5 * Math.ceil(reach / 5));
+    ground = groundGrid(Math.ceil(scene.fog.near), GROUND_EVERY * Math.ceil(reach / GROUND_EVERY));
     world.add(ground);
   }
   if (sk.anchors) {
@@ -491,7 +492,10 @@ function frame(now) {
     }
   }
   orbit.update();
-  if (ground) ground.position.set(5 * Math.round(camera.position.x / 5), 5 * Math.round(camera.position.y / 5), 0);
+  if (ground) {
+    const e = GROUND_EVERY;
+    ground.position.set(e * Math.round(camera.position.x / e), e * Math.round(camera.position.y / e), 0);
+  }
   const w = window.innerWidth;
   const h = window.innerHeight;
   if (!emuDraw) {

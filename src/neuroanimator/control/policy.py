@@ -742,12 +742,12 @@ def _plan_pairs(
     ``PLAN_GROUPS`` groups by horizon, each rolled out only as far as its longest horizon
     (rounded up to ``PLAN_STEP_ROUND`` super steps, at most ``steps``) and planned in one
     compiled Adam step (``_plan_step``: the planner's learning rate; each goal's
-    ``_held_objective`` over its own horizon), started from the family's gait where it has
-    one and kept near it (weight ``PLAN_GAIT_WEIGHT``), else from the middle of the control
-    bounds. Returns the pairs a policy is fitted to, goal after goal (the goals sorted by
-    horizon, stably): the states each plan passes through on the emulator before its horizon
-    (M, S), the goal states (M, S), the times to go (M,) and the plans' controls there
-    (M, U)."""
+    ``_held_objective`` over its own horizon, the family's objective for the group's length),
+    started from the family's gait where it has one and kept near it (weight
+    ``PLAN_GAIT_WEIGHT``), else from the middle of the control bounds. Returns the pairs a
+    policy is fitted to, goal after goal (the goals sorted by horizon, stably): the states
+    each plan passes through on the emulator before its horizon (M, S), the goal states
+    (M, S), the times to go (M,) and the plans' controls there (M, U)."""
     n = min(int(n), len(pool.values))
     order = np.argsort(pool.horizons[:n], kind="stable")
     parts = []
