@@ -646,15 +646,19 @@ def _fit(
         rates = np.asarray(jax.vmap(learning_rate)(jnp.arange(max(iterations, 1))), np.float32)
     else:
         rates = np.full(max(iterations, 1), learning_rate, np.float32)
+    pairs = (s, g, tau, want)
     for i in range(iterations):
-        key, sub = jax.random.split(key)
-        if whole:
-            x, y, t, w = s, g, tau, want
-        else:
-            idx = jnp.asarray(rng.integers(0, len(s), batch))
-            x, y, t, w = s[idx], g[idx], tau[idx], want[idx]
-        policy, state = _fit_step(policy, state, x, y, t, w, spread, sub, rates[i])
+        # one compiled gather: four eager ``a[idx]`` cost ~1 ms each here, against ~13 ms
+        # for the whole step at 2,048 pairs
+        x, y, t, w = pairs if whole else _minibatch(pairs, rng.integers(0, len(s), batch))
+        policy, state, key = _fit_step(policy, state, x, y, t, w, spread, key, rates[i])
     return policy
+
+
+@jax.jit
+def _minibatch(pairs, idx):
+    """The rows ``idx`` of each of ``pairs``' arrays."""
+    return tuple(a[idx] for a in pairs)
 
 
 #: the fits' optimizer: Adam's direction, scaled by each step's learning rate (``_fit_step``)
@@ -664,15 +668,17 @@ _ADAM = optax.scale_by_adam()
 @eqx.filter_jit
 def _fit_step(policy: Policy, state, x, y, t, want, spread, key, rate):
     """One Adam step of ``_fit``: the mean squared control error at the states ``x`` (moved
-    by noise of ``spread``), goal states ``y`` and times to go ``t``."""
-    x = x + spread * jax.random.normal(key, x.shape, x.dtype)
+    by noise of ``spread``, drawn with a key split from ``key``), goal states ``y`` and times
+    to go ``t``. Returns the policy, the optimizer's state and the key to pass next."""
+    key, sub = jax.random.split(key)
+    x = x + spread * jax.random.normal(sub, x.shape, x.dtype)
 
     def f(p):
         return jnp.mean((jax.vmap(p)(x, y, t) - want) ** 2)
 
     grad = eqx.filter_grad(f)(policy)
     direction, state = _ADAM.update(grad, state)
-    return eqx.apply_updates(policy, jax.tree.map(lambda d: -rate * d, direction)), state
+    return eqx.apply_updates(policy, jax.tree.map(lambda d: -rate * d, direction)), state, key
 
 
 def _replan_pairs(
