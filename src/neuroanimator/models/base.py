@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 import json
 from typing import Any
 
@@ -103,20 +104,36 @@ class Reflection:
 
     def apply(self, s, u, f):
         """Mirror states (..., S), controls (..., U) and forces (..., F) (numpy arrays)."""
-        return self.state(s), self.control(u), _mirror(f, self.force_index, self.force_sign)
+        return self.state(s), self.control(u), _mirror(f, *self._maps[2])
 
     def state(self, s):
         """Mirror states (..., S) alone."""
-        return _mirror(s, self.state_index, self.state_sign)
+        return _mirror(s, *self._maps[0])
 
     def control(self, u):
         """Mirror controls (..., U) alone."""
-        return _mirror(u, self.control_index, self.control_sign)
+        return _mirror(u, *self._maps[1])
+
+    @functools.cached_property
+    def _maps(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """(index, sign) arrays of the state, control and force maps, made once: made from
+        the tuples at each call, a dolphin state's map cost 13 µs instead of 1 µs, in a
+        policy's every mirrored control step."""
+        return tuple(
+            (np.asarray(index, np.intp), np.asarray(sign, np.float64))
+            for index, sign in (
+                (self.state_index, self.state_sign),
+                (self.control_index, self.control_sign),
+                (self.force_index, self.force_sign),
+            )
+        )
 
 
-def _mirror(a, index, sign):
-    """``sign * a[..., index]`` (a ``Reflection``'s map of one kind of array)."""
-    return np.asarray(a)[..., list(index)] * np.asarray(sign, dtype=np.float64)
+def _mirror(a, index: np.ndarray, sign: np.ndarray):
+    """``sign * a[..., index]`` (a ``Reflection``'s map of one kind of array; one state,
+    the policy's case, indexed without the ellipsis: 2 µs instead of 4)."""
+    a = np.asarray(a)
+    return (a[index] if a.ndim == 1 else a[..., index]) * sign
 
 
 def _xp(a: Any):
