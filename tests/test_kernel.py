@@ -91,6 +91,34 @@ def test_elementwise_chains_run_in_one_loop():
     assert sum("_sin(" in ln for ln in lane_src.splitlines() if "w[" in ln) == 1
 
 
+def test_an_equation_met_again_on_the_same_values_is_translated_once():
+    """The same computation traced twice on the same values (as the dolphin's body frame is,
+    by ``to_local`` and by ``to_global``, each with its own copy of the constant matrix; also
+    through a jitted function called twice) is translated once, in both kernels, with JAX's
+    results; the same computation on other values is not merged."""
+    rng = np.random.default_rng(7)
+    W = rng.normal(size=(30, 12)).astype(np.float32) / 3
+
+    def frame(s):
+        return jnp.tanh(jnp.asarray(W) @ s)  # the trace makes a new constant at each call
+
+    jitted = jax.jit(frame)
+
+    def fn(s, u, f):
+        a = frame(s)[:12] * frame(s)[12:24] + jitted(s)[:12] * jitted(s)[18:]
+        return s + 0.1 * a + 0.01 * frame(s * 0.5)[:12]
+
+    def once(s, u, f):  # the same, each value computed once by hand
+        h = frame(s)
+        return s + 0.1 * (h[:12] * h[12:24] + h[:12] * h[18:]) + 0.01 * frame(s * 0.5)[:12]
+
+    k, ref = _check(fn, 12, 1, 1, atol=2e-5, rtol=2e-5), StepKernel(once, 12, 1, 1)
+    for lanes in (0, kernel.LANES):
+        got, want = (x._translate(lanes)[0].count("_tanh(") for x in (k, ref))
+        assert got == want, (lanes, got, want)
+        assert got > want - got  # frame(s * 0.5) still has its own
+
+
 def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
     """A network's first layer and its skip read the same input: the batched kernel makes one
     BLAS call of both matrices stacked, split back into each one's rows, with JAX's results;

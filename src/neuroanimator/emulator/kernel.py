@@ -225,6 +225,20 @@ class _Block(list):
     """Lines of a lane-mode loop nest emitted as they are (no lane loop wrapped around)."""
 
 
+def _cse_key(eqn, ins: list) -> tuple | None:
+    """The key under which ``_Gen.run`` finds an equation already translated on the same
+    inputs: its primitive, its parameters (as text) and each input's identity (a traced
+    value) or value (a constant)."""
+    parts = []
+    for a in ins:
+        if isinstance(a, _Sym):
+            parts.append(("sym", id(a)))
+        else:  # a trace makes a new constant for each use of the same array
+            a = np.ascontiguousarray(a)
+            parts.append((a.dtype.str, a.shape, hashlib.blake2b(a.tobytes()).digest()))
+    return (eqn.primitive.name, repr(sorted(eqn.params.items())), tuple(parts))
+
+
 class _Gen:
     """Generates the body of one step from a jaxpr: for one sample, or with ``lanes`` > 0
     for that many samples at once (see ``_lane_body``)."""
@@ -244,6 +258,10 @@ class _Gen:
         #: and a second copy of them (the network's input read by two layers) is the first
         self._copies: dict[tuple, int] = {}
         self._defer = False  # the equation being translated feeds one elementwise consumer
+        #: (primitive, parameters, inputs) -> (inputs, outputs) of every equation translated:
+        #: an equation met again on the same traced values is not translated twice (the
+        #: dolphin's body frame, computed by both ``to_local`` and ``to_global`` of a step)
+        self._cse: dict[tuple, tuple[list, list]] = {}
 
     # ---- storage ----------------------------------------------------------------------------
     def var(self, expr: str) -> str:
@@ -664,7 +682,7 @@ class _Gen:
             env[v] = a
         defer = _deferrable(jaxpr)
         known = {v for v, a in env.items() if not isinstance(a, _Sym)}
-        stacks = _shared_input_dots(jaxpr, known) if self.lanes else {}
+        stacks = _shared_input_dots(jaxpr, known, env) if self.lanes else {}
         done: dict[int, _Sym] = {}  # equation index -> its rows of a stacked product
         for i, eqn in enumerate(jaxpr.eqns):
             if i in stacks:
@@ -672,15 +690,23 @@ class _Gen:
                 mats = [np.asarray(env[jaxpr.eqns[j].invars[0]], np.float32) for j in members]
                 rows = self.stacked_dot(eqn, mats, read(eqn.invars[1]))
                 done.update(zip(members, rows, strict=True))
-            if i in done:
-                env[eqn.outvars[0]] = done.pop(i)
-                continue
             ins = [read(a) for a in eqn.invars]
-            self._defer = i in defer
-            try:
-                outs = self.eqn(eqn, ins)
-            finally:
-                self._defer = False
+            if i in done:  # its rows of a stacked product, found again by a copy of it
+                env[eqn.outvars[0]] = done.pop(i)
+                self._cse.setdefault(_cse_key(eqn, ins), (ins, [env[eqn.outvars[0]]]))
+                continue
+            key = None if i in stacks else _cse_key(eqn, ins)
+            hit = None if key is None else self._cse.get(key)
+            if hit is not None:
+                outs = hit[1]
+            else:
+                self._defer = i in defer
+                try:
+                    outs = self.eqn(eqn, ins)
+                finally:
+                    self._defer = False
+                if key is not None:  # the inputs kept with it, so that no other value
+                    self._cse[key] = (ins, outs)  # can take their ids
             for v, o in zip(eqn.outvars, outs, strict=True):
                 env[v] = o
         return [read(v) for v in jaxpr.outvars]
@@ -748,12 +774,14 @@ class _Gen:
 _FUSIBLE = frozenset(_UNARY) | frozenset(_BINARY) | {"integer_pow", "clamp"}
 
 
-def _shared_input_dots(jaxpr, known: set) -> dict[int, list[int]]:
+def _shared_input_dots(jaxpr, known: set, values: dict) -> dict[int, list[int]]:
     """Products ``m @ x`` in ``jaxpr`` of a matrix known before it runs (a constant: in
-    ``known``) with a traced vector x, grouped by x where two or more share it: the index of
-    each group's first equation -> the indices of all of them, in order (``_Gen.stacked_dot``
-    computes them at once)."""
+    ``known``, its value in ``values``) with a traced vector x, grouped by x where two or
+    more share it: the index of each group's first equation -> the indices of all of them, in
+    order (``_Gen.stacked_dot`` computes them at once). A copy of a product already in its
+    group (the same matrix's values) is left out: ``_Gen.run`` finds it translated."""
     groups: dict = {}
+    seen: set = set()
     for i, eqn in enumerate(jaxpr.eqns):
         if eqn.primitive.name != "dot_general":
             continue
@@ -772,7 +800,12 @@ def _shared_input_dots(jaxpr, known: set) -> dict[int, list[int]]:
             or x.aval.ndim != 1
         ):
             continue
-        groups.setdefault(x, []).append(i)
+        mv = np.ascontiguousarray(values[m])
+        digest = hashlib.blake2b(mv.tobytes()).digest()
+        key = (x, mv.dtype.str, mv.shape, digest, repr(sorted(eqn.params.items())))
+        if key not in seen:
+            seen.add(key)
+            groups.setdefault(x, []).append(i)
     return {g[0]: g for g in groups.values() if len(g) > 1}
 
 
