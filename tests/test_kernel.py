@@ -112,11 +112,15 @@ def test_an_equation_met_again_on_the_same_values_is_translated_once():
         h = frame(s)
         return s + 0.1 * (h[:12] * h[12:24] + h[:12] * h[18:]) + 0.01 * frame(s * 0.5)[:12]
 
-    k, ref = _check(fn, 12, 1, 1, atol=2e-5, rtol=2e-5), StepKernel(once, 12, 1, 1)
+    def merged(s, u, f):  # frame(s * 0.5) wrongly taken for frame(s)
+        h = frame(s)
+        return s + 0.1 * (h[:12] * h[12:24] + h[:12] * h[18:]) + 0.01 * h[:12]
+
+    k = _check(fn, 12, 1, 1, atol=2e-5, rtol=2e-5)
+    ref, wrong = StepKernel(once, 12, 1, 1), StepKernel(merged, 12, 1, 1)
     for lanes in (0, kernel.LANES):
-        got, want = (x._translate(lanes)[0].count("_tanh(") for x in (k, ref))
-        assert got == want, (lanes, got, want)
-        assert got > want - got  # frame(s * 0.5) still has its own
+        got, want, less = (x._translate(lanes)[0].count("_tanh(") for x in (k, ref, wrong))
+        assert got == want > less, (lanes, got, want, less)
 
 
 def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():

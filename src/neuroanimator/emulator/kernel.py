@@ -225,7 +225,7 @@ class _Block(list):
     """Lines of a lane-mode loop nest emitted as they are (no lane loop wrapped around)."""
 
 
-def _cse_key(eqn, ins: list) -> tuple | None:
+def _cse_key(eqn, ins: list) -> tuple:
     """The key under which ``_Gen.run`` finds an equation already translated on the same
     inputs: its primitive, its parameters (as text) and each input's identity (a traced
     value) or value (a constant)."""
