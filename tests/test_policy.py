@@ -309,7 +309,7 @@ def test_plans_beat_their_start_and_give_the_pairs_a_policy_is_fitted_to():
     steps, dt = int(pool.horizons.max()), emu.spec.dt_super
     s, g, tau, u = P._plan_pairs(emu, fam, pool, 3, steps, 2, 40)
     order = np.argsort(pool.horizons, kind="stable")  # the pairs: goal by goal, by horizon
-    pool = P._Goals(*(np.asarray(a)[order] for a in dataclasses.astuple(pool)))
+    pool = pool.take(order)
     h = pool.horizons.astype(int)
     assert s.shape == (h.sum(), emu.spec.nstate) and u.shape == (h.sum(), emu.spec.ncontrol)
     first = np.r_[0, np.cumsum(h)[:-1]]

@@ -298,6 +298,10 @@ class _Goals:
     horizons: np.ndarray
     start: np.ndarray
 
+    def take(self, idx) -> _Goals:
+        """The goals at indices ``idx`` of the pool, in that order."""
+        return _Goals(*(np.asarray(getattr(self, f.name))[idx] for f in dataclasses.fields(self)))
+
 
 def _valid_clock(periods) -> bool:
     """Whether every clock period is a finite, positive number of seconds."""
@@ -760,8 +764,7 @@ def _plan_pairs(
     for idx in np.array_split(order, min(PLAN_GROUPS, n)):
         longest = int(pool.horizons[idx].max())
         t = min(steps, -(-longest // PLAN_STEP_ROUND) * PLAN_STEP_ROUND)
-        group = _Goals(*(np.asarray(a)[idx] for a in dataclasses.astuple(pool)))
-        parts.append(_plan_group(emulator, family, group, t, hold, iterations))
+        parts.append(_plan_group(emulator, family, pool.take(idx), t, hold, iterations))
     return tuple(jnp.concatenate(a) for a in zip(*parts, strict=True))
 
 

@@ -225,18 +225,19 @@ class _Block(list):
     """Lines of a lane-mode loop nest emitted as they are (no lane loop wrapped around)."""
 
 
+def _value_key(a) -> tuple:
+    """A constant's dtype, shape and a digest of its bytes: equal for equal values (a trace
+    makes a new constant for each use of the same array)."""
+    a = np.ascontiguousarray(a)
+    return a.dtype.str, a.shape, hashlib.blake2b(a.tobytes()).digest()
+
+
 def _cse_key(eqn, ins: list) -> tuple:
     """The key under which ``_Gen.run`` finds an equation already translated on the same
     inputs: its primitive, its parameters (as text) and each input's identity (a traced
     value) or value (a constant)."""
-    parts = []
-    for a in ins:
-        if isinstance(a, _Sym):
-            parts.append(("sym", id(a)))
-        else:  # a trace makes a new constant for each use of the same array
-            a = np.ascontiguousarray(a)
-            parts.append((a.dtype.str, a.shape, hashlib.blake2b(a.tobytes()).digest()))
-    return (eqn.primitive.name, repr(sorted(eqn.params.items())), tuple(parts))
+    parts = tuple(("sym", id(a)) if isinstance(a, _Sym) else _value_key(a) for a in ins)
+    return (eqn.primitive.name, repr(sorted(eqn.params.items())), parts)
 
 
 class _Gen:
@@ -800,9 +801,7 @@ def _shared_input_dots(jaxpr, known: set, values: dict) -> dict[int, list[int]]:
             or x.aval.ndim != 1
         ):
             continue
-        mv = np.ascontiguousarray(values[m])
-        digest = hashlib.blake2b(mv.tobytes()).digest()
-        key = (x, mv.dtype.str, mv.shape, digest, repr(sorted(eqn.params.items())))
+        key = (x, _value_key(values[m]), repr(sorted(eqn.params.items())))
         if key not in seen:
             seen.add(key)
             groups.setdefault(x, []).append(i)
