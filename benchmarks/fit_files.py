@@ -2,7 +2,7 @@
 
     python benchmarks/fit_files.py                       # every gymnasium MuJoCo asset, 2 min each
     python benchmarks/fit_files.py --minutes 12 hopper   # a name (gymnasium's asset) or a path
-    python benchmarks/fit_files.py --markdown            # also the README's table
+    python benchmarks/fit_files.py --markdown            # also the table in benchmarks/RESULTS.md
 
 Each file is fitted into ``--out/NAME`` (``neuroanimator fit FILE --out DIR --minutes M
 --no-video``; a rerun resumes or reuses a finished fit with the same settings) and reported by

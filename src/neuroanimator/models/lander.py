@@ -198,8 +198,8 @@ class Lander(FreeBodyFrame, MjcfTeacher):
         Without them (encoding version 2) the emulator's one-step vertical speed along a
         landing planned through it erred by 0.36-0.40 m/s 0.4-0.6 m above touch-down, and its
         median held-out error at 1 / 2 s was 1.89 / 7.38 %; with them, on the same data and
-        schedule, 1.53 / 5.91 % (1.34 / 5.46 % after an unrolled stage; README, Truck and
-        lander)."""
+        schedule, 1.53 / 5.91 % (1.34 / 5.46 % after an unrolled stage; benchmarks/RESULTS.md,
+        Truck and lander)."""
         xp = _xp(x)
         f = self.free_features(x)
         L = self.frame_layout

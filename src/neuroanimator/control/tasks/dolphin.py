@@ -207,7 +207,8 @@ GOALS = {
         gait=swim_gait,
         clock=(GAIT_PERIOD,),
         # trained through its closed-loop rollouts alone, 0-2 of 8 held-out points reached;
-        # fitted to 256 plans and corrected, 6 of 8 and 34 of 50 random goals (README)
+        # fitted to 256 plans and corrected, 6 of 8 and 34 of 50 random goals
+        # (benchmarks/RESULTS.md)
         plans=256,
     )
 }
