@@ -18,8 +18,8 @@ def test_metadata_records_how_to_retrain(name):
 
 @pytest.mark.parametrize("name", shipped())
 def test_accurate_on_unseen_rollouts(name):
-    """A regression guard well above the measured figures (see benchmarks/RESULTS.md): far better than
-    holding the state still, and finite over 2 s."""
+    """A regression guard well above the measured figures (see benchmarks/RESULTS.md): far
+    better than holding the state still, and finite over 2 s."""
     emu = na.load(name)
     res = na.evaluate(emu, n_trajectories=48, seed=424242, horizons_s=(0.25, 0.5, 2.0))
     assert res["median"][0] < 0.04
