@@ -19,8 +19,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import neuroanimator as na  # noqa: E402
+from neuroanimator.cache import enable_xla_cache  # noqa: E402
 from neuroanimator.emulator import Normalizer  # noqa: E402
 from neuroanimator.emulator.train import init_emulator  # noqa: E402
+
+# as the command line does: the test workers and the commands they start share what they compile
+enable_xla_cache()
 
 #: Settings of the session dataset (kept small: 64 trajectories x 8 super steps).
 DATA_KW = dict(trajectories=64, steps=8, chunk=32, seed=3)

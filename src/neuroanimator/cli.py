@@ -1321,7 +1321,10 @@ def demo(
 def main() -> None:
     """Entry point: user errors become one line on stderr and exit code 1."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from neuroanimator.cache import enable_xla_cache
     from neuroanimator.errors import USER_ERRORS
+
+    enable_xla_cache()  # a command run again loads what it compiled before
 
     try:
         app()

@@ -18,9 +18,10 @@ _ISA = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "neon",
 
 
 @functools.cache
-def cpu() -> dict:
-    """CPU model, logical cores and the ISA features present (from /proc/cpuinfo on Linux)."""
-    model, flags = platform.processor() or platform.machine(), set()
+def cpu_model_and_flags() -> tuple[str, frozenset[str]]:
+    """The CPU's model name and every feature flag it reports (from /proc/cpuinfo on Linux;
+    elsewhere the platform's processor name and no flags)."""
+    model, flags = platform.processor() or platform.machine(), frozenset()
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
@@ -29,9 +30,16 @@ def cpu() -> dict:
                 if key in ("model name", "Model") and model in ("", platform.machine()):
                     model = val.strip()
                 elif key in ("flags", "Features") and not flags:
-                    flags = set(val.split())
+                    flags = frozenset(val.split())
     except OSError:
         pass
+    return model, flags
+
+
+@functools.cache
+def cpu() -> dict:
+    """CPU model, logical cores and the ISA features present (from /proc/cpuinfo on Linux)."""
+    model, flags = cpu_model_and_flags()
     return {
         "model": model,
         "cores": os.cpu_count(),

@@ -46,7 +46,6 @@ import importlib.util
 import os
 import re
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -58,6 +57,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from ..atomic import write_text_atomic
+from ..cache import cache_dir
 
 #: arrays up to this many elements are scalarized; larger ones live in workspace buffers
 SMALL = 48
@@ -1142,22 +1142,6 @@ def _aligned(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cache_dir() -> Path:
-    root = os.environ.get("NEUROANIMATOR_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "neuroanimator"
-    )
-    d = Path(root) / "kernels"
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        probe = d / ".probe"
-        probe.write_text("")
-        probe.unlink()
-    except OSError:
-        d = Path(tempfile.gettempdir()) / "neuroanimator-kernels"
-        d.mkdir(parents=True, exist_ok=True)
-    return d
-
-
 #: a cached kernel (its source and numba's machine code) not used for this many days is
 #: removed when a new kernel is written: every emulator, and every version of this module's
 #: translation, writes kernels of its own, and the cache would otherwise only grow
@@ -1195,7 +1179,7 @@ def _load(source: str):
     name = "na_kernel_" + hashlib.sha1(source.encode()).hexdigest()[:16]
     if name in sys.modules:
         return sys.modules[name]
-    path = _cache_dir() / f"{name}.py"
+    path = cache_dir("kernels") / f"{name}.py"
     now, used = time.time(), path.with_suffix(".used")
     if not path.exists() or path.read_text() != source:
         write_text_atomic(path, source)

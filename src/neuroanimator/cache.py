@@ -1,0 +1,153 @@
+"""What neuroanimator compiles, kept across processes, under one root.
+
+``$NEUROANIMATOR_CACHE`` (default ``$XDG_CACHE_HOME/neuroanimator``, else
+``~/.cache/neuroanimator``) holds:
+
+- ``kernels/``: the host kernels' generated sources and numba's machine code
+  (``emulator/kernel.py``);
+- ``xla/<fingerprint>/``: JAX's persistent compilation cache, which the command line turns on
+  (:func:`enable_xla_cache`) so that a command run again loads what it compiled the time
+  before instead of compiling it again (``neuroanimator control pendulum --task reach`` on the
+  2-core EPYC: 7.1–8.5 s without it, 4.3–4.8 s from a warm cache). One directory per jax and
+  jaxlib build and CPU feature set, used only where a probe has found that this jaxlib loads
+  back on this CPU what it wrote: some jaxlib builds reject every CPU entry they wrote
+  themselves, on some CPUs, logging an error at each load (jax-ml/jax#38445).
+
+``NEUROANIMATOR_XLA_CACHE=0`` keeps the command line off JAX's cache; a compilation cache
+directory the user set for JAX already is left as it is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+#: entries compiled faster than this are not written: none, since reading one back costs
+#: well under a millisecond and a command's many small compilations add up (a control run's
+#: warm start: 4.5 s with every entry kept, 5.4 s with those under 50 ms left out)
+XLA_MIN_COMPILE_S = 0.0
+#: the XLA cache's size, least recently used entries evicted beyond it
+XLA_MAX_BYTES = 1 << 30
+
+
+def cache_root() -> Path:
+    """The directory under which every cache of this package lives."""
+    return Path(
+        os.environ.get("NEUROANIMATOR_CACHE")
+        or os.path.join(
+            os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "neuroanimator"
+        )
+    )
+
+
+def cache_dir(name: str) -> Path:
+    """``cache_root()/name``, created; a directory under the system's temporary one where the
+    root cannot be written."""
+    d = cache_root() / name
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".probe-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError:
+        d = Path(tempfile.gettempdir()) / f"neuroanimator-{os.getuid()}" / name
+        d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _fingerprint() -> str:
+    """What an XLA:CPU executable depends on beyond its program: the jax and jaxlib builds and
+    the CPU's features (an entry from another CPU could use instructions this one lacks)."""
+    import jax
+    import jaxlib
+
+    from neuroanimator.machine import cpu_model_and_flags
+
+    model, flags = cpu_model_and_flags()
+    parts = [jax.__version__, jaxlib.__version__, platform.machine(), model, *sorted(flags)]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+#: run twice on one empty directory: the second run must load what the first wrote (it
+#: prints how many executables it loaded) and print nothing on stderr
+_PROBE = """
+import sys
+import jax, jax.numpy as jnp
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+hits = []
+jax.monitoring.register_event_listener(
+    lambda event, **kw: hits.append(event) if event.endswith("/cache_hits") else None
+)
+jax.jit(lambda x: jnp.tanh(x) * 2.0 + 1.0)(jnp.ones(8)).block_until_ready()
+print(len(hits))
+"""
+
+
+def _loads_back(d: Path) -> bool:
+    """Whether this jaxlib, on this CPU, loads a CPU executable it wrote (two subprocesses)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    with tempfile.TemporaryDirectory(dir=d) as tmp:
+        runs = []
+        for _ in range(2):
+            try:
+                runs.append(
+                    subprocess.run(
+                        [sys.executable, "-c", _PROBE, tmp],
+                        capture_output=True,
+                        text=True,
+                        env=env,
+                        timeout=120,
+                    )
+                )
+            except (OSError, subprocess.SubprocessError):
+                return False
+    first, second = runs
+    return (
+        first.returncode == second.returncode == 0
+        and second.stdout.strip().isdigit()
+        and int(second.stdout) > 0
+        and not second.stderr.strip()
+    )
+
+
+def enable_xla_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache in this process (before its first
+    compilation), in this machine's fingerprinted directory; the directory, or None where it
+    stays off (``NEUROANIMATOR_XLA_CACHE=0``, a directory the user set already, or a jaxlib
+    that cannot load its own entries here, which is probed once per fingerprint and
+    remembered)."""
+    import jax
+
+    if os.environ.get("NEUROANIMATOR_XLA_CACHE", "1") == "0":
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return None
+    from neuroanimator.atomic import write_text_atomic
+
+    d = cache_dir(f"xla/{_fingerprint()}")
+    verdict = d / "probe.json"
+    try:
+        loads = bool(json.loads(verdict.read_text())["loads"])
+    except (OSError, ValueError, KeyError, TypeError):
+        loads = _loads_back(d)
+        try:
+            write_text_atomic(verdict, json.dumps({"loads": loads}))
+        except OSError:
+            pass
+    if not loads:
+        return None
+    entries = d / "entries"
+    jax.config.update("jax_compilation_cache_dir", str(entries))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", XLA_MIN_COMPILE_S)
+    jax.config.update("jax_compilation_cache_max_size", XLA_MAX_BYTES)
+    # an entry cut short (a process killed while writing it) is compiled again: not news
+    warnings.filterwarnings("ignore", message="Error reading persistent compilation cache")
+    return entries
