@@ -82,3 +82,28 @@ def test_a_directory_the_user_set_for_jax_is_left_alone(monkeypatch, tmp_path):
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
     assert not (tmp_path / "xla").exists()
+
+
+def test_entries_unread_for_a_month_or_beyond_the_bound_are_pruned_once_a_day(
+    tmp_path, monkeypatch
+):
+    entries, marker = tmp_path / "entries", tmp_path / "pruned"
+    entries.mkdir()
+    now = 1.9e9
+
+    def entry(name, days_ago, size=10):
+        f = entries / name
+        f.write_bytes(b"x" * size)
+        t = now - days_ago * 86400
+        os.utime(f, (t, t))
+
+    for name, days_ago in (("a", 31), ("b", 20), ("c", 10), ("d", 1)):
+        entry(name, days_ago)
+    monkeypatch.setattr(cache, "XLA_MAX_BYTES", 25)
+    cache._prune(entries, marker, now)
+    assert sorted(p.name for p in entries.iterdir()) == ["c", "d"]  # a: stale; b: over the bound
+    entry("e", 40)
+    cache._prune(entries, marker, now + 3600)  # within a day of the last: nothing is done
+    assert (entries / "e").exists()
+    cache._prune(entries, marker, now + 86400 + 1)
+    assert sorted(p.name for p in entries.iterdir()) == ["c", "d"]

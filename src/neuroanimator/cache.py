@@ -19,6 +19,7 @@ directory the user set for JAX already is left as it is.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -26,6 +27,7 @@ import platform
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -33,8 +35,13 @@ from pathlib import Path
 #: well under a millisecond and a command's many small compilations add up (a control run's
 #: warm start: 4.5 s with every entry kept, 5.4 s with those under 50 ms left out)
 XLA_MIN_COMPILE_S = 0.0
-#: the XLA cache's size, least recently used entries evicted beyond it
+#: the XLA cache's bound: once a day, entries not read for XLA_MAX_AGE_DAYS are removed, then
+#: the least recently read ones until the rest fit in XLA_MAX_BYTES. (JAX's own bound,
+#: ``jax_compilation_cache_max_size``, rescans every entry under a lock at each write: a test
+#: run that wrote 5,600 entries slowed to a crawl.)
 XLA_MAX_BYTES = 1 << 30
+XLA_MAX_AGE_DAYS = 30
+_DAY = 86400.0
 
 
 def cache_root() -> Path:
@@ -145,9 +152,38 @@ def enable_xla_cache() -> Path | None:
     if not loads:
         return None
     entries = d / "entries"
+    _prune(entries, d / "pruned")
     jax.config.update("jax_compilation_cache_dir", str(entries))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", XLA_MIN_COMPILE_S)
-    jax.config.update("jax_compilation_cache_max_size", XLA_MAX_BYTES)
     # an entry cut short (a process killed while writing it) is compiled again: not news
     warnings.filterwarnings("ignore", message="Error reading persistent compilation cache")
     return entries
+
+
+def _prune(entries: Path, marker: Path, now: float | None = None) -> None:
+    """Bound the cache in ``entries`` (see XLA_MAX_BYTES), at most once a day (``marker``'s
+    mtime says when it last ran). An entry's last read is its access time, or its write time
+    where that is later (file systems mounted with ``noatime``)."""
+    now = time.time() if now is None else now
+    try:
+        if now - marker.stat().st_mtime < _DAY:
+            return
+    except OSError:
+        pass
+    try:
+        files = []
+        for f in entries.iterdir():
+            st = f.stat()
+            files.append((max(st.st_atime, st.st_mtime), st.st_size, f))
+    except OSError:
+        files = []
+    files.sort(key=lambda x: x[0])  # least recently read first
+    total = sum(size for _, size, _ in files)
+    for used, size, f in files:
+        if now - used < XLA_MAX_AGE_DAYS * _DAY and total <= XLA_MAX_BYTES:
+            break
+        f.unlink(missing_ok=True)
+        total -= size
+    with contextlib.suppress(OSError):
+        marker.touch()
+        os.utime(marker, (now, now))
