@@ -213,21 +213,22 @@ let sim = null; // the running state
 const pressed = new Set();
 const drag = { active: false, index: -1, target: null };
 let dragLine = null;
-// the ground's grid (groundGrid) around the camera, out to 70 % of the way through the fog: a
-// GridHelper of 800 lines out to 200 m, most of them fogged away, held the lander's page to 44
-// frames a second unpaced in SwiftShader, which also dropped the lines near the camera
+// the ground's grid, or the dolphin's sea floor (groundGrid), around the camera, out to 70 % of
+// the way through the fog: a GridHelper of 800 lines out to 200 m, most of them fogged away, held
+// the lander's page to 44 frames a second unpaced in SwiftShader, which also dropped the lines
+// near the camera
 let ground = null;
 const GROUND_EVERY = 5; // metres between the far lines, and the steps the grid moves in
 
-function groundGrid(near, far, every = GROUND_EVERY) {
+function groundGrid(near, far, lineColor, bgColor, every = GROUND_EVERY) {
   // the ground's lines around the origin (moved with the camera, `every` metres at a time):
-  // every `every` metres out to `far`, and every metre within `near`, fading out toward it,
-  // drawn as short pieces (SwiftShader drops lines that pass far behind the camera); one line a
-  // metre out to the fog's end took the truck's page to 48 frames a second
+  // every `every` metres out to `far`, and every metre within `near`, fading out toward the
+  // background's colour, drawn as short pieces (SwiftShader drops lines that pass far behind the
+  // camera); one line a metre out to the fog's end took the truck's page to 48 frames a second
   const v = [];
   const c = [];
-  const line = new THREE.Color(0x343c46);
-  const bg = new THREE.Color(0x1b2129);
+  const line = new THREE.Color(lineColor);
+  const bg = new THREE.Color(bgColor);
   const tint = new THREE.Color();
   const put = (x, y, major) => {
     v.push(x, y, 0);
@@ -339,13 +340,11 @@ function buildWorld() {
   const c = new THREE.Vector3();
   for (let i = 0; i < p0.length / 3; i++) c.add(new THREE.Vector3(p0[3 * i], p0[3 * i + 1], p0[3 * i + 2]));
   c.divideScalar(p0.length / 3);
+  let floor = null; // the ground's colours and height
   if (sk.water) {
     scene.background = new THREE.Color(0x0d3a5c);
     scene.fog = new THREE.Fog(0x0d3a5c, 4 * L, 14 * L);
-    const floor = new THREE.GridHelper(80, 80, 0x3f6f8f, 0x24506e);
-    floor.rotation.x = Math.PI / 2;
-    floor.position.set(c.x, c.y, c.z - 3 * L);
-    world.add(floor);
+    floor = { line: 0x3f6f8f, z: c.z - 3 * L };
     const surface = new THREE.Mesh(
       new THREE.PlaneGeometry(200, 200),
       new THREE.MeshBasicMaterial({ color: 0x6fb7e0, transparent: true, opacity: 0.2, side: THREE.DoubleSide }),
@@ -355,12 +354,15 @@ function buildWorld() {
   } else {
     scene.background = new THREE.Color(0x1b2129);
     scene.fog = sk.ground ? new THREE.Fog(0x1b2129, 6 * L + 4, 25 * L + 10) : null;
+    if (sk.ground) floor = { line: 0x343c46, z: 0 };
   }
   ground = null;
-  if (sk.ground) {
+  if (floor) {
     // beyond 70 % of the way through the fog a line is within 8 of 255 levels of the sky: left out
     const reach = scene.fog.near + 0.7 * (scene.fog.far - scene.fog.near);
-    ground = groundGrid(Math.ceil(scene.fog.near), GROUND_EVERY * Math.ceil(reach / GROUND_EVERY));
+    const far = GROUND_EVERY * Math.ceil(reach / GROUND_EVERY);
+    ground = groundGrid(Math.ceil(scene.fog.near), far, floor.line, scene.background);
+    ground.position.z = floor.z;
     world.add(ground);
   }
   if (sk.anchors) {
@@ -494,7 +496,8 @@ function frame(now) {
   orbit.update();
   if (ground) {
     const e = GROUND_EVERY;
-    ground.position.set(e * Math.round(camera.position.x / e), e * Math.round(camera.position.y / e), 0);
+    ground.position.x = e * Math.round(camera.position.x / e);
+    ground.position.y = e * Math.round(camera.position.y / e);
   }
   const w = window.innerWidth;
   const h = window.innerHeight;
