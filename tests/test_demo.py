@@ -27,6 +27,7 @@ def demo(tmp_path_factory):
         out,
         n_trajectories=8,
         repeats=1,
+        bench_steps=4,  # the teachers' 1024 trajectories over 40 super steps took half a minute
         seconds=0.5,
         fps=10,
         video_size=(64, 64),
@@ -42,13 +43,14 @@ def test_demo_writes_plot_and_figures(demo):
     for name, r in res.items():
         png = out / f"{name}_paths.png"
         assert png.is_file() and png.read_bytes()[:8] == PNG
-        assert r["speed"]["speedup_batch1"] > 0
+        assert r["speed"]["speedup_batch1"] > 0 and r["speed"]["steps"] == 4
         assert len(r["accuracy"]["median"]) == len(r["accuracy"]["horizons_s"])
         # the shipped emulators predict their own error: the page says how well
         un = r["accuracy"]["uncertainty"]
         assert un["n_trajectories"] == 8 and un["typical"]["predicted_median"][0] > 0
     page = (out / "index.html").read_text()
     assert page.count("<h3>Knowing when it is lost</h3>") == len(res)
+    assert page.count("over 4 super steps, medians of 1 alternating repeats") == len(res)
 
 
 class _Links(html.parser.HTMLParser):

@@ -46,6 +46,7 @@ def run_demo(
     n_trajectories: int = 128,
     repeats: int = 3,
     *,
+    bench_steps: int = 40,
     video: bool = True,
     fps: float = 30.0,
     video_size: tuple[int, int] = (400, 400),
@@ -57,7 +58,8 @@ def run_demo(
     """For each shipped emulator: one held-out rollout by teacher and emulator, plotted and
     rendered side by side (``seconds`` long, ``fps`` frames/s, panels of ``video_size`` =
     (width, height) pixels); the accuracy protocol on ``n_trajectories`` held-out rollouts,
-    plotted against the horizon; the speed protocol; training curves where the emulator's
+    plotted against the horizon; the speed protocol (``bench``: ``repeats`` repeats over
+    ``bench_steps`` super steps); training curves where the emulator's
     metadata has them; with ``control``, the model's default control task solved through the
     emulator by its own method (``control.solve``, seed 0), judged on the teacher, and a clip of
     the teacher under those controls with the goal drawn, and, with ``baseline_s`` > 0, the
@@ -126,7 +128,7 @@ def run_demo(
             if hist
             else None
         )
-        spd = bench(emu, repeats=repeats)
+        spd = bench(emu, repeats=repeats, steps=bench_steps)
         ctl = (
             _control(
                 emu, out_dir, name, fps, video_size, video, baseline_s, console, control_iterations
@@ -531,7 +533,8 @@ def _section(name: str, r: dict, base: Path) -> str:
     )
     parts.append(
         f'<p class="note">Teacher: {e(spd["teacher_config"])}. Wall time per simulated second '
-        f"of one trajectory, medians of {spd['repeats']} alternating repeats in one process. "
+        f"of one trajectory over {spd['steps']} super steps, medians of {spd['repeats']} "
+        f"alternating repeats in one process. "
         f"One Python call per super step (batch 1): emulator "
         f"{spd['call_latency_us']:.1f} µs, teacher {spd['teacher_call_latency_us']:.1f} "
         f"µs. The machine's fp32 matmul peak, measured in the same run: "
