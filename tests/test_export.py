@@ -117,6 +117,26 @@ def test_a_fixed_batch_export_is_smaller_and_the_same_step(exported, tmp_path):
     assert not (tmp_path / "t0.onnx").exists()
 
 
+def test_an_optimized_export_is_smaller_and_the_same_step(exported, tmp_path):
+    """``optimize=True`` (what the viewer serves): onnxruntime's basic rewrites leave fewer
+    nodes, standard operators only and the same metadata, and the step is unchanged."""
+    import onnx
+
+    emu, _ = exported["truck"]
+    plain = export_onnx(emu, tmp_path / "plain.onnx", batch=1)
+    fast = export_onnx(emu, tmp_path / "fast.onnx", batch=1, optimize=True)
+    graphs = [onnx.load(str(p)).graph for p in (plain, fast)]
+    assert len(graphs[1].node) < 0.8 * len(graphs[0].node), [len(g.node) for g in graphs]
+    assert {n.domain for n in graphs[1].node} <= {"", "ai.onnx"}
+    assert read_metadata(fast) == read_metadata(plain)
+    assert [o.name for o in graphs[1].output] == [o.name for o in graphs[0].output]
+    rng = np.random.default_rng(11)
+    s0, u, f = emu.teacher.sample_typical(rng, 1, 8)
+    np.testing.assert_allclose(
+        OnnxStep(fast).rollout(s0, u, f), OnnxStep(plain).rollout(s0, u, f), rtol=0, atol=1e-5
+    )
+
+
 @pytest.mark.parametrize("model", ZOO)
 def test_onnx_envelope_matches_jax(exported, model):
     """The shipped emulators carry an uncertainty model: the export's envelope output is the

@@ -664,6 +664,15 @@ def export(
             "against JAX's float64 rollout; default: float32, what browsers and game engines run.",
         ),
     ] = False,
+    optimize: Annotated[
+        bool,
+        typer.Option(
+            "--optimize",
+            help="Apply onnxruntime's basic graph rewrites at export (constants folded, "
+            "redundant nodes removed; standard ONNX operators only): a smaller graph whose "
+            "session starts faster.",
+        ),
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Export the emulator's super step (operator chain included) to ONNX and check it with
@@ -682,7 +691,9 @@ def export(
     with _progress(as_json) as prog:
         bar = _lazy_bar(prog, f"{emu.spec.name}: export")
         bar(0, 2, "converting (jax2onnx)")
-        path = export_onnx(emu, out_path, source=emulator, batch=batch, float64=float64)
+        path = export_onnx(
+            emu, out_path, source=emulator, batch=batch, float64=float64, optimize=optimize
+        )
         bar(1, 2, "checking in onnxruntime against JAX")
         res = {
             "out": str(path),

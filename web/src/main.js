@@ -26,9 +26,11 @@ class Emulator {
   }
 
   static async load(m) {
+    // `neuroanimator view` writes the graphs already optimized (export_onnx(optimize=True)):
+    // optimizing them again here took most of a free body's first load
     const session = await ort.InferenceSession.create(`models/${m.onnx}`, {
       executionProviders: ['wasm'],
-      graphOptimizationLevel: 'all',
+      graphOptimizationLevel: 'disabled',
     });
     return new Emulator(session, m);
   }

@@ -238,8 +238,9 @@ def build_site(root: str | os.PathLike, models=ZOO, progress=None) -> Path:
         name = "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
         if name in names:  # two directories of the same name
             name = f"{name}-{len(names)}"
-        # the page steps one sample at a time: a graph for batch 1 has no shape arithmetic
-        export_onnx(emu, mdir / f"{name}.onnx", source=str(m), batch=1)
+        # the page steps one sample at a time: a graph for batch 1 has no shape arithmetic;
+        # optimized here, so that the page's session starts with no optimization pass
+        export_onnx(emu, mdir / f"{name}.onnx", source=str(m), batch=1, optimize=True)
         (mdir / f"{name}.json").write_text(json.dumps(manifest(emu, name)))
         names.append(name)
     (mdir / "index.json").write_text(json.dumps({"models": names}))
