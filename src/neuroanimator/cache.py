@@ -31,9 +31,9 @@ import time
 import warnings
 from pathlib import Path
 
-#: entries compiled faster than this are not written: none, since reading one back costs
-#: well under a millisecond and a command's many small compilations add up (a control run's
-#: warm start: 4.5 s with every entry kept, 5.4 s with those under 50 ms left out)
+#: entries compiled faster than this are not written: none, since a command's many small
+#: compilations add up (``control pendulum --task reach`` from a warm cache: 4.5 s with every
+#: entry kept, 5.4 s with those compiled in under 50 ms left out)
 XLA_MIN_COMPILE_S = 0.0
 #: the XLA cache's bound: once a day, entries not read for XLA_MAX_AGE_DAYS are removed, then
 #: the least recently read ones until the rest fit in XLA_MAX_BYTES. (JAX's own bound,
