@@ -101,22 +101,20 @@ print(len(hits))
 def _loads_back(d: Path) -> bool:
     """Whether this jaxlib, on this CPU, loads a CPU executable it wrote (two subprocesses)."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    with tempfile.TemporaryDirectory(dir=d) as tmp:
-        runs = []
-        for _ in range(2):
-            try:
-                runs.append(
-                    subprocess.run(
-                        [sys.executable, "-c", _PROBE, tmp],
-                        capture_output=True,
-                        text=True,
-                        env=env,
-                        timeout=120,
-                    )
+    try:
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            first, second = (
+                subprocess.run(
+                    [sys.executable, "-c", _PROBE, tmp],
+                    capture_output=True,
+                    text=True,
+                    env=env,
+                    timeout=120,
                 )
-            except (OSError, subprocess.SubprocessError):
-                return False
-    first, second = runs
+                for _ in range(2)
+            )
+    except (OSError, subprocess.SubprocessError):
+        return False
     return (
         first.returncode == second.returncode == 0
         and second.stdout.strip().isdigit()
@@ -139,7 +137,10 @@ def enable_xla_cache() -> Path | None:
         return None
     from neuroanimator.atomic import write_text_atomic
 
-    d = cache_dir(f"xla/{_fingerprint()}")
+    try:
+        d = cache_dir(f"xla/{_fingerprint()}")
+    except OSError:  # nowhere to write: the command runs, compiling as it always did
+        return None
     verdict = d / "probe.json"
     try:
         loads = bool(json.loads(verdict.read_text())["loads"])
