@@ -126,8 +126,8 @@ def test_an_equation_met_again_on_the_same_values_is_translated_once():
 def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
     """A network's first layer and its skip read the same input: the batched kernel makes one
     BLAS call of both matrices stacked, split back into each one's rows, with JAX's results;
-    a product of another vector stays its own. The one-sample kernel keeps two products, of
-    one copy of the input."""
+    a product of another vector stays its own (here a loop nest: it has few rows). The
+    one-sample kernel keeps two products, of one copy of the input."""
     rng = np.random.default_rng(6)
     W1, K = (rng.normal(size=(n, 14)).astype(np.float32) / 4 for n in (70, 9))
     W2 = rng.normal(size=(9, 70)).astype(np.float32) / 8
@@ -137,11 +137,40 @@ def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
         return s + 0.1 * (W2 @ jnp.tanh(W1 @ x) + K @ x)
 
     k = _check(fn, 9, 3, 2, atol=2e-5, rtol=2e-5)
-    dots = [ln.strip() for ln in k._translate(kernel.LANES)[0].splitlines() if "np.dot(" in ln]
-    assert len(dots) == 2, dots
-    assert "reshape((79, 14))" in dots[0] and "reshape((9, 70))" in dots[1], dots
+    source = k._translate(kernel.LANES)[0]
+    dots = [ln.strip() for ln in source.splitlines() if "np.dot(" in ln]
+    assert len(dots) == 1 and "reshape((79, 14))" in dots[0], dots
+    assert source.count("for r_ in range(9):") == 1
     stored = re.findall(r"^\s*w\[\d+\] = (v\d+)$", k.source, re.M)
     assert len(stored) >= 14 and len(stored) == len(set(stored)), stored
+
+
+@pytest.mark.parametrize("k_in", [64, 70])
+def test_a_layer_of_few_rows_is_a_loop_nest_in_the_batched_kernel(k_in):
+    """A constant matrix of up to LANE_LOOP_ROWS rows multiplies the lanes in a loop nest of
+    the kernel's own (an output layer: BLAS is slow for so few rows), with JAX's results in
+    the narrow and the wide pass, k a multiple of LANE_LOOP_K or not; more rows stay BLAS."""
+    rng = np.random.default_rng(7)
+    n_small = kernel.LANE_LOOP_ROWS
+    W1 = rng.normal(size=(k_in, 12)).astype(np.float32) / 3
+    W2 = rng.normal(size=(n_small, k_in)).astype(np.float32) / 8
+    W3 = rng.normal(size=(n_small + 1, k_in)).astype(np.float32) / 8
+
+    def fn(s, u, f):
+        h = jnp.tanh(W1 @ jnp.concatenate([s, u, f]))
+        return s + 0.1 * (W2 @ h)[:10] + 0.05 * (W3 @ (h * h))[-10:]  # two inputs: not stacked
+
+    k = _check(fn, 10, 1, 1, atol=2e-5, rtol=2e-5)
+    for width in (kernel.LANES, kernel.WIDE_LANES):
+        source = k._translate(width)[0]
+        assert source.count(f"for r_ in range({n_small}):") == 1
+        dots = [ln for ln in source.splitlines() if "np.dot(" in ln]
+        assert len(dots) == 2 and f"reshape(({n_small + 1}, {k_in}))" in dots[1], dots
+    B = 2 * kernel.WIDE_LANES + 3
+    s, u, f = (rng.normal(size=(B, 1, m)).astype(np.float32) for m in (10, 1, 1))
+    got = k.rollout(s[:, 0], u, f, threads=2)[:, 1]
+    want = np.asarray(jax.vmap(jax.jit(fn))(s[:, 0], u[:, 0], f[:, 0]))
+    np.testing.assert_allclose(got, want, atol=2e-5, rtol=2e-5)
 
 
 def test_batched_dot_general():

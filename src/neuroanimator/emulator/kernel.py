@@ -27,7 +27,8 @@ keeps a workspace row per value and a column per sample: scalar statements run i
 the samples that vectorize across them, and the layers are matrix products (``np.dot``, i.e.
 BLAS) of the weights with a (k, LANES) block, so each weight is read once per pass instead of
 once per sample — on this project's 2-core machine that took the pendulum's batch-1024 step
-from 19 % to 40–45 % of the machine's matmul peak. Products of one traced vector with several
+from 19 % to 40–45 % of the machine's matmul peak. A layer of few rows (an output layer:
+``LANE_LOOP_ROWS``), for which BLAS is slow, is a loop nest over the lanes instead. Products of one traced vector with several
 constant matrices (a layer and the skip from the same input) are one product of the matrices
 stacked. Large batches run a wider pass (``WIDE_LANES``), translated from the same jaxpr.
 
@@ -87,6 +88,14 @@ ALIGN = 16
 LANES = 32
 LANE_MIN = 8
 WIDE_LANES = 128
+#: in the batched kernel a constant matrix of at most LANE_LOOP_ROWS rows (an output layer)
+#: multiplies the lanes in a loop nest of this module (``_Gen._lane_loop_dot``), not BLAS:
+#: measured on the AMD EPYC, one thread, 128 lanes, k = 128, OpenBLAS's sgemm reached 10-13
+#: GFLOP/s for 6 rows, 20-28 for 12-19, 33-36 for 24-32; the loop nest 32-37, 32-44, 39, 30-38
+LANE_LOOP_ROWS = 20
+#: columns of the matrix each pass of that loop nest adds in (one lane vector loaded and
+#: stored per LANE_LOOP_K multiply-adds of each lane)
+LANE_LOOP_K = 8
 _REF = re.compile(r"^([wc])\[(\d+)\]$")
 _F32 = np.dtype(np.float32)
 #: what the one-sample kernel's ``step`` returns: done, an input not finite, a wrong shape
@@ -599,6 +608,9 @@ class _Gen:
                 mat = f"c[{mo + b * NM * NK}:{mo + (b + 1) * NM * NK}].reshape(({NM}, {NK}))"
                 for i in range(NT):
                     src, dst = to + (b * NT + i) * NK, off + (b * NT + i) * NM
+                    if NM <= LANE_LOOP_ROWS:
+                        blk += self._lane_loop_dot(mo + b * NM * NK, NM, NK, src, dst)
+                        continue
                     x, y = _rows(src, NK, self.lanes), _rows(dst, NM, self.lanes)
                     blk.append(f"np.dot({mat}, {x}, {y})")
             self.lines.append(blk)
@@ -628,6 +640,40 @@ class _Gen:
         self.lines.append(blk)
         buf = np.array([f"w[{off + i}]" for i in range(NB * NI * NJ)], dtype=object)
         return _Sym(buf.reshape(out_shape), dtype)
+
+    def _lane_loop_dot(self, mo: int, NM: int, NK: int, src: int, dst: int) -> list[str]:
+        """Workspace rows dst .. dst+NM-1 = the (NM, NK) constant at ``mo`` times rows src ..
+        src+NK-1, over all lanes: for each output row, ``LANE_LOOP_K`` columns at a time
+        added into it in one pass over the lanes (the row, 128 lanes or fewer, stays in L1;
+        the loop over the lanes vectorizes, every offset in it known to LLVM but the row's
+        and the column's, which it checks once before the loop)."""
+        n, U = self.lanes, LANE_LOOP_K
+        KU = NK - NK % U
+        out = [
+            f"for r_ in range({NM}):",
+            f"    yb_ = {dst * n} + r_ * {n}",
+            f"    mb_ = {mo} + r_ * {NK}",
+            f"    for l_ in range({n}):",
+            "        w[yb_ + l_] = ZERO",
+        ]
+        if KU:
+            terms = " + ".join(f"c{q}_ * w[xb_ + {q * n} + l_]" for q in range(U))
+            out += [
+                f"    for k_ in range(0, {KU}, {U}):",
+                "        " + "; ".join(f"c{q}_ = c[mb_ + k_ + {q}]" for q in range(U)),
+                f"        xb_ = {src * n} + k_ * {n}",
+                f"        for l_ in range({n}):",
+                f"            w[yb_ + l_] += {terms}",
+            ]
+        if KU < NK:
+            rest = range(NK - KU)
+            terms = " + ".join(f"c{q}_ * w[{(src + KU + q) * n} + l_]" for q in rest)
+            out += [
+                "    " + "; ".join(f"c{q}_ = c[mb_ + {KU + q}]" for q in rest),
+                f"    for l_ in range({n}):",
+                f"        w[yb_ + l_] += {terms}",
+            ]
+        return out
 
     def scatter_add(self, eqn, ins: list) -> _Sym:
         """operand + A·updates, with the 0/1 matrix A of the (constant) indices."""
