@@ -28,9 +28,10 @@ the samples that vectorize across them, and the layers are matrix products (``np
 BLAS) of the weights with a (k, LANES) block, so each weight is read once per pass instead of
 once per sample — on this project's 2-core machine that took the pendulum's batch-1024 step
 from 19 % to 40–45 % of the machine's matmul peak. A layer of few rows (an output layer:
-``LANE_LOOP_ROWS``), for which BLAS is slow, is a loop nest over the lanes instead. Products of one traced vector with several
-constant matrices (a layer and the skip from the same input) are one product of the matrices
-stacked. Large batches run a wider pass (``WIDE_LANES``), translated from the same jaxpr.
+``LANE_LOOP_ROWS``), for which BLAS is slow, is a loop nest over the lanes instead. Products
+of one traced vector with several constant matrices (a layer and the skip from the same
+input) are one product of the matrices stacked. Large batches run a wider pass
+(``WIDE_LANES``), translated from the same jaxpr.
 
 numba compiles the generated source with LLVM for the host CPU, so the ISA (AVX-512, AVX2) is
 picked at run time; the source is written to a cache directory and numba's cache keeps the
