@@ -642,12 +642,13 @@ class _Gen:
         src+NK-1, over all lanes: ``LANE_LOOP_R`` output rows at a time, into which
         ``LANE_LOOP_K`` columns at a time are added in one pass over the lanes (each lane
         of those columns loaded once for all the rows; the rows, 128 lanes or fewer, stay in
-        L1). The loop over the lanes vectorizes: every offset in it is known to LLVM but the
-        rows' and the columns', which it checks once before the loop."""
+        L1); the first pass writes the rows, the others add to them. The loop over the lanes
+        vectorizes: every offset in it is known to LLVM but the rows' and the columns', which
+        it checks once before the loop."""
         n, R, U = self.lanes, LANE_LOOP_R, LANE_LOOP_K
         KU = NK - NK % U
 
-        def block(ind: str, k: str, nr: int, nu: int) -> list[str]:
+        def block(ind: str, k: str, nr: int, nu: int, op: str = "+=") -> list[str]:
             consts = (
                 f"c{i}_{q}_ = c[mb_ + {i * NK} + {k} + {q}]" for i in range(nr) for q in range(nu)
             )
@@ -656,17 +657,18 @@ class _Gen:
             out += [f"{ind}    x{q}_ = w[xb_ + {q * n} + l_]" for q in range(nu)]
             for i in range(nr):
                 terms = " + ".join(f"c{i}_{q}_ * x{q}_" for q in range(nu))
-                out.append(f"{ind}    w[yb_ + {i * n} + l_] += {terms}")
+                out.append(f"{ind}    w[yb_ + {i * n} + l_] {op} {terms}")
             return out
 
         def group(ind: str, r: str, nr: int) -> list[str]:
             out = [f"{ind}yb_ = {dst * n} + ({r}) * {n}", f"{ind}mb_ = {mo} + ({r}) * {NK}"]
-            out += [f"{ind}for l_ in range({n}):"]
-            out += [f"{ind}    w[yb_ + {i * n} + l_] = ZERO" for i in range(nr)]
-            if KU:
-                out += [f"{ind}for k_ in range(0, {KU}, {U}):", *block(ind + "    ", "k_", nr, U)]
+            if KU:  # the first columns written, the rest added
+                out += block(ind, "0", nr, U, "=")
+                if KU > U:
+                    loop = f"{ind}for k_ in range({U}, {KU}, {U}):"
+                    out += [loop, *block(ind + "    ", "k_", nr, U)]
             if KU < NK:
-                out += block(ind, str(KU), nr, NK - KU)
+                out += block(ind, str(KU), nr, NK - KU, "+=" if KU else "=")
             return out
 
         RG = NM - NM % R
