@@ -97,6 +97,12 @@ WIDE_LANES = 128
 #: 0.49-0.51 µs per sample-step (8 rows x 4: 0.50-0.56, 4 x 8: 0.55-0.57; OpenBLAS with an
 #: output layer of 1 x 8: 0.57-0.58, OpenBLAS alone 0.66-0.67)
 LANE_LOOP_R, LANE_LOOP_K = 4, 4
+#: columns per tile of those products: all the row groups take one tile's columns, whose
+#: lanes (16 x 128 float32) stay in L1, before the next. Measured on one core of the EPYC
+#: (``benchmarks/kernel_ab.py MODEL A B --batch 512 --threads 1`` under ``taskset -c 0``),
+#: against no tiles: the dolphin 2.51 -> 1.87 µs a sample-step, the pendulum 0.89 -> 0.69
+#: (with tiles of 32; 8, 16 and 32 columns measured within the noise of each other)
+LANE_LOOP_KT = 16
 _REF = re.compile(r"^([wc])\[(\d+)\]$")
 _F32 = np.dtype(np.float32)
 #: what the one-sample kernel's ``step`` returns: done, an input not finite, a wrong shape
@@ -642,9 +648,10 @@ class _Gen:
         src+NK-1, over all lanes: ``LANE_LOOP_R`` output rows at a time, into which
         ``LANE_LOOP_K`` columns at a time are added in one pass over the lanes (each lane
         of those columns loaded once for all the rows; the rows, 128 lanes or fewer, stay in
-        L1); the first pass writes the rows, the others add to them. The loop over the lanes
-        vectorizes: every offset in it is known to LLVM but the rows' and the columns', which
-        it checks once before the loop."""
+        L1), the columns in tiles of ``LANE_LOOP_KT`` (every row group takes a tile while its
+        lanes are in L1); the first pass writes the rows, the others add to them. The loop over
+        the lanes vectorizes: every offset in it is known to LLVM but the rows' and the
+        columns', which it checks once before the loop."""
         n, R, U = self.lanes, LANE_LOOP_R, LANE_LOOP_K
         KU = NK - NK % U
 
@@ -660,22 +667,28 @@ class _Gen:
                 out.append(f"{ind}    w[yb_ + {i * n} + l_] {op} {terms}")
             return out
 
-        def group(ind: str, r: str, nr: int) -> list[str]:
+        def group(ind: str, r: str, nr: int, k0: int, k1: int) -> list[str]:
+            """Rows r .. r+nr-1, columns k0 .. k1 (and the last ones past KU with k1)."""
             out = [f"{ind}yb_ = {dst * n} + ({r}) * {n}", f"{ind}mb_ = {mo} + ({r}) * {NK}"]
-            if KU:  # the first columns written, the rest added
+            start = k0
+            if k0 == 0 and KU:  # the first columns written, the rest added
                 out += block(ind, "0", nr, U, "=")
-                if KU > U:
-                    loop = f"{ind}for k_ in range({U}, {KU}, {U}):"
-                    out += [loop, *block(ind + "    ", "k_", nr, U)]
-            if KU < NK:
+                start = U
+            if k1 > start:
+                loop = f"{ind}for k_ in range({start}, {k1}, {U}):"
+                out += [loop, *block(ind + "    ", "k_", nr, U)]
+            if k1 == KU < NK:
                 out += block(ind, str(KU), nr, NK - KU, "+=" if KU else "=")
             return out
 
         RG = NM - NM % R
         out = [f"# product: ({NM}, {NK}) constant x (k, lanes)"]
-        out += [f"for r_ in range(0, {RG}, {R}):", *group("    ", "r_", R)] if RG else []
-        if RG < NM:
-            out += group("", str(RG), NM - RG)
+        for k0 in range(0, max(KU, 1), LANE_LOOP_KT):  # columns in tiles whose lanes fit L1
+            k1 = min(k0 + LANE_LOOP_KT, KU)
+            if RG:
+                out += [f"for r_ in range(0, {RG}, {R}):", *group("    ", "r_", R, k0, k1)]
+            if RG < NM:
+                out += group("", str(RG), NM - RG, k0, k1)
         return out
 
     def scatter_add(self, eqn, ins: list) -> _Sym:
