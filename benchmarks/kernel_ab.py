@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 import neuroanimator as na
-from neuroanimator.emulator import fold
+from neuroanimator.emulator import fold, kernel
 from neuroanimator.evaluate import held_out
 
 
@@ -55,8 +55,9 @@ def main() -> None:
     else:
         typical = held_out(emu.teacher, B, T, seed=0)
         s0, u, f = (np.asarray(a, np.float32) for a in typical)
-    # each version runs as the package runs it (a version that calls BLAS holds it to one
-    # thread inside its own threads)
+    # BLAS on one thread inside each of ours (the kernels' np.dot is scipy's BLAS, which
+    # would otherwise start threads of its own)
+    blas = kernel._blas_controller().limit(limits=1, user_api="blas")
     best = dict.fromkeys(kernels, np.inf)
     for k in kernels.values():
         k.rollout(s0, u, f, threads=args.threads)  # compile
@@ -65,6 +66,7 @@ def main() -> None:
             t0 = time.perf_counter()
             k.rollout(s0, u, f, threads=args.threads)
             best[tag] = min(best[tag], time.perf_counter() - t0)
+    blas.unregister()
     us = {tag: b / (B * T) * 1e6 for tag, b in best.items()}
     out = {"model": args.model, "us_per_step_a": us["A"], "us_per_step_b": us["B"]}
     extra = {"batch": B, "threads": args.threads, "rounds": args.rounds, "steps": T}

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
+import sys
 import time
 
 import jax
@@ -123,9 +125,9 @@ def test_an_equation_met_again_on_the_same_values_is_translated_once():
 
 def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
     """A network's first layer and its skip read the same input: the batched kernel makes one
-    product of both matrices stacked, split back into each one's rows, with JAX's results;
-    a product of another vector stays its own. The one-sample kernel keeps two products, of
-    one copy of the input."""
+    BLAS call of both matrices stacked, split back into each one's rows, with JAX's results;
+    a product of another vector stays its own (here a loop nest: it has few rows). The
+    one-sample kernel keeps two products, of one copy of the input."""
     rng = np.random.default_rng(6)
     W1, K = (rng.normal(size=(n, 14)).astype(np.float32) / 4 for n in (70, 9))
     W2 = rng.normal(size=(9, 70)).astype(np.float32) / 8
@@ -135,23 +137,24 @@ def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
         return s + 0.1 * (W2 @ jnp.tanh(W1 @ x) + K @ x)
 
     k = _check(fn, 9, 3, 2, atol=2e-5, rtol=2e-5)
-    products = re.findall(r"# product: (\(\d+, \d+\))", k._translate(kernel.LANES)[0])
-    assert products == ["(79, 14)", "(9, 70)"], products
+    source = k._translate(kernel.LANES)[0]
+    dots = [ln.strip() for ln in source.splitlines() if "np.dot(" in ln]
+    assert len(dots) == 1 and "reshape((79, 14))" in dots[0], dots
+    assert source.count("for r_ in range(9):") == 1
     stored = re.findall(r"^\s*w\[\d+\] = (v\d+)$", k.source, re.M)
     assert len(stored) >= 14 and len(stored) == len(set(stored)), stored
 
 
 @pytest.mark.parametrize("k_in", [64, 70])
-def test_the_batched_kernels_products_are_its_own_loop_nests(k_in):
-    """The batched kernel multiplies constant matrices into the lanes in loop nests of its own,
-    no BLAS (OpenBLAS ran two threads' small products one after the other), ``LANE_LOOP_R``
-    rows and ``LANE_LOOP_K`` columns at a time, with JAX's results in the narrow and the wide
-    pass, on 1 and 2 threads, for row and column counts that are multiples of those or not."""
+def test_a_layer_of_few_rows_is_a_loop_nest_in_the_batched_kernel(k_in):
+    """A constant matrix of up to LANE_LOOP_ROWS rows multiplies the lanes in a loop nest of
+    the kernel's own (an output layer: BLAS is slow for so few rows), with JAX's results in
+    the narrow and the wide pass, k a multiple of LANE_LOOP_K or not; more rows stay BLAS."""
     rng = np.random.default_rng(7)
-    R = kernel.LANE_LOOP_R
+    n_small = kernel.LANE_LOOP_ROWS
     W1 = rng.normal(size=(k_in, 12)).astype(np.float32) / 3
-    W2 = rng.normal(size=(5 * R, k_in)).astype(np.float32) / 8
-    W3 = rng.normal(size=(5 * R + 1, k_in)).astype(np.float32) / 8
+    W2 = rng.normal(size=(n_small, k_in)).astype(np.float32) / 8
+    W3 = rng.normal(size=(n_small + 1, k_in)).astype(np.float32) / 8
 
     def fn(s, u, f):
         h = jnp.tanh(W1 @ jnp.concatenate([s, u, f]))
@@ -160,15 +163,14 @@ def test_the_batched_kernels_products_are_its_own_loop_nests(k_in):
     k = _check(fn, 10, 1, 1, atol=2e-5, rtol=2e-5)
     for width in (kernel.LANES, kernel.WIDE_LANES):
         source = k._translate(width)[0]
-        assert "np.dot" not in source
-        products = re.findall(r"# product: (\(\d+, \d+\))", source)
-        assert products == [f"({k_in}, 12)", f"({5 * R}, {k_in})", f"({5 * R + 1}, {k_in})"]
+        assert source.count(f"for r_ in range({n_small}):") == 1
+        dots = [ln for ln in source.splitlines() if "np.dot(" in ln]
+        assert len(dots) == 2 and f"reshape(({n_small + 1}, {k_in}))" in dots[1], dots
     B = 2 * kernel.WIDE_LANES + 3
     s, u, f = (rng.normal(size=(B, 1, m)).astype(np.float32) for m in (10, 1, 1))
+    got = k.rollout(s[:, 0], u, f, threads=2)[:, 1]
     want = np.asarray(jax.vmap(jax.jit(fn))(s[:, 0], u[:, 0], f[:, 0]))
-    for threads in (1, 2):
-        got = k.rollout(s[:, 0], u, f, threads=threads)[:, 1]
-        np.testing.assert_allclose(got, want, atol=2e-5, rtol=2e-5)
+    np.testing.assert_allclose(got, want, atol=2e-5, rtol=2e-5)
 
 
 def test_batched_dot_general():
@@ -273,9 +275,11 @@ def test_zoo_steps_and_rollouts(model):
         assert np.all(np.abs(got - loop[: len(got)]) <= 10 * own + 1e-4 * scale)
 
 
-def test_threaded_rollout_gives_the_one_thread_results():
-    """The batched kernel split over threads gives what one thread gives, in the narrow
-    and in the wide pass."""
+def test_threaded_rollout_leaves_blas_threads_as_they_were():
+    """The batched kernel runs BLAS single-threaded inside its own threads (oversubscribing
+    the cores otherwise) and gives the user's BLAS thread counts back afterwards."""
+    from threadpoolctl import ThreadpoolController
+
     W = np.random.default_rng(3).normal(size=(40, 9)).astype(np.float32) / 3
 
     def fn(s, u, f):
@@ -283,11 +287,14 @@ def test_threaded_rollout_gives_the_one_thread_results():
 
     k = StepKernel(fn, 6, 2, 1)
     assert k.lanes() is not None
+    before = [(i["filepath"], i["num_threads"]) for i in ThreadpoolController().info()]
     rng = np.random.default_rng(4)
     B = 3 * kernel.LANES
     s, u, f = (rng.normal(size=(B, 4, m)).astype(np.float32) for m in (6, 2, 1))
     two, one = k.rollout(s[:, 0], u, f, threads=2), k.rollout(s[:, 0], u, f, threads=1)
     np.testing.assert_array_equal(two, one)
+    after = [(i["filepath"], i["num_threads"]) for i in ThreadpoolController().info()]
+    assert [n for p, n in after if p in dict(before)] == [n for _, n in before]
     # with WIDE_LANES samples or more for each thread the wider pass runs (here, on 2
     # threads, a full one and a partial one per thread), with the narrow pass's results (3
     # threads: fewer than WIDE_LANES samples each, so the narrow pass)
@@ -296,6 +303,28 @@ def test_threaded_rollout_gives_the_one_thread_results():
     wide, narrow = k.rollout(s[:, 0], u, f, threads=2), k.rollout(s[:, 0], u, f, threads=3)
     assert k.lanes(kernel.WIDE_LANES) is not None
     np.testing.assert_allclose(wide, narrow, rtol=1e-6, atol=1e-6)
+
+
+def test_the_first_threaded_rollout_of_a_process_holds_the_blas_it_calls():
+    """numba's np.dot is scipy's BLAS, loaded only when a kernel first runs: the kernel's
+    threads must hold that library to one thread even in a fresh process (a controller made
+    before it loaded knew nothing to hold, and the first kernel ran 1.8x slower)."""
+    code = """if True:
+        import jax.numpy as jnp, numpy as np
+        from threadpoolctl import ThreadpoolController
+        from neuroanimator.emulator.kernel import LANES, StepKernel
+        W = np.linspace(-1, 1, 40 * 9, dtype=np.float32).reshape(40, 9)
+        k = StepKernel(lambda s, u, f: s + jnp.tanh(W @ jnp.concatenate([s, u, f]))[:6], 6, 2, 1)
+        z = [np.zeros((3 * LANES, *m), np.float32) for m in ((6,), (2, 2), (2, 1))]
+        k.rollout(*z, threads=2)
+        seen = {i["filepath"] for i in ThreadpoolController().select(user_api="blas").info()}
+        held = {i["filepath"] for i in k._blas.select(user_api="blas").info()}
+        print(sorted(seen - held))
+    """
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
+    assert res.stdout.strip() == "[]", res.stdout + res.stderr
 
 
 def test_step_takes_any_array_like_and_compiles_once():

@@ -24,15 +24,14 @@ Two kernels come from one translation. The one-sample kernel (``step``, small ba
 straight-line code with loops over a layer's columns (``_Gen._dot_columns``), its constants
 aligned to cache lines. The batched kernel (``LANES`` samples per pass)
 keeps a workspace row per value and a column per sample: scalar statements run in loops over
-the samples that vectorize across them, and the layers are matrix products of the weights
-with a (k, LANES) block, so each weight is read once per pass instead of once per sample —
-on this project's 2-core machine that took the pendulum's batch-1024 step from 19 % to 40–45 %
-of the machine's matmul peak. Those products are loop nests of this module
-(``_Gen._lane_loop_dot``), not BLAS: OpenBLAS (scipy's, which numba's ``np.dot`` calls) ran
-two threads' small products one after the other, and reached 10–28 GFLOP/s for an output
-layer of 6–19 rows. Products of one traced vector with several constant matrices (a layer
-and the skip from the same input) are one product of the matrices stacked. Large batches run
-a wider pass (``WIDE_LANES``), translated from the same jaxpr.
+the samples that vectorize across them, and the layers are matrix products (``np.dot``, i.e.
+BLAS) of the weights with a (k, LANES) block, so each weight is read once per pass instead of
+once per sample — on this project's 2-core machine that took the pendulum's batch-1024 step
+from 19 % to 40–45 % of the machine's matmul peak. A layer of few rows (an output layer:
+``LANE_LOOP_ROWS``), for which BLAS is slow, is a loop nest over the lanes instead. Products
+of one traced vector with several constant matrices (a layer and the skip from the same
+input) are one product of the matrices stacked. Large batches run a wider pass
+(``WIDE_LANES``), translated from the same jaxpr.
 
 numba compiles the generated source with LLVM for the host CPU, so the ISA (AVX-512, AVX2) is
 picked at run time; the source is written to a cache directory and numba's cache keeps the
@@ -57,6 +56,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from ..atomic import write_text_atomic
 from ..cache import cache_dir
@@ -66,10 +66,9 @@ SMALL = 48
 #: dot products up to this many multiply-adds become scalar sums
 SMALL_DOT = 64
 #: in the batched kernel a scalar statement runs in a loop over the lanes that vectorizes, and
-#: a product's loop nest does not pay for small ones: dots of two traced values up to
-#: SMALL_DOT_LANES multiply-adds and with a constant up to LANE_DOT_C, with at most LANE_DOT_K
-#: terms per sum, are scalarized (more statements cost compile time: numba's grows faster
-#: than linearly)
+#: a small BLAS call does not pay: dots of two traced values up to SMALL_DOT_LANES
+#: multiply-adds and with a constant up to LANE_DOT_C, with at most LANE_DOT_K terms per sum,
+#: are scalarized (more statements cost compile time: numba's grows faster than linearly)
 SMALL_DOT_LANES, LANE_DOT_C, LANE_DOT_K = 64, 256, 32
 #: in the one-sample kernel a constant matrix of at least AXPY_ROWS rows and AXPY_UNROLL
 #: columns multiplies by columns, AXPY_UNROLL at a time (``_Gen._dot_columns``; 4 or 16 at a
@@ -82,27 +81,22 @@ AXPY_ROWS, AXPY_UNROLL = 32, 8
 #: and the lander when the constants happened to start 4 or 16 bytes off a 32-byte boundary
 ALIGN = 16
 #: samples per pass of the batched kernel, the batch from which it runs, and the wider pass
-#: it makes where every thread has that many samples or more (each layer's weights then
-#: multiply a (k, 128) block instead of (k, 32), with BLAS: measured by ``bench`` on 2 cores
+#: it makes where every thread has that many samples or more (BLAS then multiplies each
+#: layer's weights into a (k, 128) block instead of (k, 32): measured by ``bench`` on 2 cores
 #: at batch 1024, 8-16 % less time per sample-step for the pendulum, 3-27 % for the truck,
 #: within the noise for the lander and the dolphin; a narrow batch keeps the narrow pass,
 #: since a pass computes all its lanes)
 LANES = 32
 LANE_MIN = 8
 WIDE_LANES = 128
-#: output rows and matrix columns of each pass of the batched kernel's products over the
-#: lanes (each lane of LANE_LOOP_K columns loaded once for LANE_LOOP_R rows). Measured on the
-#: AMD EPYC at 128 lanes against 1 row and 8 columns (and against OpenBLAS, which ran the
-#: two threads' products one after the other): the pendulum's batch-1024 step on 2 threads
-#: 0.49-0.51 µs per sample-step (8 rows x 4: 0.50-0.56, 4 x 8: 0.55-0.57; OpenBLAS with an
-#: output layer of 1 x 8: 0.57-0.58, OpenBLAS alone 0.66-0.67)
-LANE_LOOP_R, LANE_LOOP_K = 4, 4
-#: columns per tile of those products: all the row groups take one tile's columns, whose
-#: lanes (16 x 128 float32) stay in L1, before the next. Measured on one core of the EPYC
-#: (``benchmarks/kernel_ab.py MODEL A B --batch 512 --threads 1`` under ``taskset -c 0``),
-#: against no tiles: the dolphin 2.51 -> 1.87 µs a sample-step, the pendulum 0.89 -> 0.69
-#: (with tiles of 32; 8, 16 and 32 columns measured within the noise of each other)
-LANE_LOOP_KT = 16
+#: in the batched kernel a constant matrix of at most LANE_LOOP_ROWS rows (an output layer)
+#: multiplies the lanes in a loop nest of this module (``_Gen._lane_loop_dot``), not BLAS:
+#: measured on the AMD EPYC, one thread, 128 lanes, k = 128, OpenBLAS's sgemm reached 10-13
+#: GFLOP/s for 6 rows, 20-28 for 12-19, 33-36 for 24-32; the loop nest 32-37, 32-44, 39, 30-38
+LANE_LOOP_ROWS = 20
+#: columns of the matrix each pass of that loop nest adds in (one lane vector loaded and
+#: stored per LANE_LOOP_K multiply-adds of each lane)
+LANE_LOOP_K = 8
 _REF = re.compile(r"^([wc])\[(\d+)\]$")
 _F32 = np.dtype(np.float32)
 #: what the one-sample kernel's ``step`` returns: done, an input not finite, a wrong shape
@@ -596,8 +590,8 @@ class _Gen:
 
     def _dot_lanes(self, lhs, rhs, li, ri, dims, out_shape, dtype) -> _Sym:
         """The dot over all lanes at once. With one operand constant (a layer's weights) it is
-        a matrix product per batch entry and free row of the (rows, k) constant and the (k,
-        lanes) workspace rows (``_lane_loop_dot``: each weight read once per pass); with both
+        a matrix product per batch entry and free row, ``np.dot`` of the (rows, k) constant
+        and the (k, lanes) workspace rows (BLAS, each weight used once per lane); with both
         traced, a loop nest whose inner loop runs over the lanes."""
         NB, NI, NJ, NK = dims
         lsym, rsym = isinstance(lhs, _Sym), isinstance(rhs, _Sym)
@@ -612,9 +606,14 @@ class _Gen:
             off = self.work(NB * NT * NM)
             blk = _Block()
             for b in range(NB):
+                mat = f"c[{mo + b * NM * NK}:{mo + (b + 1) * NM * NK}].reshape(({NM}, {NK}))"
                 for i in range(NT):
                     src, dst = to + (b * NT + i) * NK, off + (b * NT + i) * NM
-                    blk += self._lane_loop_dot(mo + b * NM * NK, NM, NK, src, dst)
+                    if NM <= LANE_LOOP_ROWS:
+                        blk += self._lane_loop_dot(mo + b * NM * NK, NM, NK, src, dst)
+                        continue
+                    x, y = _rows(src, NK, self.lanes), _rows(dst, NM, self.lanes)
+                    blk.append(f"np.dot({mat}, {x}, {y})")
             self.lines.append(blk)
             buf = np.array([f"w[{off + i}]" for i in range(NB * NT * NM)], dtype=object)
             buf = buf.reshape(NB, NT, NM)
@@ -645,50 +644,36 @@ class _Gen:
 
     def _lane_loop_dot(self, mo: int, NM: int, NK: int, src: int, dst: int) -> list[str]:
         """Workspace rows dst .. dst+NM-1 = the (NM, NK) constant at ``mo`` times rows src ..
-        src+NK-1, over all lanes: ``LANE_LOOP_R`` output rows at a time, into which
-        ``LANE_LOOP_K`` columns at a time are added in one pass over the lanes (each lane
-        of those columns loaded once for all the rows; the rows, 128 lanes or fewer, stay in
-        L1), the columns in tiles of ``LANE_LOOP_KT`` (every row group takes a tile while its
-        lanes are in L1); the first pass writes the rows, the others add to them. The loop over
-        the lanes vectorizes: every offset in it is known to LLVM but the rows' and the
-        columns', which it checks once before the loop."""
-        n, R, U = self.lanes, LANE_LOOP_R, LANE_LOOP_K
+        src+NK-1, over all lanes: for each output row, ``LANE_LOOP_K`` columns at a time
+        added into it in one pass over the lanes (the row, 128 lanes or fewer, stays in L1;
+        the loop over the lanes vectorizes, every offset in it known to LLVM but the row's
+        and the column's, which it checks once before the loop)."""
+        n, U = self.lanes, LANE_LOOP_K
         KU = NK - NK % U
-
-        def block(ind: str, k: str, nr: int, nu: int, op: str = "+=") -> list[str]:
-            consts = (
-                f"c{i}_{q}_ = c[mb_ + {i * NK} + {k} + {q}]" for i in range(nr) for q in range(nu)
-            )
-            out = [ind + "; ".join(consts), f"{ind}xb_ = {src * n} + ({k}) * {n}"]
-            out += [f"{ind}for l_ in range({n}):"]
-            out += [f"{ind}    x{q}_ = w[xb_ + {q * n} + l_]" for q in range(nu)]
-            for i in range(nr):
-                terms = " + ".join(f"c{i}_{q}_ * x{q}_" for q in range(nu))
-                out.append(f"{ind}    w[yb_ + {i * n} + l_] {op} {terms}")
-            return out
-
-        def group(ind: str, r: str, nr: int, k0: int, k1: int) -> list[str]:
-            """Rows r .. r+nr-1, columns k0 .. k1 (and the last ones past KU with k1)."""
-            out = [f"{ind}yb_ = {dst * n} + ({r}) * {n}", f"{ind}mb_ = {mo} + ({r}) * {NK}"]
-            start = k0
-            if k0 == 0 and KU:  # the first columns written, the rest added
-                out += block(ind, "0", nr, U, "=")
-                start = U
-            if k1 > start:
-                loop = f"{ind}for k_ in range({start}, {k1}, {U}):"
-                out += [loop, *block(ind + "    ", "k_", nr, U)]
-            if k1 == KU < NK:
-                out += block(ind, str(KU), nr, NK - KU, "+=" if KU else "=")
-            return out
-
-        RG = NM - NM % R
-        out = [f"# product: ({NM}, {NK}) constant x (k, lanes)"]
-        for k0 in range(0, max(KU, 1), LANE_LOOP_KT):  # columns in tiles whose lanes fit L1
-            k1 = min(k0 + LANE_LOOP_KT, KU)
-            if RG:
-                out += [f"for r_ in range(0, {RG}, {R}):", *group("    ", "r_", R, k0, k1)]
-            if RG < NM:
-                out += group("", str(RG), NM - RG, k0, k1)
+        out = [
+            f"for r_ in range({NM}):",
+            f"    yb_ = {dst * n} + r_ * {n}",
+            f"    mb_ = {mo} + r_ * {NK}",
+            f"    for l_ in range({n}):",
+            "        w[yb_ + l_] = ZERO",
+        ]
+        if KU:
+            terms = " + ".join(f"c{q}_ * w[xb_ + {q * n} + l_]" for q in range(U))
+            out += [
+                f"    for k_ in range(0, {KU}, {U}):",
+                "        " + "; ".join(f"c{q}_ = c[mb_ + k_ + {q}]" for q in range(U)),
+                f"        xb_ = {src * n} + k_ * {n}",
+                f"        for l_ in range({n}):",
+                f"            w[yb_ + l_] += {terms}",
+            ]
+        if KU < NK:
+            rest = range(NK - KU)
+            terms = " + ".join(f"c{q}_ * w[{(src + KU + q) * n} + l_]" for q in rest)
+            out += [
+                "    " + "; ".join(f"c{q}_ = c[mb_ + {KU + q}]" for q in rest),
+                f"    for l_ in range({n}):",
+                f"        w[yb_ + l_] += {terms}",
+            ]
         return out
 
     def scatter_add(self, eqn, ins: list) -> _Sym:
@@ -777,7 +762,7 @@ class _Gen:
     def stacked_dot(self, eqn, mats: list[np.ndarray], x: _Sym) -> list[_Sym]:
         """The products ``m @ x`` of constant matrices (M_i, K) with one traced vector x (K,)
         as one product of the stacked matrix (ΣM_i, K), split back into each one's rows: in
-        the batched kernel one product that reads x's lanes once instead of one per matrix
+        the batched kernel one BLAS call that reads x's lanes once instead of one per matrix
         (a network's first layer and its skip from the input: with the two changes beside it,
         11 % less time per sample-step for the dolphin at batch 1024 and 1-6 % for the other
         zoo models, old and new kernels alternated in one run on 2 cores)."""
@@ -1099,6 +1084,11 @@ def rollout(s0, u, f, out, c, ci):
 """
 
 
+def _rows(first: int, n: int, lanes: int) -> str:
+    """Rows first .. first+n-1 of the flat lane workspace as an (n, lanes) view."""
+    return f"w[{first * lanes}:{(first + n) * lanes}].reshape(({n}, {lanes}))"
+
+
 _VAR = re.compile(r"\bv\d+\b")
 _CREF = re.compile(r"\bc\[[^\[\]]*\]")
 _IREF = re.compile(r"\bci\[[^\[\]]*\]")
@@ -1253,6 +1243,16 @@ def _load(source: str):
     return mod
 
 
+def _blas_controller() -> ThreadpoolController:
+    """A thread-pool controller that sees the BLAS the kernels call: numba's ``np.dot`` is
+    scipy's BLAS, loaded only when a kernel first runs, and a controller made before that
+    does not know it (it then held nothing to one thread: measured 1.8x slower per
+    sample-step for the first kernel of a process)."""
+    import scipy.linalg.cython_blas  # noqa: F401  (loads the library numba's np.dot calls)
+
+    return ThreadpoolController()
+
+
 class StepKernel:
     """A compiled host function of one step ``fn(s (S,), u (U,), f (F,)) -> s' (S,)``.
 
@@ -1287,6 +1287,7 @@ class StepKernel:
         self._lanes: dict[int, tuple | None] = {}  # width -> (module, c, ci) or None
         self._pool: ThreadPoolExecutor | None = None
         self._pool_size = 0
+        self._blas: ThreadpoolController | None = None  # made when the threads first run
 
     def _translate(self, lanes: int) -> tuple[str, np.ndarray, np.ndarray]:
         """(source, constants, index constants) of the step for one sample
@@ -1365,15 +1366,21 @@ class StepKernel:
         if self._pool_size < threads:
             self._pool = ThreadPoolExecutor(threads, thread_name_prefix="na-kernel")
             self._pool_size = threads
+            self._blas = _blas_controller()
         cuts = np.minimum(B, unit * np.round(np.linspace(0, B / unit, threads + 1)).astype(int))
         cuts[-1] = B
-        jobs = [
-            self._pool.submit(run, s0[a:b], u[a:b], f[a:b], out[a:b], c, ci)
-            for a, b in zip(cuts[:-1], cuts[1:], strict=True)
-            if b > a
-        ]
-        for j in jobs:
-            j.result()
+        # each of our threads calls BLAS on small blocks: BLAS starting threads of its own
+        # inside them oversubscribes the cores (measured on 2 cores, batch 1024: 0.81 against
+        # 0.48 µs per sample-step for the pendulum, 2.3 against 1.2 for the dolphin), so it
+        # runs single-threaded while ours do, and as the user had it after
+        with self._blas.limit(limits=1, user_api="blas"):
+            jobs = [
+                self._pool.submit(run, s0[a:b], u[a:b], f[a:b], out[a:b], c, ci)
+                for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+                if b > a
+            ]
+            for j in jobs:
+                j.result()
         return out
 
     def step(self, s, u, f) -> np.ndarray | None:
