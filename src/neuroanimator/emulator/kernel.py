@@ -93,6 +93,9 @@ WIDE_LANES = 128
 #: multiplies the lanes in a loop nest of this module (``_Gen._lane_loop_dot``), not BLAS:
 #: measured on the AMD EPYC, one thread, 128 lanes, k = 128, OpenBLAS's sgemm reached 10-13
 #: GFLOP/s for 6 rows, 20-28 for 12-19, 33-36 for 24-32; the loop nest 32-37, 32-44, 39, 30-38
+#: (``/tmp`` probes). The pendulum's, lander's and truck's batch-1024 step on 2 threads: 7-9 %
+#: less time (``benchmarks/kernel_ab.py``, old and new alternated). Every product as such a
+#: loop nest was tried and measured slower for the dolphin (1.42x; benchmarks/RESULTS.md)
 LANE_LOOP_ROWS = 20
 #: columns of the matrix each pass of that loop nest adds in (one lane vector loaded and
 #: stored per LANE_LOOP_K multiply-adds of each lane)
