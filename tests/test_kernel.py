@@ -15,6 +15,7 @@ import pytest
 from conftest import inputs
 
 import neuroanimator as na
+from neuroanimator import cache
 from neuroanimator.emulator import kernel, rollout_jax
 from neuroanimator.emulator.kernel import StepKernel, Unsupported
 
@@ -378,13 +379,13 @@ def test_constant_matrices_multiply_by_columns_from_aligned_storage():
 
 
 def test_kernels_unused_for_a_month_are_pruned_when_one_is_written(tmp_path, monkeypatch):
-    """Writing a new kernel removes the cached kernels last used over CACHE_MAX_AGE_DAYS ago
+    """Writing a new kernel removes the cached kernels last used over cache.MAX_AGE_DAYS ago
     (source and numba's files), keeps one whose marker says it was used since, and marks
     its own use."""
     monkeypatch.setenv("NEUROANIMATOR_CACHE", str(tmp_path))
     d = tmp_path / "kernels"
     (d / "__pycache__").mkdir(parents=True)
-    then = time.time() - (kernel.CACHE_MAX_AGE_DAYS + 10) * 86400
+    then = time.time() - (cache.MAX_AGE_DAYS + 10) * 86400
 
     def cached(name):
         src = d / f"na_kernel_{name}.py"

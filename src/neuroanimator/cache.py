@@ -35,13 +35,15 @@ from pathlib import Path
 #: compilations add up (``control pendulum --task reach`` from a warm cache: 4.5 s with every
 #: entry kept, 5.4 s with those compiled in under 50 ms left out)
 XLA_MIN_COMPILE_S = 0.0
-#: the XLA cache's bound: once a day, entries not read for XLA_MAX_AGE_DAYS are removed, then
-#: the least recently read ones until the rest fit in XLA_MAX_BYTES. (JAX's own bound,
+#: every cache here drops what was not used for this many days (the kernels' when a new
+#: kernel is written, the XLA cache's once a day)
+MAX_AGE_DAYS = 30
+DAY_S = 86400.0
+#: the XLA cache's bound: once a day, entries not read for MAX_AGE_DAYS are removed, then the
+#: least recently read ones until the rest fit in XLA_MAX_BYTES. (JAX's own bound,
 #: ``jax_compilation_cache_max_size``, rescans every entry under a lock at each write: a test
 #: run that wrote 5,600 entries slowed to a crawl.)
 XLA_MAX_BYTES = 1 << 30
-XLA_MAX_AGE_DAYS = 30
-_DAY = 86400.0
 
 
 def cache_root() -> Path:
@@ -167,7 +169,7 @@ def _prune(entries: Path, marker: Path, now: float | None = None) -> None:
     where that is later (file systems mounted with ``noatime``)."""
     now = time.time() if now is None else now
     try:
-        if now - marker.stat().st_mtime < _DAY:
+        if now - marker.stat().st_mtime < DAY_S:
             return
     except OSError:
         pass
@@ -181,7 +183,7 @@ def _prune(entries: Path, marker: Path, now: float | None = None) -> None:
     files.sort(key=lambda x: x[0])  # least recently read first
     total = sum(size for _, size, _ in files)
     for used, size, f in files:
-        if now - used < XLA_MAX_AGE_DAYS * _DAY and total <= XLA_MAX_BYTES:
+        if now - used < MAX_AGE_DAYS * DAY_S and total <= XLA_MAX_BYTES:
             break
         f.unlink(missing_ok=True)
         total -= size

@@ -59,7 +59,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from ..atomic import write_text_atomic
-from ..cache import cache_dir
+from ..cache import DAY_S, MAX_AGE_DAYS, cache_dir
 
 #: arrays up to this many elements are scalarized; larger ones live in workspace buffers
 SMALL = 48
@@ -1192,11 +1192,9 @@ def _aligned(a: np.ndarray) -> np.ndarray:
     return out
 
 
-#: a cached kernel (its source and numba's machine code) not used for this many days is
-#: removed when a new kernel is written: every emulator, and every version of this module's
+#: a cached kernel (its source and numba's machine code) not used for ``cache.MAX_AGE_DAYS``
+#: is removed when a new kernel is written: every emulator, and every version of this module's
 #: translation, writes kernels of its own, and the cache would otherwise only grow
-CACHE_MAX_AGE_DAYS = 30
-_DAY = 86400.0
 
 
 def _last_used(src: Path) -> float:
@@ -1209,10 +1207,10 @@ def _last_used(src: Path) -> float:
 
 
 def _prune(directory: Path, now: float) -> None:
-    """Remove the kernels in ``directory`` last used over ``CACHE_MAX_AGE_DAYS`` ago: their
+    """Remove the kernels in ``directory`` last used over ``MAX_AGE_DAYS`` ago: their
     source, marker and numba's cache files. Best effort: another process may be pruning or
     loading at the same time (a kernel removed under it is compiled again)."""
-    cutoff = now - CACHE_MAX_AGE_DAYS * _DAY
+    cutoff = now - MAX_AGE_DAYS * DAY_S
     for src in directory.glob("na_kernel_*.py"):
         try:
             if _last_used(src) >= cutoff:
@@ -1235,7 +1233,7 @@ def _load(source: str):
         write_text_atomic(path, source)
         _prune(path.parent, now)
     try:
-        if not used.exists() or now - used.stat().st_mtime > _DAY:
+        if not used.exists() or now - used.stat().st_mtime > DAY_S:
             used.touch()  # in use: kept by ``_prune``
     except OSError:
         pass
