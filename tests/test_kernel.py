@@ -124,6 +124,25 @@ def test_an_equation_met_again_on_the_same_values_is_translated_once():
         assert got == want > less, (lanes, got, want, less)
 
 
+def test_an_optimization_barrier_is_no_copy_in_either_kernel():
+    """A barrier (the network's input has one, for XLA) passes its operand on: the kernels of
+    a layer read through one are the kernels without it, and give JAX's results."""
+    rng = np.random.default_rng(3)
+    W = jnp.asarray(rng.normal(size=(40, 14)).astype(np.float32) / 4)
+
+    def layer(z):
+        return jnp.tanh(W @ z)[:12]
+
+    def fn(s, u, f):
+        z = jnp.concatenate([jnp.sin(s), u])
+        return s + 0.1 * layer(jax.lax.optimization_barrier(z))
+
+    k = _check(fn, 12, 2, 1, atol=2e-5, rtol=2e-5)
+    ref = StepKernel(lambda s, u, f: s + 0.1 * layer(jnp.concatenate([jnp.sin(s), u])), 12, 2, 1)
+    for lanes in (0, kernel.LANES):
+        assert k._translate(lanes)[0] == ref._translate(lanes)[0], lanes
+
+
 def test_products_of_one_input_are_one_stacked_product_in_the_batched_kernel():
     """A network's first layer and its skip read the same input: the batched kernel makes one
     BLAS call of both matrices stacked, split back into each one's rows, with JAX's results;

@@ -182,12 +182,11 @@ _UNARY = {
     "square": "({0} * {0})",
     "not": "(not {0})",
     "is_finite": "np.isfinite({0})",
-    "copy": "{0}",
-    "copy_p": "{0}",
-    "stop_gradient": "{0}",
-    "optimization_barrier": "{0}",
     "reduce_precision": "{0}",
 }
+#: primitives that return their operands as they are: the translation passes their symbols on
+#: (an optimization barrier, which only steers XLA, would otherwise be a copy of its operand)
+_IDENTITY = frozenset({"copy", "copy_p", "stop_gradient", "optimization_barrier"})
 #: in the batched kernel, where loops over the lanes must vectorize, this module's own sin,
 #: cos and atan2 (libm's are scalar calls, and one call in a loop keeps the whole loop from
 #: vectorizing; in the one-sample kernel libm's sin and cos are faster, measured)
@@ -782,6 +781,8 @@ class _Gen:
             outs = eqn.primitive.bind(*[jnp.asarray(v) for v in ins], **eqn.params)
             outs = outs if eqn.primitive.multiple_results else [outs]
             return [np.asarray(o) for o in outs]
+        if name in _IDENTITY:
+            return list(ins)
         if name in _CALLS or name in _CUSTOM:
             key = _CALLS.get(name) or _CUSTOM[name]
             sub = eqn.params[key]
