@@ -70,10 +70,11 @@ class MLP(eqx.Module):
 
     def __call__(self, z):
         act = ACTIVATIONS[self.activation]
-        # z is computed once, then multiplied: without the barrier XLA:CPU fuses z's producers
-        # (the features, a parent's output) into each product that reads z (the first layer,
-        # the skip) and recomputes them per use. Measured on the lander's step (JAX 0.10, 2
-        # cores, benchmarks/RESULTS.md): 2.6x as long at batch 8, 1.7x at batch 1024
+        # z is computed once, then multiplied: without the barrier XLA:CPU compiles z's
+        # producers (the features, a parent's output) together with the products that read z
+        # (the first layer, the skip), and the lander's scanned step took 2x as long at batch 8
+        # and 1.25x at 1024 (JAX 0.10, 2 cores; benchmarks/RESULTS.md); the host kernel
+        # passes the barrier through
         z = jax.lax.optimization_barrier(z)
         h = z
         for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
