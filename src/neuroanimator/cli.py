@@ -863,8 +863,8 @@ def control(
     replan_every: Annotated[
         int | None,
         typer.Option(
-            help="Closed loop: super steps per re-plan (default: the task's own, 2 for "
-            "swing-up and land, else 5)."
+            help="Closed loop: super steps per re-plan (default: the task's own: 2 for "
+            "swing-up, 1 for land, else 5)."
         ),
     ] = None,
     replan_iterations: Annotated[
