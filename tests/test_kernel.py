@@ -404,7 +404,7 @@ def test_kernels_unused_for_a_month_are_pruned_when_one_is_written(tmp_path, mon
     monkeypatch.setenv("NEUROANIMATOR_CACHE", str(tmp_path))
     d = tmp_path / "kernels"
     (d / "__pycache__").mkdir(parents=True)
-    then = time.time() - (cache.MAX_AGE_DAYS + 10) * 86400
+    then = time.time() - (cache.MAX_AGE_DAYS + 10) * cache.DAY_S
 
     def cached(name):
         src = d / f"na_kernel_{name}.py"

@@ -1193,11 +1193,6 @@ def _aligned(a: np.ndarray) -> np.ndarray:
     return out
 
 
-#: a cached kernel (its source and numba's machine code) not used for ``cache.MAX_AGE_DAYS``
-#: is removed when a new kernel is written: every emulator, and every version of this module's
-#: translation, writes kernels of its own, and the cache would otherwise only grow
-
-
 def _last_used(src: Path) -> float:
     """When the kernel of source ``src`` was last loaded: the mtime of its ``.used`` marker
     (not of the source, whose mtime numba's cache checks), else of the source."""
@@ -1208,8 +1203,10 @@ def _last_used(src: Path) -> float:
 
 
 def _prune(directory: Path, now: float) -> None:
-    """Remove the kernels in ``directory`` last used over ``MAX_AGE_DAYS`` ago: their
-    source, marker and numba's cache files. Best effort: another process may be pruning or
+    """Remove the kernels in ``directory`` last used over ``cache.MAX_AGE_DAYS`` ago: their
+    source, marker and numba's cache files. Called when a new kernel is written: every
+    emulator, and every version of this module's translation, writes kernels of its own, and
+    the cache would otherwise only grow. Best effort: another process may be pruning or
     loading at the same time (a kernel removed under it is compiled again)."""
     cutoff = now - MAX_AGE_DAYS * DAY_S
     for src in directory.glob("na_kernel_*.py"):
