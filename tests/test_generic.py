@@ -29,7 +29,7 @@ def _states(t, batch=6, seed=0):
 
 @pytest.mark.parametrize(
     "path",
-    [MJCF / "hinge_chain.xml", MJCF / "free_box.xml", MJCF / "ball_joint.xml"]
+    [MJCF / f"{n}.xml" for n in ("hinge_chain", "free_box", "ball_joint", "activated_arm")]
     + [GYM / f"{n}.xml" for n in ("reacher", "half_cheetah", "ant", "humanoid")],
     ids=lambda p: p.stem,
 )
@@ -107,6 +107,64 @@ def t_forces(t, f, angle):
     return t.transform_forces(f, angle) if t.frame_layout is not None else f
 
 
+def test_activations_are_state_and_simulate_as_mujoco_steps():
+    """Filtered, integrating and muscle actuators carry activations: they are state after
+    qpos and qvel, and the teacher's rollout is MuJoCo's own steps from them."""
+    t = na.models.make(MJCF / "activated_arm.xml")
+    m = t.model
+    assert m.na == 3 and t.spec.nstate == m.nq + m.nv + m.na
+    assert t.spec.state_names[-3:] == (
+        "shoulder_filter_act",
+        "elbow_servo_act",
+        "shoulder_muscle_act",
+    )
+    s, u, f = t.sample_typical(np.random.default_rng(3), 4, 6)
+    act = s[:, -3:]
+    assert np.ptp(act, axis=0).min() > 1e-3  # typical starts spread the activations
+    assert np.all((act[:, 1] >= -2.5) & (act[:, 1] <= 2.5) & (act[:, 2] >= 0) & (act[:, 2] <= 1))
+    traj = t.simulate(s, u, f)
+    d = mujoco.MjData(m)
+    for b in range(len(s)):
+        mujoco.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:], d.act[:] = s[b, : m.nq], s[b, m.nq : m.nq + m.nv], act[b]
+        for k in range(u.shape[1]):
+            d.ctrl[:] = u[b, k]
+            mujoco.mj_step(m, d, nstep=t.spec.n)
+            np.testing.assert_allclose(traj[b, k + 1], np.concatenate([d.qpos, d.qvel, d.act]))
+    # the activations matter: the same pose and velocities with others move differently
+    other = s.copy()
+    other[:, -3:] = 0.0
+    moved = t.simulate(other, u, f)
+    assert np.abs(moved[:, 1, : m.nq + m.nv] - traj[:, 1, : m.nq + m.nv]).max() > 1e-3
+    # a keyframe's start carries its activations; a goal pose rests with none
+    from neuroanimator.control.generic import pose_task, start_state
+
+    np.testing.assert_allclose(start_state(t, 0), [0.5, -0.8, 0, 0, 0.2, -0.8, 0.3])
+    task = pose_task(t, "bent")
+    np.testing.assert_allclose(task.target, [0.5, -0.8, 0, 0, 0, 0, 0])
+    assert "3 with activations" in t.describe() and "1 mocap" in t.describe()
+
+
+def test_mocap_bodies_are_fixed_scenery(tmp_path):
+    """A mocap body stays where the model puts it: no key point, no length, and an obstacle
+    on one fixes the frame as one on the world does."""
+    t = na.models.make(MJCF / "activated_arm.xml")
+    assert "target" not in t.point_names and t.spec.length < 0.7
+    xml = (MJCF / "free_box.xml").read_text()
+    assert not na.models.make(MJCF / "free_box.xml").fixed_frame
+    post = '<body name="post" mocap="true" pos="1 0 0.5"><geom type="box" size="0.1 0.1 0.5"/>'
+    p = tmp_path / "mocap.xml"
+    p.write_text(xml.replace('<geom name="floor"', post + '</body><geom name="floor"'))
+    g = na.models.make(p, push_bodies=("box",))
+    assert g.fixed_frame and "post" not in g.point_names
+    # the box pushed into the post stops there, as in MuJoCo's own steps
+    s = g.rest_state(g.model.qpos0)[None]  # the box at the origin, facing the post
+    push = np.zeros((1, 20, 3))
+    push[..., 0] = 50.0
+    x = g.simulate(s, np.zeros((1, 20, g.spec.ncontrol)), push)[0, :, 0]
+    assert x.max() < 1.0 - 0.1 and x[-1] > s[0, 0] + 0.3
+
+
 def test_worlds_with_obstacles_keep_the_fixed_frame(tmp_path):
     assert na.models.make(GYM / "reacher.xml").fixed_frame  # an arena fixed in the world
     assert na.models.make(MJCF / "hinge_chain.xml").fixed_frame
@@ -166,8 +224,13 @@ def test_options_set_super_step_simulator_and_bounds():
             '</worldbody><actuator><motor joint="j" gear="1000"/></actuator></mujoco>',
             "unstable",
         ),
+        (
+            '<mujoco><worldbody><body><joint name="j"/><geom size=".1"/></body></worldbody>'
+            '<actuator><motor joint="j" nsample="3" delay="0.01"/></actuator></mujoco>',
+            "delayed actuators",
+        ),
     ],
-    ids=["truncated", "no_actuators", "bad_reference", "missing_file", "diverges"],
+    ids=["truncated", "no_actuators", "bad_reference", "missing_file", "diverges", "delay"],
 )
 def test_bad_files_get_one_line_errors(tmp_path, text, match):
     p = tmp_path / "bad.xml"

@@ -1,6 +1,6 @@
 """Teachers: one conformance suite over every registered model and over generic MJCF teachers
 made from the small files in tests/mjcf (hinge chain, slider, free body with contacts, ball
-joint), then pendulum oracles."""
+joint, actuators with activations), then pendulum oracles."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ GENERIC = {
     "mjcf:slider": ("slider.xml", {"push_bodies": ("cart",)}),
     "mjcf:free_box": ("free_box.xml", {"push_bodies": ("box",)}),
     "mjcf:ball_joint": ("ball_joint.xml", {"push_bodies": ("bob",)}),
+    "mjcf:activated_arm": ("activated_arm.xml", {}),
 }
 
 

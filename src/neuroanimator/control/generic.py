@@ -45,10 +45,12 @@ def _teacher(teacher) -> GenericMjcf:
 
 
 def start_state(teacher: GenericMjcf, keyframe: int | None = None) -> np.ndarray:
-    """The reference pose ``qpos0`` (or a keyframe's) at rest, as a state."""
+    """The reference pose ``qpos0`` (or a keyframe's, with its activations) at rest, as a
+    state."""
     m = teacher.model
-    qpos = m.qpos0 if keyframe is None else m.key_qpos[keyframe]
-    return np.concatenate([qpos, np.zeros(m.nv)])
+    if keyframe is None:
+        return teacher.rest_state(m.qpos0)
+    return teacher.rest_state(m.key_qpos[keyframe], m.key_act[keyframe])
 
 
 def goal_qpos(teacher: GenericMjcf, goal: str | Sequence[float], start: np.ndarray) -> np.ndarray:
@@ -116,7 +118,7 @@ def _check_reachable(teacher: GenericMjcf, qpos: np.ndarray) -> None:
 def _objective(teacher: GenericMjcf, targets, which, horizon: int):
     lo, hi = np.asarray(teacher.spec.control_low), np.asarray(teacher.spec.control_high)
     half = np.maximum(0.5 * (hi - lo), 1e-9)
-    vel = tuple(range(teacher.model.nq, teacher.spec.nstate))
+    vel = teacher.velocity_index
     return (
         point_error(teacher.points, targets, 10.0, which=which, scale=teacher.spec.length)
         + velocity_error(vel, 0.01)
@@ -139,7 +141,7 @@ def pose_task(
     s0 = start_state(t) if start is None else np.asarray(start, dtype=np.float64)
     q = goal_qpos(t, goal, s0)
     _check_reachable(t, q)
-    target = np.concatenate([q, np.zeros(t.model.nv)])
+    target = t.rest_state(q)
     pts = np.asarray(t.points(target))
     return _reach_task(
         t,
@@ -164,7 +166,7 @@ def _reach_task(
     is formatted with T (the horizon in seconds), tol and max_speed."""
     horizon = max(1, round(seconds / t.spec.dt_super))
     tol = 0.05 * t.spec.length if tol is None else float(tol)
-    vel = tuple(range(t.model.nq, t.spec.nstate))
+    vel = t.velocity_index
     return Task(
         name=name,
         model=t.spec.name,
@@ -231,7 +233,7 @@ def start_pose(teacher, pose: str) -> np.ndarray:
     t = _teacher(teacher)
     q = goal_qpos(t, pose, start_state(t))
     _check_reachable(t, q)
-    return np.concatenate([q, np.zeros(t.model.nv)])
+    return t.rest_state(q)
 
 
 def generic_task(

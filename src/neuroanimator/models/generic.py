@@ -6,9 +6,10 @@ typical use derived from the model itself.
 
 What is derived, and how (documented for users in ``GenericMjcf``'s docstring):
 
-- state: every ``qpos`` entry then every ``qvel`` entry (free and ball joints keep their
-  quaternions); controls: the actuators, bounded by their ``ctrlrange`` (an unbounded actuator
-  gets ``±ctrl_bound``); forces: optional pushes (x, y, z) on named bodies.
+- state: every ``qpos`` entry, every ``qvel`` entry (free and ball joints keep their
+  quaternions), then the activations of actuators that have one; controls: the actuators,
+  bounded by their ``ctrlrange`` (an unbounded actuator gets ``±ctrl_bound``); forces:
+  optional pushes (x, y, z) on named bodies.
 - frame: where the world is flat ground under vertical gravity (only horizontal planes are
   fixed in it, no equality constraint to it and no tendon with a site or wrapping geom on it),
   the dynamics do not depend on where the model stands: a free root gets the free-body operators
@@ -19,6 +20,8 @@ What is derived, and how (documented for users in ``GenericMjcf``'s docstring):
   encoding of a free root, everything else as it is; invariant coordinates left out.
 - key points: the origins of every body that moves, and every site on one; the length is the
   diameter of the moving geometry at the reference pose.
+- mocap bodies stay where the model puts them: scenery fixed in the world, as the world's own
+  bodies are (a target marker, an obstacle, the anchor of a weld).
 """
 
 from __future__ import annotations
@@ -160,7 +163,8 @@ def _quat_mat(q) -> np.ndarray:
 
 
 class GenericMjcf(FreeBodyFrame, MjcfTeacher):
-    """A teacher made from an MJCF file. State: ``qpos`` then ``qvel``; controls: the
+    """A teacher made from an MJCF file. State: ``qpos``, ``qvel``, then the activations
+    (``act``) of actuators with dynamics (filters, integrators, muscles); controls: the
     actuators within their ctrlrange; forces: pushes (x, y, z) on ``push_bodies``; key points
     (``point_names``): the origins of the moving bodies and the sites on them (a body whose
     origin no joint moves is represented by its geoms' centres), less those that stay still in
@@ -174,8 +178,12 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
       length, a ball joint turned by a random axis-angle (0.3 rad), a free body at its
       reference height with a uniform heading and a small tilt (0.1 rad); a model that
       penetrates the ground is lifted out where its root can move up;
+    - activations: uniform over ``actrange`` where it is limited, else over the control's
+      bounds for the kinds that follow the control (filters; muscles within [0, 1]), else
+      zero (an unlimited integrator, a user's dynamics);
     - velocities: zero, then the state after a uniform 0..``warmup_s`` seconds of the sampled
-      controls and pushes, so that speeds are those the model's own dynamics reach;
+      controls and pushes, so that speeds (and activations) are those the model's own
+      dynamics reach;
     - controls: held for 1-8 super steps per actuator, uniform within the bounds (50 %), at
       either bound (20 %) or at the middle of the range (30 %); for a third of the
       trajectories smoothed over three super steps (ramps rather than jumps); each
@@ -186,8 +194,9 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
     on recorded trajectories written in the dataset format, see ``data``).
 
     Refused with a one-line ModelError: a file that does not parse or references missing
-    files, a model nothing drives (no actuators and no pushes), mocap bodies, actuators with
-    activation state, a model whose simulation diverges from typical starts.
+    files, a model nothing drives (no actuators and no pushes), state the teacher's would
+    not hold (delay histories, plugin state), a model whose simulation diverges from typical
+    starts. Mocap bodies stay at the model's poses for them (fixed scenery).
     """
 
     def __init__(
@@ -227,12 +236,13 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
                 f"{self.path.name} has no actuators and no pushes were asked for: nothing "
                 "drives it (give push bodies)"
             )
-        if model.nmocap:
-            raise ModelError(f"{self.path.name}: mocap bodies are not supported")
-        if model.na:
-            raise ModelError(
-                f"{self.path.name}: actuators with internal state (activations) are not supported"
-            )
+        St = mujoco.mjtState
+        for part, what in (
+            (St.mjSTATE_HISTORY, "delayed actuators or sensors (their history)"),
+            (St.mjSTATE_PLUGIN, "plugins with state"),
+        ):
+            if mujoco.mj_stateSize(model, part.value):
+                raise ModelError(f"{self.path.name}: {what} are not supported")
         super().__init__(
             model,
             force_bodies=tuple((b, c) for b in opt.push_bodies for c in range(3)),
@@ -303,7 +313,19 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
                 pos[qa + k] = f"{name}_{s}" if s else name
             for k, s in enumerate(vn):
                 vel[va + k] = f"{name}_{s}" if s else f"{name}_vel"
-        return tuple(pos) + tuple(vel)
+        act = [None] * m.na
+        for i in range(m.nu):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) or f"actuator{i}"
+            adr, num = int(m.actuator_actadr[i]), int(m.actuator_actnum[i])
+            for k in range(num if adr >= 0 else 0):
+                act[adr + k] = f"{name}_act" if num == 1 else f"{name}_act{k}"
+        return tuple(pos) + tuple(vel) + tuple(act)
+
+    def _fixed(self, bodies) -> np.ndarray:
+        """Whether each body is fixed in the world: welded to it, or to a mocap body (which
+        stays where the model puts it)."""
+        w = self.model.body_weldid[np.asarray(bodies)]
+        return (w == 0) | (self.model.body_mocapid[w] >= 0)
 
     def _flat_world(self) -> bool:
         """True where only horizontal planes are fixed in the world and gravity is vertical:
@@ -316,7 +338,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             return False
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
-        for gi in np.flatnonzero(m.body_weldid[m.geom_bodyid] == 0):
+        for gi in np.flatnonzero(self._fixed(m.geom_bodyid)):
             if m.geom_type[gi] != mujoco.mjtGeom.mjGEOM_PLANE:
                 return False
             if abs(abs(d.geom_xmat[gi].reshape(3, 3)[2, 2]) - 1.0) > 1e-9:
@@ -336,7 +358,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
                 body = m.geom_bodyid[obj]
             else:  # a joint, a pulley: no place in space
                 continue
-            if m.body_weldid[body] == 0:
+            if self._fixed(body):
                 return True
         return False
 
@@ -355,7 +377,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             ids = (int(m.eq_obj1id[i]), int(m.eq_obj2id[i]))
             if int(m.eq_objtype[i]) == mujoco.mjtObj.mjOBJ_SITE:
                 ids = tuple(int(m.site_bodyid[k]) for k in ids)
-            if any(m.body_weldid[b] == 0 for b in ids):
+            if any(self._fixed(b) for b in ids):
                 return True
         return False
 
@@ -387,7 +409,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         origin no joint moves (it sits on the hinge it turns about) is represented by its
         geoms' centres instead. Each point is (body, offset in the body frame)."""
         m = self.model
-        if not np.any(m.body_weldid != 0):
+        if self._fixed(np.arange(m.nbody)).all():
             raise ModelError(f"{self.path.name}: no body can move (no joints)")
         name = lambda kind, i: mujoco.mj_id2name(m, kind, int(i)) or f"{kind.name[6:].lower()} {i}"  # noqa: E731
         O = mujoco.mjtObj
@@ -400,17 +422,17 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             ("geom", g, m.geom_bodyid[g], m.geom_pos[g], name(O.mjOBJ_GEOM, g))
             for g in range(m.ngeom)
         ]
-        cands = [c for c in cands if m.body_weldid[c[2]] != 0]
+        cands = [c for c in cands if not self._fixed(c[2])]
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
-        geoms = np.flatnonzero(m.body_weldid[m.geom_bodyid] != 0)
+        geoms = np.flatnonzero(~self._fixed(m.geom_bodyid))
         if geoms.size:
             r = m.geom_rbound[geoms][:, None]
             lo = (d.geom_xpos[geoms] - r).min(axis=0)
             hi = (d.geom_xpos[geoms] + r).max(axis=0)
             length = float(np.linalg.norm(hi - lo))
         else:
-            pts = d.xpos[np.flatnonzero(m.body_weldid != 0)]
+            pts = d.xpos[np.flatnonzero(~self._fixed(np.arange(m.nbody)))]
             length = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
         self._length = length if length > 0 else float(m.stat.extent)
         self._point_body = np.array([c[2] for c in cands], dtype=np.int64)
@@ -551,12 +573,46 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             if depth > 0:
                 qpos[k, up] += depth + 1e-3
 
+    def _spread_act(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        """Activations of typical starts (see the class docstring): (batch, na)."""
+        m, D = self.model, mujoco.mjtDyn
+        act = np.zeros((batch, m.na))
+        lo, hi = self._control_bounds()
+        for i in range(m.nu):
+            adr, num = int(m.actuator_actadr[i]), int(m.actuator_actnum[i])
+            dyn = int(m.actuator_dyntype[i])
+            if adr < 0:
+                continue
+            if m.actuator_actlimited[i]:
+                a, b = m.actuator_actrange[i]
+            elif dyn in (D.mjDYN_FILTER, D.mjDYN_FILTEREXACT):
+                a, b = lo[i], hi[i]
+            elif dyn == D.mjDYN_MUSCLE:
+                a, b = np.clip((lo[i], hi[i]), 0.0, 1.0)
+            else:
+                continue
+            act[:, adr : adr + num] = rng.uniform(a, b, (batch, num))
+        return act
+
+    def rest_state(self, qpos, act=None) -> np.ndarray:
+        """The state (nstate,) at rest in the pose ``qpos`` (nq,): every velocity zero, the
+        activations ``act`` (na,), default zero (as MuJoCo resets them)."""
+        m = self.model
+        act = np.zeros(m.na) if act is None else np.asarray(act, dtype=np.float64)
+        return np.concatenate([np.asarray(qpos, dtype=np.float64), np.zeros(m.nv), act])
+
+    @property
+    def velocity_index(self) -> tuple[int, ...]:
+        """State indices of the joint velocities (``qvel``)."""
+        return tuple(range(self.model.nq, self.model.nq + self.model.nv))
+
     def sample_states(self, rng, batch):
         m = self.model
-        s = np.zeros((batch, m.nq + m.nv))
+        s = np.zeros((batch, self.spec.nstate))
         qpos = self._spread_qpos(rng, batch)
         self._lift_out(qpos)
         s[:, : m.nq] = qpos
+        s[:, m.nq + m.nv :] = self._spread_act(rng, batch)
         steps = int(round(self.options.warmup_s / self.spec.dt_super))
         if steps < 1:
             return s
@@ -634,8 +690,8 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
 
     def features(self, x):
         """sin/cos of unlimited hinges, rotation matrices of ball joints, the free-body encoding
-        of a free root, the other positions and every velocity as they are; coordinates the
-        frame removes are left out."""
+        of a free root, the other positions, every velocity and activation as they are;
+        coordinates the frame removes are left out."""
         xp = _xp(x)
         m = self.model
         parts = []
@@ -657,7 +713,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             parts.append(R.reshape(R.shape[:-2] + (9,)))
             drop |= set(range(qa + 3, qa + 7))
         drop |= set(self._angles)
-        rest = [i for i in range(m.nq + m.nv) if i not in drop]
+        rest = [i for i in range(m.nq + m.nv + m.na) if i not in drop]
         if rest:
             parts.append(x[..., rest])
         if self.options.point_features:
@@ -707,9 +763,12 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             if self.frame_layout is not None
             else ("translation-invariant root slides" if self._slides else "fixed frame")
         )
+        mocap = f" ({m.nmocap} mocap, fixed)" if m.nmocap else ""
+        acts = int(np.sum(m.actuator_actnum > 0))
+        acts = f" ({acts} with activations)" if acts else ""
         return (
-            f"Generic MJCF teacher from {self.path.name}: {m.nbody - 1} bodies, joints "
-            f"{joints or 'none'}, {m.nu} actuators, {len(self.options.push_bodies)} push "
+            f"Generic MJCF teacher from {self.path.name}: {m.nbody - 1} bodies{mocap}, joints "
+            f"{joints or 'none'}, {m.nu} actuators{acts}, {len(self.options.push_bodies)} push "
             f"bodies; {frame}; {self.spec.integrator} at {self.spec.dt * 1e3:g} ms, super step "
             f"{self.spec.n} steps = {self.spec.dt_super * 1e3:g} ms; length "
             f"{self.spec.length:.3g} m."

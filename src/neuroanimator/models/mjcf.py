@@ -1,10 +1,12 @@
 """Teachers backed by MuJoCo: an MJCF model simulated with ``mujoco.rollout``.
 
-The state is ``qpos[keep] ⊕ qvel``: every velocity, and the positions that change the dynamics
+The state is ``qpos[keep] ⊕ qvel ⊕ act``: every velocity, the positions that change the dynamics
 (a wheel's spin angle, for one, does not and can be left out; left-out positions start every
-simulation at their reference value). Free and ball joints keep their quaternions in ``qpos``
-(normalized on the way in). Controls are the actuators' ``ctrl``; external forces are chosen
-components of ``xfrc_applied`` (a force or torque on a body's centre of mass, world frame).
+simulation at their reference value), and the activations of actuators that have one (a
+filtered motor, an integrated velocity servo, a muscle: state the next step depends on). Free
+and ball joints keep their quaternions in ``qpos`` (normalized on the way in). Controls are the
+actuators' ``ctrl``; external forces are chosen components of ``xfrc_applied`` (a force or
+torque on a body's centre of mass, world frame).
 Controls and forces are repeated ``n`` times so that they are held over each super step, and the
 rollout's per-step output is subsampled at the super-step boundaries.
 """
@@ -76,6 +78,7 @@ class MjcfTeacher(AbstractTeacher):
         self._ncontrol_full = ncontrol
         self._qpos0 = _offset(model, _FULL, mujoco.mjtState.mjSTATE_QPOS.value)
         self._qvel0 = _offset(model, _FULL, mujoco.mjtState.mjSTATE_QVEL.value)
+        self._act0 = _offset(model, _FULL, mujoco.mjtState.mjSTATE_ACT.value)
         data = mujoco.MjData(model)
         self._template = np.empty(mujoco.mj_stateSize(model, _FULL))
         mujoco.mj_getState(model, data, self._template, _FULL)
@@ -136,12 +139,13 @@ class MjcfTeacher(AbstractTeacher):
         nq, nv = self.model.nq, self.model.nv
         full = np.tile(self._template, (s.shape[0], 1))
         full[:, self._qpos0 : self._qpos0 + nq] = self.qpos_of(s)
-        full[:, self._qvel0 : self._qvel0 + nv] = s[:, self.npos :]
+        full[:, self._qvel0 : self._qvel0 + nv] = s[:, self.npos : self.npos + nv]
+        full[:, self._act0 : self._act0 + self.model.na] = s[:, self.npos + nv :]
         return full
 
     def _simulate(self, s0, u, f, n):
         B, T, _ = u.shape
-        nv, npos = self.model.nv, self.npos
+        nv, na, npos = self.model.nv, self.model.na, self.npos
         ctrl = np.zeros((B, T, self._ncontrol_full))
         ctrl[..., : self.model.nu] = u
         if self._force_index.size:
@@ -169,11 +173,12 @@ class MjcfTeacher(AbstractTeacher):
                 f"{self.spec.name}: the simulation became unstable ({unstable} times MuJoCo "
                 "reset it for NaN or huge values); a smaller timestep or milder inputs needed"
             )
-        out = np.empty((B, T + 1, npos + nv))
+        out = np.empty((B, T + 1, npos + nv + na))
         out[:, 0] = s0
         sub = state[:, n - 1 :: n]
         out[:, 1:, :npos] = sub[..., self._qpos0 + self.qpos_keep]
-        out[:, 1:, npos:] = sub[..., self._qvel0 : self._qvel0 + nv]
+        out[:, 1:, npos : npos + nv] = sub[..., self._qvel0 : self._qvel0 + nv]
+        out[:, 1:, npos + nv :] = sub[..., self._act0 : self._act0 + na]
         return out
 
     def simulator_threads(self) -> int:
