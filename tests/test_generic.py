@@ -145,6 +145,28 @@ def test_activations_are_state_and_simulate_as_mujoco_steps():
     assert "3 with activations" in t.describe() and "1 mocap" in t.describe()
 
 
+def test_closed_chains_start_on_their_constraints():
+    """Typical starts of a four-bar linkage are brought back onto its loop, where spreading
+    its three hinges independently breaks it (and MuJoCo's pull back blew the simulation
+    up); the loop then holds as well as MuJoCo holds it."""
+    t = na.models.make(MJCF / "four_bar.xml")
+    m, d = t.model, mujoco.MjData(t.model)
+
+    def gap(qpos):  # the connect's residual (m)
+        d.qpos[:] = qpos
+        mujoco.mj_fwdPosition(m, d)
+        return np.abs(d.efc_pos[: d.nefc][d.efc_type[: d.nefc] == 0]).max()
+
+    rng = np.random.default_rng(0)
+    spread = t._spread_qpos(rng, 64)
+    assert np.median([gap(q) for q in spread]) > 0.05
+    q = spread.copy()
+    t._onto_constraints(q)
+    assert max(gap(x) for x in q) < 1e-8 and np.ptp(q, axis=0).min() > 1.0
+    traj = t.simulate(*t.sample_typical(rng, 16, 30))
+    assert np.all(np.isfinite(traj)) and max(gap(x[: m.nq]) for x in traj[:, -1]) < 0.05
+
+
 def test_mocap_bodies_are_fixed_scenery(tmp_path):
     """A mocap body stays where the model puts it: no key point, no length, and an obstacle
     on one fixes the frame as one on the world does."""

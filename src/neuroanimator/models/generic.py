@@ -26,6 +26,7 @@ What is derived, and how (documented for users in ``GenericMjcf``'s docstring):
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -177,7 +178,9 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
       normal (0.3 rad) around the reference, an unlimited slide normal with a quarter of the
       length, a ball joint turned by a random axis-angle (0.3 rad), a free body at its
       reference height with a uniform heading and a small tilt (0.1 rad); a model that
-      penetrates the ground is lifted out where its root can move up;
+      penetrates the ground is lifted out where its root can move up; then each pose is moved
+      onto the model's equality constraints (a closed chain's loop, a weld) by least-norm
+      Gauss-Newton steps, or replaced by the reference pose where that does not converge;
     - activations: uniform over ``actrange`` where it is limited, else over the control's
       bounds for the kinds that follow the control (filters; muscles within [0, 1]), else
       zero (an unlimited integrator, a user's dynamics);
@@ -195,8 +198,9 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
 
     Refused with a one-line ModelError: a file that does not parse or references missing
     files, a model nothing drives (no actuators and no pushes), state the teacher's would
-    not hold (delay histories, plugin state), a model whose simulation diverges from typical
-    starts. Mocap bodies stay at the model's poses for them (fixed scenery).
+    not hold (delay histories, plugin state, plastic deformation), a model whose simulation
+    diverges from typical starts. Mocap bodies stay at the model's poses for them (fixed
+    scenery).
     """
 
     def __init__(
@@ -240,6 +244,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         for part, what in (
             (St.mjSTATE_HISTORY, "delayed actuators or sensors (their history)"),
             (St.mjSTATE_PLUGIN, "plugins with state"),
+            (St.mjSTATE_PLASTIC, "plastic flex deformation"),
         ):
             if mujoco.mj_stateSize(model, part.value):
                 raise ModelError(f"{self.path.name}: {what} are not supported")
@@ -606,11 +611,51 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         """State indices of the joint velocities (``qvel``)."""
         return tuple(range(self.model.nq, self.model.nq + self.model.nv))
 
+    def _onto_constraints(self, qpos: np.ndarray, iterations: int = 50) -> None:
+        """Move poses onto the model's equality constraints (a closed chain's loop, a weld),
+        in place: Gauss-Newton steps of least norm on the residuals MuJoCo reports. A pose
+        spread joint by joint breaks them, and the solver's pull back from far off blows the
+        simulation up. A pose that does not come within 1e-9 of the length is replaced by
+        the reference pose, brought onto them the same way."""
+        m = self.model
+        if not m.neq:
+            return
+        mm = copy.copy(m)  # dense Jacobians, no contacts or limits: only the equality rows
+        mm.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
+        mm.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(
+            mujoco.mjtDisableBit.mjDSBL_LIMIT
+        )
+        d = mujoco.MjData(mm)
+        tol = 1e-9 * self._length
+        eq = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+
+        def project(q: np.ndarray) -> bool:
+            d.qpos[:] = q
+            for _ in range(iterations):
+                mujoco.mj_fwdPosition(mm, d)
+                rows = d.efc_type[: d.nefc] == eq
+                r = d.efc_pos[: d.nefc][rows]
+                if r.size == 0 or np.abs(r).max() <= tol:
+                    q[:] = d.qpos
+                    return True
+                J = d.efc_J[: d.nefc * m.nv].reshape(d.nefc, m.nv)[rows]
+                dq = -np.linalg.lstsq(J, r, rcond=None)[0]
+                mujoco.mj_integratePos(mm, d.qpos, dq, 1.0)
+            return False
+
+        reference = m.qpos0.copy()
+        if not project(reference):
+            raise ModelError(f"{self.path.name}: its equality constraints do not hold near qpos0")
+        for k in range(qpos.shape[0]):
+            if not project(qpos[k]):
+                qpos[k] = reference
+
     def sample_states(self, rng, batch):
         m = self.model
         s = np.zeros((batch, self.spec.nstate))
         qpos = self._spread_qpos(rng, batch)
         self._lift_out(qpos)
+        self._onto_constraints(qpos)
         s[:, : m.nq] = qpos
         s[:, m.nq + m.nv :] = self._spread_act(rng, batch)
         steps = int(round(self.options.warmup_s / self.spec.dt_super))
