@@ -216,6 +216,22 @@ def test_worlds_with_obstacles_keep_the_fixed_frame(tmp_path):
         assert na.models.make(p).fixed_frame == fixed, name
 
 
+def test_simulator_check_picks_the_cheapest_passing_or_the_most_accurate():
+    from neuroanimator.fit import check_simulator
+
+    t = na.models.make(MJCF / "slider.xml", push_bodies=("cart",))  # Euler at 5 ms
+    r = check_simulator(t, batch=8)
+    kinds = [(c["integrator"], c["n"]) for c in r["candidates"]]
+    n = t.spec.n
+    assert ("RK4", n) in kinds and ("RK4", 2 * n) in kinds and ("EULER", 4 * n) in kinds
+    passing = [c for c in r["candidates"] if c["passes"]]
+    assert r["converged"] and r["chosen"] == min(passing, key=lambda c: c["seconds"])
+    # nothing passes a zero tolerance: the most accurate is chosen, not merely the finest
+    r = check_simulator(t, batch=8, tolerance=0.0)
+    assert not r["converged"]
+    assert r["chosen"]["p90"] == min(c["p90"] for c in r["candidates"])
+
+
 def test_options_set_super_step_simulator_and_bounds():
     t = na.models.make(MJCF / "hinge_chain.xml", fps=25, integrator="EULER", ctrl_bound=2.0)
     assert t.spec.n == 4 and t.spec.integrator == "EULER"  # 1/25 s of 10 ms steps

@@ -93,12 +93,14 @@ def check_simulator(
 ) -> dict:
     """Compare simulator configurations with a reference at an eighth of the file's step.
 
-    Candidates, cheapest first: the file's integrator at twice, once, half and a quarter of
-    the file's step (each dividing the super step), and RK4 at the file's step where the file
+    Candidates: the file's integrator at twice, once, half and a quarter of the file's step
+    (each dividing the super step), and RK4 at the file's step and half of it where the file
     uses Euler. Each is rolled out for ``seconds`` from the same typical starts, controls and
     pushes as the reference; a candidate passes when the median and the 90th percentile of the
     key-point error stay within ``tolerance`` of the length. Returns the table and the cheapest
-    passing candidate (``chosen``), or the finest one with ``converged`` False.
+    passing candidate by measured time (``chosen``), or, with ``converged`` False, the most
+    accurate one (the least 90th percentile), which need not be the finest: for a free body
+    tumbling under random thrust RK4 at the file's step beat Euler at a quarter of it.
     """
     sp = teacher.spec
     n0, integ = sp.n, sp.integrator
@@ -114,6 +116,8 @@ def check_simulator(
     if integ == "EULER":
         cands.append((n0, "RK4"))
     cands += [(2 * n0, integ), (4 * n0, integ)]
+    if integ == "EULER":
+        cands.append((2 * n0, "RK4"))
     rows = []
     for n, integrator in cands:
         t = teacher.with_options(timestep=sp.dt_super / n, n=n, integrator=integrator)
@@ -135,8 +139,11 @@ def check_simulator(
             }
         )
     passing = [r for r in rows if r["passes"]]
-    # cheapest by measured time among the passing ones; the finest when none passes
-    chosen = min(passing, key=lambda r: r["seconds"]) if passing else rows[-1]
+    # cheapest by measured time among the passing ones; the most accurate when none passes
+    if passing:
+        chosen = min(passing, key=lambda r: r["seconds"])
+    else:
+        chosen = min(rows, key=lambda r: (r["p90"], r["median"]))
     return {
         "reference": {"dt": ref.spec.dt, "integrator": ref.spec.integrator},
         "seconds": seconds,
