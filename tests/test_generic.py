@@ -145,6 +145,38 @@ def test_activations_are_state_and_simulate_as_mujoco_steps():
     assert "3 with activations" in t.describe() and "1 mocap" in t.describe()
 
 
+def test_limited_joints_give_their_distance_to_either_end():
+    """The limit features of hinge_chain's j2 (range ±90°): the distance to each end now and a
+    super step ahead, over a tenth of the range, capped at ±1; off for artifacts recorded
+    before the option existed."""
+    t = na.models.make(MJCF / "hinge_chain.xml")
+    off = na.models.make(MJCF / "hinge_chain.xml", limit_features=False)
+    w, dt = np.pi / 10, t.spec.dt_super
+    s = np.array([[0.3, 1.5, 0.0, 5.0], [0.3, 0.0, 0.0, 0.0], [0.3, -2.0, 0.0, -1.0]])
+    ahead = s[:, 1] + dt * s[:, 3]
+    want = np.clip(
+        np.stack(
+            [
+                (s[:, 1] + np.pi / 2) / w,
+                (np.pi / 2 - s[:, 1]) / w,
+                (ahead + np.pi / 2) / w,
+                (np.pi / 2 - ahead) / w,
+            ],
+            axis=-1,
+        ),
+        -1,
+        1,
+    )
+    x, y = t.features(s), off.features(s)
+    assert x.shape[-1] == y.shape[-1] + 4
+    k = y.shape[-1] - 3 * 2 * len(t.point_names)  # the limit block sits before the points
+    np.testing.assert_allclose(x[:, k : k + 4], want, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(t.features(jnp.asarray(s))), x, atol=1e-5)
+    assert want[0, 1] < 1 and want[0, 3] < 0 and np.all(want[1] == 1) and want[2, 0] == -1
+    assert MjcfOptions.from_dict({}).limit_features is False
+    assert MjcfOptions.from_dict(t.options.to_dict()).limit_features is True
+
+
 def test_closed_chains_start_on_their_constraints():
     """Typical starts of a four-bar linkage are brought back onto its loop, where spreading
     its three hinges independently breaks it (and MuJoCo's pull back blew the simulation

@@ -67,6 +67,12 @@ class MjcfOptions:
         point_features: give the network the key points of the local state, now and
             extrapolated to mid-step at constant joint velocity (where the bodies are, which
             a small network cannot work out from joint angles by itself).
+        limit_features: give the network, for every limited hinge and slide, its distance
+            to either end of the range, now and a super step ahead at its current velocity,
+            over a tenth of the range and capped at ±1: flat away from the ends, a ramp at
+            them, so that a stop within the step (a cart slammed into the end of its rail) is
+            one input's kink rather than a corner the network has to carve out of the angle.
+            Artifacts recorded before the option have it off.
     """
 
     push_bodies: tuple[str, ...] = ()
@@ -79,6 +85,7 @@ class MjcfOptions:
     invariant: bool = True
     warmup_s: float = 0.5
     point_features: bool = True
+    limit_features: bool = True
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -90,6 +97,7 @@ class MjcfOptions:
         if unknown:
             raise ModelError(f"unknown MJCF options: {', '.join(sorted(unknown))}")
         kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+        kw.setdefault("limit_features", False)  # recorded before it existed: without
         return cls(**kw)
 
 
@@ -292,14 +300,23 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         self._angles: list[int] = []  # unlimited hinges: wrap-around angles
         self._balls: list[int] = []  # qpos index of every ball joint's quaternion
         self._free: list[tuple[int, int]] = []  # (qposadr, dofadr) of free joints
+        lim = []  # limited hinges and slides
         for j in range(m.njnt):
             typ, adr = int(m.jnt_type[j]), int(m.jnt_qposadr[j])
+            if typ in (J.mjJNT_HINGE, J.mjJNT_SLIDE) and m.jnt_limited[j]:
+                lo, hi = (float(v) for v in m.jnt_range[j])
+                if hi > lo:
+                    lim.append((adr, m.nq + int(m.jnt_dofadr[j]), lo, hi))
             if typ == J.mjJNT_HINGE and not m.jnt_limited[j]:
                 self._angles.append(adr)
             elif typ == J.mjJNT_BALL:
                 self._balls.append(adr)
             elif typ == J.mjJNT_FREE:
                 self._free.append((adr, int(m.jnt_dofadr[j])))
+        lim = np.array(lim, dtype=np.float64).reshape(-1, 4)
+        #: limited hinges and slides: state indices of the position and velocity, the range
+        self._limit_q, self._limit_v = lim[:, 0].astype(np.int64), lim[:, 1].astype(np.int64)
+        self._limit_lo, self._limit_hi = lim[:, 2], lim[:, 3]
 
     def _state_names(self) -> tuple[str, ...]:
         m = self.model
@@ -616,7 +633,9 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         in place: Gauss-Newton steps of least norm on the residuals MuJoCo reports. A pose
         spread joint by joint breaks them, and the solver's pull back from far off blows the
         simulation up. A pose that does not come within 1e-9 of the length is replaced by
-        the reference pose, brought onto them the same way."""
+        the reference pose, brought onto them the same way; where even the reference pose
+        does not get there (constraints not meant to hold exactly: anchors that disagree, a
+        soft weld as a spring), the poses are left as spread."""
         m = self.model
         if not m.neq:
             return
@@ -645,7 +664,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
 
         reference = m.qpos0.copy()
         if not project(reference):
-            raise ModelError(f"{self.path.name}: its equality constraints do not hold near qpos0")
+            return
         for k in range(qpos.shape[0]):
             if not project(qpos[k]):
                 qpos[k] = reference
@@ -761,6 +780,13 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         rest = [i for i in range(m.nq + m.nv + m.na) if i not in drop]
         if rest:
             parts.append(x[..., rest])
+        if self.options.limit_features and self._limit_q.size:
+            lo, hi = self._limit_lo, self._limit_hi
+            w = 0.1 * (hi - lo)
+            q = x[..., self._limit_q]
+            ahead = q + self.spec.dt_super * x[..., self._limit_v]
+            ends = [(q - lo) / w, (hi - q) / w, (ahead - lo) / w, (hi - ahead) / w]
+            parts.append(xp.clip(xp.concatenate(ends, axis=-1), -1.0, 1.0))
         if self.options.point_features:
             p = self.points(x)
             parts.append(p.reshape(p.shape[:-2] + (-1,)))
