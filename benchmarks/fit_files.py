@@ -76,7 +76,7 @@ def _markdown(rows: list[dict]) -> str:
         if "error" in r:
             lines.append(f"| `{r['model']}` | refused: {r['error']} | | | |")
             continue
-        sim = r["simulator"] + ("" if r["converged"] else " (none passed: the finest)")
+        sim = r["simulator"] + ("" if r["converged"] else " (none passed: the most accurate)")
         err = " / ".join(f"{m * 100:.1f}" for m in r["median"]) + " %"
         spd = f"{r['speedup_batch1']:.0f}× / {r['speedup_batch1024']:.0f}×"
         lines.append(f"| `{r['model']}` | {sim} | {r['trajectories']:,} | {err} | {spd} |")

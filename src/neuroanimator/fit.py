@@ -567,7 +567,7 @@ def _markdown(r: dict) -> str:
         lines += [
             "",
             f"Chosen: {ch['integrator']} at {1e3 * ch['dt']:g} ms"
-            + ("" if sim["converged"] else " (no candidate passed: the finest is used)")
+            + ("" if sim["converged"] else " (no candidate passed: the most accurate is used)")
             + ".",
         ]
     tr = r["training"]
