@@ -211,7 +211,7 @@ def test_mocap_bodies_are_fixed_scenery(tmp_path):
     p.write_text(xml.replace('<geom name="floor"', post + '</body><geom name="floor"'))
     g = na.models.make(p, push_bodies=("box",))
     assert g.fixed_frame and "post" not in g.point_names
-    # the box pushed into the post stops there, as in MuJoCo's own steps
+    # the box pushed toward the post stops against it
     s = g.rest_state(g.model.qpos0)[None]  # the box at the origin, facing the post
     push = np.zeros((1, 20, 3))
     push[..., 0] = 50.0
@@ -258,7 +258,7 @@ def test_simulator_check_picks_the_cheapest_passing_or_the_most_accurate():
     assert ("RK4", n) in kinds and ("RK4", 2 * n) in kinds and ("EULER", 4 * n) in kinds
     passing = [c for c in r["candidates"] if c["passes"]]
     assert r["converged"] and r["chosen"] == min(passing, key=lambda c: c["seconds"])
-    # nothing passes a zero tolerance: the most accurate is chosen, not merely the finest
+    # nothing passes a zero tolerance: the most accurate (least 90th percentile) is chosen
     r = check_simulator(t, batch=8, tolerance=0.0)
     assert not r["converged"]
     assert r["chosen"]["p90"] == min(c["p90"] for c in r["candidates"])
