@@ -623,11 +623,6 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         act = np.zeros(m.na) if act is None else np.asarray(act, dtype=np.float64)
         return np.concatenate([np.asarray(qpos, dtype=np.float64), np.zeros(m.nv), act])
 
-    @property
-    def velocity_index(self) -> tuple[int, ...]:
-        """State indices of the joint velocities (``qvel``)."""
-        return tuple(range(self.model.nq, self.model.nq + self.model.nv))
-
     def _onto_constraints(self, qpos: np.ndarray, iterations: int = 50) -> None:
         """Move poses onto the model's equality constraints (a closed chain's loop, a weld),
         in place: Gauss-Newton steps of least norm on the residuals MuJoCo reports. A pose
@@ -757,7 +752,6 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
         of a free root, the other positions, every velocity and activation as they are;
         coordinates the frame removes are left out."""
         xp = _xp(x)
-        m = self.model
         parts = []
         drop = set(self._slides)
         if self.frame_layout is not None:
@@ -777,7 +771,7 @@ class GenericMjcf(FreeBodyFrame, MjcfTeacher):
             parts.append(R.reshape(R.shape[:-2] + (9,)))
             drop |= set(range(qa + 3, qa + 7))
         drop |= set(self._angles)
-        rest = [i for i in range(m.nq + m.nv + m.na) if i not in drop]
+        rest = [i for i in range(self.spec.nstate) if i not in drop]
         if rest:
             parts.append(x[..., rest])
         if self.options.limit_features and self._limit_q.size:

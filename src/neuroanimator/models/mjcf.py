@@ -114,6 +114,12 @@ class MjcfTeacher(AbstractTeacher):
         """Number of position entries at the front of the state."""
         return len(self.qpos_keep)
 
+    @property
+    def velocity_index(self) -> tuple[int, ...]:
+        """State indices of the joint velocities (``qvel``), between the positions and the
+        activations."""
+        return tuple(range(self.npos, self.npos + self.model.nv))
+
     def qpos_of(self, s: np.ndarray) -> np.ndarray:
         """(..., nstate) states -> (..., nq) MuJoCo positions, left-out entries at qpos0."""
         s = np.asarray(s, dtype=np.float64)
