@@ -440,6 +440,10 @@ def test_fit_refuses_bad_files_and_keeps_what_is_in_out(tmp_path):
         cli("fit", MJCF / "slider.xml", "--out", out, cwd=tmp_path)
     )
     assert "MJCF file" in one_line_error(cli("fit", "model.txt", "--out", out, cwd=tmp_path))
+    line = one_line_error(
+        cli("fit", MJCF / "slider.xml", "--out", out, "--activation", "cosh", cwd=tmp_path)
+    )
+    assert "unknown activation 'cosh'" in line and "silu" in line
     assert (out / "keep.txt").read_text() == "mine"
 
 

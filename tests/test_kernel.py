@@ -60,7 +60,7 @@ def test_large_layers_every_activation():
     rng = np.random.default_rng(2)
     W1 = rng.normal(size=(67, 20)).astype(np.float32) / 4
     W2 = rng.normal(size=(9, 67)).astype(np.float32) / 8
-    acts = [jnp.tanh, jax.nn.sigmoid, jax.nn.relu, jax.nn.gelu, jax.nn.soft_sign]  # silu: logistic
+    acts = [jnp.tanh, jax.nn.sigmoid, jax.nn.relu, jax.nn.gelu, jax.nn.soft_sign, jax.nn.silu]
     for act in acts:
 
         def fn(s, u, f, act=act):

@@ -1213,6 +1213,9 @@ def fit(
         ),
     ] = False,
     hidden: Annotated[str, typer.Option(help="Hidden widths, comma separated.")] = "128,128",
+    activation: Annotated[
+        str, typer.Option(help="silu, tanh, sigmoid, relu, gelu or softsign.")
+    ] = "silu",
     seed: Annotated[int, typer.Option(help="Data and initialization seed.")] = 0,
     video: Annotated[bool, typer.Option("--video/--no-video", help="Render the clip.")] = True,
     force: Annotated[
@@ -1239,6 +1242,7 @@ def fit(
         push_bodies=tuple(b.strip() for b in push_bodies.split(",") if b.strip()),
         keep_simulator=keep_simulator,
         hidden=widths,
+        activation=activation,
         seed=seed,
         video=video,
     )
