@@ -56,11 +56,10 @@ class FitConfig:
         keep_simulator: keep the file's timestep and integrator instead of choosing.
         tolerance: the simulator check's bound on the median and 90th-percentile key-point
             error at 1 s against the reference, as a fraction of the length.
-        hidden, activation: the network: two layers of 128 (as in the zoo) of SiLU units by
-            default, x·sigmoid(x), smooth and, unlike tanh, unbounded above, so that products
-            and squares of the inputs (the pull of a spinning link, which grows with the
-            square of its speed) are easy for it to form: on the double pendulum on a cart the
-            same data and budget gave 3.6 % at 1 s against tanh's 6.1 %.
+        hidden, activation: the network: two layers of 128 (as in the zoo) of SiLU units,
+            x·sigmoid(x), by default. Measured on the same data and budget against tanh (the
+            zoo's unit): the double pendulum on a cart 3.6 against 6.1 % at 1 s, the reacher
+            0.21 against 0.29 %, the half cheetah 1.9 against 2.4 % (benchmarks/RESULTS.md).
         steps: super steps per training trajectory.
         seed: data and initialization seed.
         video: render the side-by-side clip.
