@@ -69,11 +69,11 @@ zoo: zoo-pendulum zoo-truck zoo-lander zoo-dolphin
 ZOO := src/neuroanimator/zoo
 zoo-pendulum: $(STAMP)
 	$(BIN)/neuroanimator generate pendulum --out runs/pendulum.h5 --trajectories 131072 --steps 40 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train pendulum --data runs/pendulum.h5 --out runs/pendulum-stage1 \
-	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
-	  --max-epochs 3000 --max-seconds 1200 --patience 40 --decay-patience 20 --seed 0
+	$(BIN)/neuroanimator train pendulum --data runs/pendulum.h5 --out runs/pendulum-silu-stage1 \
+	  --hidden 128,128 --activation silu --delta kinematic --batch-size 512 --steps-per-epoch 500 \
+	  --max-epochs 3000 --max-seconds 720 --patience 40 --decay-patience 20 --seed 0
 	$(BIN)/neuroanimator train pendulum --data runs/pendulum.h5 --out $(ZOO)/pendulum \
-	  --init runs/pendulum-stage1 --unroll 4 --lr 3e-5 --batch-size 256 --steps-per-epoch 250 \
+	  --init runs/pendulum-silu-stage1 --unroll 4 --lr 3e-5 --batch-size 256 --steps-per-epoch 250 \
 	  --max-seconds 600 --patience 30 --decay-patience 10 --seed 0
 	$(BIN)/neuroanimator generate pendulum --out runs/pendulum-heldout.h5 --trajectories 4096 --steps 40 --seed 3 --chunk 1024
 	$(BIN)/neuroanimator uncertainty $(ZOO)/pendulum --data runs/pendulum-heldout.h5
