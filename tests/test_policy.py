@@ -94,14 +94,14 @@ def test_feedback_rollout_is_the_open_rollout_of_its_controls():
     np.testing.assert_allclose(np.asarray(states), np.asarray(want), rtol=1e-6, atol=1e-6)
 
 
-def _tiny(iterations=60, **kw):
+def _tiny(iterations=60, learning_rate=1e-2, **kw):
     return na.control.PolicyConfig(
         hidden=(32,),
         batch=16,
         goals=64,
         iterations=iterations,
         check_every=20,
-        learning_rate=1e-2,
+        learning_rate=learning_rate,
         **kw,
     )
 
@@ -109,7 +109,9 @@ def _tiny(iterations=60, **kw):
 @pytest.fixture(scope="module")
 def trained():
     emu = na.load("pendulum")
-    return emu, na.control.train_policy(emu, "reach", _tiny(), command="test")
+    # at 1e-2 (ten times the default) the steps through the SiLU pendulum overshoot: its
+    # validation objective went 3.8, 2.5, 4.5; at 5e-3 5.1, 3.4, 2.8 (the tanh one's 7.0, 3.7, 3.1)
+    return emu, na.control.train_policy(emu, "reach", _tiny(learning_rate=5e-3), command="test")
 
 
 def test_policy_training_lowers_the_objective_and_records_itself(trained):
