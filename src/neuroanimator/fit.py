@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text_atomic
-from .emulator.networks import ACTIVATIONS
+from .emulator.networks import check_activation
 from .errors import ConfigError
 from .evaluate import HELD_OUT_SEED, point_error
 from .models.base import ModelError
@@ -85,10 +85,7 @@ class FitConfig:
             raise ConfigError(f"steps must be at least 2, got {self.steps}")
         if not 0 < self.tolerance < 1:
             raise ConfigError(f"tolerance must be in (0, 1), got {self.tolerance}")
-        if self.activation not in ACTIVATIONS:
-            raise ConfigError(
-                f"unknown activation {self.activation!r}; choose from {', '.join(ACTIVATIONS)}"
-            )
+        check_activation(self.activation)
 
 
 def check_simulator(

@@ -24,6 +24,12 @@ ACTIVATIONS = {
 }
 
 
+def check_activation(name: str) -> None:
+    """Refuse an activation that is not one of ``ACTIVATIONS`` (ConfigError naming them)."""
+    if name not in ACTIVATIONS:
+        raise ConfigError(f"unknown activation {name!r}; choose from {', '.join(ACTIVATIONS)}")
+
+
 class MLP(eqx.Module):
     """y = W_out·σ(…σ(W_1·z + b_1)…) + b_out  [+ W_skip·z].  Written for one sample: z (n_in,)."""
 
@@ -42,10 +48,7 @@ class MLP(eqx.Module):
         *,
         key: jax.Array,
     ):
-        if activation not in ACTIVATIONS:
-            raise ConfigError(
-                f"unknown activation {activation!r}; choose from {', '.join(ACTIVATIONS)}"
-            )
+        check_activation(activation)
         sizes = (n_in, *hidden, n_out)
         keys = jax.random.split(key, len(sizes))
         self.weights, self.biases = [], []

@@ -25,7 +25,7 @@ from ..data.dataset import Dataset
 from ..errors import ConfigError, DatasetError
 from ..models.base import AbstractTeacher
 from .emulator import Emulator
-from .networks import ACTIVATIONS, MLP, Hierarchy
+from .networks import MLP, Hierarchy, check_activation
 from .rollout import rollout_jax
 from .transforms import DELTAS, Normalizer, check_structure, make_delta
 
@@ -91,8 +91,7 @@ class TrainConfig:
             raise ConfigError(
                 f"unknown delta operator {self.delta!r}; choose from plain, kinematic"
             )
-        if self.activation not in ACTIVATIONS:
-            raise ConfigError(f"unknown activation {self.activation!r}")
+        check_activation(self.activation)
         if self.optimizer not in OPTIMIZERS:
             raise ConfigError(
                 f"unknown optimizer {self.optimizer!r}; choose from {', '.join(OPTIMIZERS)}"
