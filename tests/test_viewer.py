@@ -165,7 +165,8 @@ def browser(site):
 
 
 #: a page condition: at least this many seconds simulated since the last (re)start
-SIMULATED_S = "parseFloat(document.getElementById('simtime').textContent) >= {}"
+SIMTIME = "parseFloat(document.getElementById('simtime').textContent)"
+SIMULATED_S = SIMTIME + " >= {}"
 
 
 def _problem(message) -> bool:
@@ -337,23 +338,31 @@ def test_cli_view_serves_the_page(tmp_path):
 @needs_app
 def test_dragging_a_link_pushes_it(browser):
     """Pressing on the pendulum's last tip and dragging sideways applies a force to that link
-    (shown by the page) and moves the drawn tip towards the mouse."""
+    (shown by the page) and moves the drawn tip towards the mouse. The waits are on the page's
+    simulated time, not on wall time: under a parallel suite's load the page runs late."""
     page, problems, _ = _open(browser, "pendulum")
-    page.wait_for_timeout(500)
+    page.wait_for_function(SIMULATED_S.format(0.3), timeout=60000)
     still = np.asarray(page.evaluate("window.neuroanimator.drawnPoints()")).reshape(-1, 3)
     tip = page.evaluate("window.neuroanimator.screenOf(2)")
     page.mouse.move(tip["x"], tip["y"])
     page.mouse.down()
     page.mouse.move(tip["x"] + 150, tip["y"], steps=5)
-    page.wait_for_timeout(120)  # the next super step's force, before the tip catches up
+    t0 = float(page.evaluate(SIMTIME))
+    # the next super steps' force, before the tip catches up
+    page.wait_for_function(SIMULATED_S.format(t0 + 0.15), timeout=60000)
     forces = page.evaluate("window.neuroanimator.forces")
-    page.wait_for_timeout(700)
+    # half a second of pushing: the tip swings towards the mouse (on the teacher, too, a P-drag
+    # of 0.3-1 m from rest has moved it +0.38 to +0.65 m by then, its first swing's crest)
+    page.wait_for_function(SIMULATED_S.format(t0 + 0.5), timeout=60000)
     pushed = np.asarray(page.evaluate("window.neuroanimator.drawnPoints()")).reshape(-1, 3)
+    t1 = float(page.evaluate(SIMTIME))
     page.mouse.up()
     page.close()
     assert problems == []
-    assert forces[4] > 1.0 and forces[0] == forces[2] == 0.0  # link 3's x force, only
-    assert pushed[2, 0] - still[2, 0] > 0.05  # the tip went the mouse's way (+x on screen)
+    assert forces[4] > 1.0 and forces[0] == forces[2] == 0.0, forces  # link 3's x force, only
+    # the tip went the mouse's way (+x on screen)
+    moved = pushed[2, 0] - still[2, 0]
+    assert moved > 0.05, f"tip moved {moved:+.3f} m from {t0:.2f} s to {t1:.2f} s, forces {forces}"
 
 
 def test_manifest_of_a_fitted_model(generic_emulator_dir):
