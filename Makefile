@@ -86,22 +86,31 @@ zoo-truck: $(STAMP)
 	$(BIN)/neuroanimator generate truck --out runs/truck-heldout.h5 --trajectories 2048 --steps 24 --seed 3 --chunk 512
 	$(BIN)/neuroanimator uncertainty $(ZOO)/truck --data runs/truck-heldout.h5
 
-# The lander: data ~3.5-5 min, then one stage ~6-9 min on two cores, which stops by itself (40
-# epochs without progress; 495 epochs), then a 4-step unrolled stage (~5 min, 238 epochs, stops
-# by itself). 20 % of the trajectories are landing approaches (see the Lander docstring).
-# Retrained on 2026-12-20 for the clearance features of encoding version 3 (Lander.features);
-# with them the unrolled stage lowers the median error at 1 s from 1.53 % to 1.34 % (before
-# them it had raised it, 1.71 % to 2.14 %, and was not run). The shipped one is the second
-# stage's output copied into the zoo, as its emulator.json records.
+# The lander: data ~3.5-8 min, then a one-step stage (~8.5 min on two cores, stops by itself: 40
+# epochs without progress; 487 epochs) and three unrolled stages of 4, 8 and 16 super steps
+# (0.5, 1 and 2 s windows: ~4, 10 and 9 min). 20 % of the trajectories are landing approaches
+# (see the Lander docstring). Retrained on 2026-12-24 with SiLU units and the longer unrolled
+# stages: the median error at 1 / 2 s went 1.34 / 5.46 % (tanh, 4-step stage) -> 1.14 / 4.53 %
+# (SiLU, 4-step) -> 1.10 / 4.20 % (8-step) -> 1.01 / 3.90 % (16-step). Every stage stopped by
+# itself except the 8-step one, which reached its 600 s limit after 258 epochs (on a faster or
+# slower machine, `--max-epochs 258` in place of the limit runs the same epochs; not rerun to
+# check). The shipped one is the last stage's output copied into the zoo, as its emulator.json
+# records.
 zoo-lander: $(STAMP)
 	$(BIN)/neuroanimator generate lander --out runs/lander-x4.h5 --trajectories 81920 --steps 32 --seed 1 --chunk 1024
-	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-clr \
-	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
+	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-silu \
+	  --hidden 128,128 --activation silu --delta kinematic --batch-size 512 --steps-per-epoch 500 \
 	  --max-epochs 3000 --max-seconds 1500 --patience 40 --decay-patience 20 --seed 0
-	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-clr-u4 \
-	  --init runs/lander-clr --unroll 4 --lr 3e-5 --batch-size 256 --steps-per-epoch 250 \
+	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-silu-u4 \
+	  --init runs/lander-silu --unroll 4 --lr 3e-5 --batch-size 256 --steps-per-epoch 250 \
 	  --max-seconds 600 --patience 30 --decay-patience 10 --seed 0
-	cp runs/lander-clr-u4/emulator.json runs/lander-clr-u4/weights.npz $(ZOO)/lander/
+	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-silu-u8 \
+	  --init runs/lander-silu-u4 --unroll 8 --lr 3e-5 --batch-size 128 --steps-per-epoch 250 \
+	  --max-seconds 600 --patience 30 --decay-patience 10 --seed 0
+	$(BIN)/neuroanimator train lander --data runs/lander-x4.h5 --out runs/lander-silu-u16 \
+	  --init runs/lander-silu-u8 --unroll 16 --lr 3e-5 --batch-size 64 --steps-per-epoch 250 \
+	  --max-seconds 600 --patience 30 --decay-patience 10 --seed 0
+	cp runs/lander-silu-u16/emulator.json runs/lander-silu-u16/weights.npz $(ZOO)/lander/
 	$(BIN)/neuroanimator generate lander --out runs/lander-heldout.h5 --trajectories 2048 --steps 32 --seed 3 --chunk 1024
 	$(BIN)/neuroanimator uncertainty $(ZOO)/lander --data runs/lander-heldout.h5
 
