@@ -351,8 +351,9 @@ def test_dragging_a_link_pushes_it(browser):
     # the next super steps' force, before the tip catches up
     page.wait_for_function(SIMULATED_S.format(t0 + 0.15), timeout=60000)
     forces = page.evaluate("window.neuroanimator.forces")
-    # half a second of pushing: the tip swings towards the mouse (on the teacher, too, a P-drag
-    # of 0.3-1 m from rest has moved it +0.38 to +0.65 m by then, its first swing's crest)
+    # half a second of pushing: the tip swings towards the mouse (a P-drag of 0.3-1 m from rest,
+    # stepped on the emulator and on the teacher alike, has moved it +0.37 to +0.80 m by then,
+    # near its first swing's crest)
     page.wait_for_function(SIMULATED_S.format(t0 + 0.5), timeout=60000)
     pushed = np.asarray(page.evaluate("window.neuroanimator.drawnPoints()")).reshape(-1, 3)
     t1 = float(page.evaluate(SIMTIME))
