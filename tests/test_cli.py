@@ -237,6 +237,26 @@ def test_bench_json(emu_dir, work):
     assert p.returncode == 1 and "give one emulator or --all" in p.stderr
 
 
+def test_bench_times_after_a_timed_warm_up():
+    """Each timing follows untimed calls lasting ``warmup_s``, not just a few calls: the other
+    side's run (an XLA teacher's worker threads) slows short calls for tens of ms after it."""
+    from neuroanimator.bench import _time
+
+    calls = []
+
+    def fn():
+        calls.append(time.perf_counter())
+        time.sleep(0.001)
+
+    sec = _time(fn, min_seconds=0.0, warmup=3, warmup_s=0.03)
+    assert 0.001 <= sec < 0.02
+    # warm-up calls for 30 ms, then one sizing the timed loop, then one timed
+    assert calls[-2] - calls[0] >= 0.03
+    calls.clear()
+    _time(fn, min_seconds=0.0, warmup=3, warmup_s=0.0)
+    assert len(calls) == 5  # three warm-up calls, one sizing the timed loop, one timed
+
+
 def test_emulate_writes_npz(emu_dir, work):
     res = ok_json(
         cli("emulate", emu_dir, "--out", "traj.npz", "--seconds", 0.5, "--json", cwd=work)

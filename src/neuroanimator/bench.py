@@ -24,19 +24,26 @@ from .evaluate import HELD_OUT_SEED, held_out
 from .machine import cpu, flops, peak_gflops
 from .models.base import AbstractTeacher
 
+#: seconds of untimed calls before each timing: the other side's run in between leaves caches
+#: and worker threads busy or cold for a while (measured on 2 cores, the dolphin's batch-1
+#: emulator step took 6.6 us just after its XLA teacher's call, 4.3 us 10-30 ms after, 3.8 us
+#: from 30 ms on; three warm-up calls, 0.5 ms, left bench's figure at 5.3 us)
+WARMUP_S = 0.05
 
-def _time(fn, min_seconds: float = 0.05, warmup: int = 3) -> float:
+
+def _time(fn, min_seconds: float = 0.05, warmup: int = 3, warmup_s: float = WARMUP_S) -> float:
     """Seconds per call of ``fn``, calling it enough times to last ``min_seconds``, after
-    ``warmup`` untimed calls (the other side's run in between leaves caches and idle worker
-    threads cold; measured here, that alone can triple a batch-1 timing). A call that lasts
-    longer than a second is its own measurement: cold caches are noise at that scale."""
+    untimed calls (at least ``warmup`` of them, lasting at least ``warmup_s``). A call that
+    lasts longer than a second is its own measurement: cold caches are noise at that scale."""
     t0 = time.perf_counter()
     fn()
     once = time.perf_counter() - t0
     if once > 1.0:
         return once
-    for _ in range(warmup - 1):
+    n = 1
+    while n < warmup or time.perf_counter() - t0 < warmup_s:
         fn()
+        n += 1
     t0 = time.perf_counter()
     fn()
     once = time.perf_counter() - t0
