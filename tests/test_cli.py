@@ -97,6 +97,21 @@ def test_help_lists_commands(work):
         assert verb in r.stdout
 
 
+def test_activation_help_names_every_activation():
+    """The ``--activation`` help of ``train`` and ``fit`` (written out: the CLI does not import
+    JAX to start) names exactly the activations the networks have."""
+    import typer
+
+    from neuroanimator.cli import app
+    from neuroanimator.emulator.networks import ACTIVATIONS
+
+    group = typer.main.get_command(app)
+    for verb in ("train", "fit"):
+        opt = next(p for p in group.commands[verb].params if p.name == "activation")
+        names = [w.strip(" .") for w in opt.help.replace(" or ", ", ").split(",")]
+        assert sorted(names) == sorted(ACTIVATIONS), verb
+
+
 def test_generate_wrote_dataset_and_is_idempotent(data_file, work):
     ds = na.data.load_dataset(data_file)
     assert ds.states.shape == (32, 7, 6) and ds.settings["seed"] == DATA_SEED
