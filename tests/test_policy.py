@@ -94,6 +94,42 @@ def test_feedback_rollout_is_the_open_rollout_of_its_controls():
     np.testing.assert_allclose(np.asarray(states), np.asarray(want), rtol=1e-6, atol=1e-6)
 
 
+def test_noisy_feedback_rollout_steps_with_the_error_model():
+    """``eps`` adds each super step's error as ``noisy_step`` does; zero ``eps`` is nominal."""
+    emu = na.load("pendulum")
+    rng = np.random.default_rng(1)
+    s0 = jnp.asarray(emu.teacher.sample_states(rng, 1)[0], jnp.float32)
+    u = jnp.asarray(emu.teacher.sample_controls(rng, 1, 10)[0], jnp.float32)
+    eps = jnp.asarray(rng.standard_normal((10, emu.spec.nstate)), jnp.float32)
+    f0 = jnp.zeros(emu.spec.nforce)
+    states, _ = rollout_feedback(emu, s0, lambda s, t: u[t], 10, eps=eps)
+    s, want = s0, [s0]
+    for t in range(10):
+        s = emu.noisy_step(s, u[t], f0, eps[t])
+        want.append(s)
+    np.testing.assert_allclose(np.asarray(states), np.stack(want), rtol=1e-5, atol=1e-5)
+    nominal, _ = rollout_feedback(emu, s0, lambda s, t: u[t], 10)
+    zero, _ = rollout_feedback(emu, s0, lambda s, t: u[t], 10, eps=jnp.zeros_like(eps))
+    np.testing.assert_allclose(np.asarray(zero), np.asarray(nominal), rtol=1e-6, atol=1e-6)
+    assert not np.allclose(np.asarray(states), np.asarray(nominal), atol=1e-4)
+
+
+def test_step_noise_trains_through_noisy_rollouts_and_needs_an_error_model():
+    emu = na.load("pendulum")
+    res = na.control.train_policy(emu, "reach", _tiny(iterations=20, step_noise=1.0))
+    assert res.policy.metadata["config"]["step_noise"] == 1.0
+    assert np.isfinite(res.history[-1]["validation_objective"])
+    bare = dataclasses.replace(emu, uncertainty=None)
+    with pytest.raises(ConfigError, match="error model"):
+        na.control.train_policy(bare, "reach", _tiny(iterations=20, step_noise=1.0))
+    # the family's default (2 for reach) falls back to nominal rollouts, saying so
+    with pytest.warns(UserWarning, match="no error model"):
+        res = na.control.train_policy(bare, "reach", _tiny(iterations=20))
+    assert res.policy.metadata["config"]["step_noise"] == 0.0
+    with pytest.raises(ConfigError, match="step_noise"):
+        na.control.train_policy(emu, "reach", _tiny(step_noise=-1.0))
+
+
 def _tiny(iterations=60, learning_rate=1e-2, **kw):
     return na.control.PolicyConfig(
         hidden=(32,),

@@ -1113,6 +1113,13 @@ def train_policy(
             "fitted to play (0: none); default: the task family's (256 for the dolphin)."
         ),
     ] = None,
+    step_noise: Annotated[
+        float | None,
+        typer.Option(
+            help="One-step error added to each training rollout's super steps, in deviations "
+            "of the emulator's error model (0: none); default: the task family's."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the training goals and weights.")] = 0,
     check: Annotated[
         int, typer.Option(help="Random held-out goals the policy is then played on the teacher.")
@@ -1146,6 +1153,7 @@ def train_policy(
         learning_rate=learning_rate,
         clock=periods,
         plans=plans,
+        step_noise=step_noise,
         seed=seed,
     )
     with _progress(as_json) as prog:

@@ -215,7 +215,13 @@ class PolicyConfig:
             else to the family's ``gait`` (0: none); None for ``PLAN_FIT_STEPS`` with plans
             and ``GAIT_FIT_STEPS`` with a gait. After a fit the learning rate warms up over
             ``WARMUP`` steps.
-        seed: seed of the goals, the starts' noise and the initial weights.
+        step_noise: the one-step error added to every super step of the training rollouts,
+            in deviations of the emulator's error model (``Emulator.noisy_step``; an emulator
+            without one is refused), so that the policy learns to correct the teacher's
+            departures from the emulator, not only the start's; the validation rollouts are
+            nominal. 0 for none; None for the family's (``GoalFamily.step_noise``; 0, with a
+            warning, for an emulator without an error model).
+        seed: seed of the goals, the starts' noise, the steps' noise and the initial weights.
     """
 
     hidden: tuple[int, ...] = (128, 128)
@@ -235,6 +241,7 @@ class PolicyConfig:
     plan_iterations: int = 300
     plan_rounds: int = 5
     imitate: int | None = None
+    step_noise: float | None = None
     seed: int = 0
 
     def validate(self) -> None:
@@ -254,6 +261,8 @@ class PolicyConfig:
             raise ConfigError("plans, plan_rounds and imitate must be 0 or more")
         if self.plan_iterations < 1:
             raise ConfigError("plan_iterations must be at least 1")
+        if self.step_noise is not None and not self.step_noise >= 0:
+            raise ConfigError("step_noise must be 0 or more")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -376,19 +385,26 @@ def _held_objective(family: GoalFamily, steps: int, hold: int):
     return held
 
 
-def _policy_loss(emulator: Emulator, family: GoalFamily, steps: int, hold: int):
-    """loss(policy, s0 (B, S), goal values (B, count), targets (B, S), horizons (B,)) -> the
-    mean ``_held_objective`` of the closed-loop emulated rollouts."""
+def _policy_loss(emulator: Emulator, family: GoalFamily, steps: int, hold: int, noise: float):
+    """loss(policy, s0 (B, S), goal values (B, count), targets (B, S), horizons (B,), key) ->
+    the mean ``_held_objective`` of the closed-loop emulated rollouts; with a ``key`` and
+    ``noise`` > 0, each super step's one-step error drawn from the emulator's error model
+    times ``noise`` (``rollout_feedback``'s ``eps``), else the nominal rollouts."""
     dt = emulator.spec.dt_super
     held = _held_objective(family, steps, hold)
+    S = emulator.spec.nstate
 
-    def one(policy, s0, values, target, horizon):
+    def one(policy, s0, values, target, horizon, key):
         ctrl = lambda s, t: policy(s, target, (horizon - t) * dt)  # noqa: E731
-        states, u = rollout_feedback(emulator, s0, ctrl, steps)
+        eps = None if key is None else noise * jax.random.normal(key, (steps, S), s0.dtype)
+        states, u = rollout_feedback(emulator, s0, ctrl, steps, eps=eps)
         return held(values, states, u, horizon)
 
-    def loss(policy, s0, values, targets, horizons):
-        per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))(policy, s0, values, targets, horizons)
+    def loss(policy, s0, values, targets, horizons, key=None):
+        keys = None if key is None or not noise else jax.random.split(key, s0.shape[0])
+        per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0, None if keys is None else 0))(
+            policy, s0, values, targets, horizons, keys
+        )
         return jnp.mean(per)
 
     return loss
@@ -480,7 +496,22 @@ def train_policy(
     elif fitted:
         policy = _imitate(policy, family.gait, seen, fit_steps)
 
-    loss = _policy_loss(emu, family, steps, hold)
+    step_noise = family.step_noise if config.step_noise is None else config.step_noise
+    if step_noise and emulator.uncertainty is None:
+        if config.step_noise is not None:
+            raise ConfigError(
+                f"step_noise {step_noise:g} needs the emulator's error model: fit one with "
+                "`neuroanimator uncertainty EMULATOR --data FILE`, or give step_noise 0"
+            )
+        warnings.warn(
+            f"this emulator has no error model, so the {base.name} policy trains through "
+            f"nominal rollouts, not with its family's step noise ({step_noise:g}); fit one "
+            "with `neuroanimator uncertainty EMULATOR --data FILE`",
+            stacklevel=2,
+        )
+        step_noise = 0.0
+    loss = _policy_loss(emu, family, steps, hold, step_noise)
+    noise_key = jax.random.fold_in(key, 1)  # the steps' noise: not the initial weights' key
     lr = config.learning_rate
     if fitted:  # a warm-up, so that the first steps do not throw the fitted gait away
         warm = max(1, min(WARMUP, iterations // 2))
@@ -494,9 +525,9 @@ def train_policy(
     opt_state = opt.init(params)
 
     @jax.jit
-    def update(params, opt_state, s0, values, targets, horizons):
+    def update(params, opt_state, s0, values, targets, horizons, key):
         def f(p):
-            return loss(eqx.combine(p, static), s0, values, targets, horizons)
+            return loss(eqx.combine(p, static), s0, values, targets, horizons, key)
 
         v, g = jax.value_and_grad(f)(params)
         upd, opt_state = opt.update(g, opt_state, params)
@@ -544,7 +575,13 @@ def train_policy(
         noise = rng.standard_normal((config.batch, pool.start.shape[1])).astype(np.float32)
         s0 = pool.start[idx] + config.start_noise * spread * noise
         params, opt_state, v = update(
-            params, opt_state, s0, pool.values[idx], pool.targets[idx], pool.horizons[idx]
+            params,
+            opt_state,
+            s0,
+            pool.values[idx],
+            pool.targets[idx],
+            pool.horizons[idx],
+            jax.random.fold_in(noise_key, it),
         )
         it += 1
         out_of_time = config.seconds is not None and time.perf_counter() - t_start > config.seconds
@@ -569,6 +606,7 @@ def train_policy(
             "plans": int(n_plans),
             "imitate": int(fit_steps),
             "iterations": int(iterations),
+            "step_noise": float(step_noise),
         },
         "steps": steps,
         "iterations": it,

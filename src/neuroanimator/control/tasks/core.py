@@ -272,6 +272,9 @@ class GoalFamily:
             emulator's open-loop plans for, by default (``PolicyConfig.plans``); 0 for none:
             for a family whose policy the gradient through its own rollouts alone does not
             teach (the dolphin's turns).
+        step_noise: the one-step error, in deviations of the emulator's error model, added
+            to each super step of the rollouts a policy of the family trains through, by
+            default (``PolicyConfig.step_noise``); 0 for none.
     """
 
     doc: str
@@ -284,6 +287,7 @@ class GoalFamily:
     gait: Callable[[Any], Any] | None = None
     clock: tuple[float, ...] = ()
     plans: int = 0
+    step_noise: float = 0.0
 
 
 def goal_task(

@@ -95,6 +95,10 @@ GOALS = {
         # random goals: each joint uniform in [-90°, 90°]
         lambda rng: [float(x) for x in rng.uniform(-90.0, 90.0, 3)],
         pose_goal_objective,
+        # a policy trained through rollouts with the error model's one-step errors (2 of its
+        # deviations) corrects the teacher's departures from the emulator: 43 of 50 random
+        # goals on the teacher against 38 through nominal rollouts (1 deviation: 42)
+        step_noise=2.0,
     ),
     "swing-up": GoalFamily("Q1,Q2,Q3 (as reach)", pose_goal_task, 3, None, pose_goal_objective),
 }
