@@ -119,6 +119,10 @@ def test_step_noise_trains_through_noisy_rollouts_and_needs_an_error_model():
     res = na.control.train_policy(emu, "reach", _tiny(iterations=20, step_noise=1.0))
     assert res.policy.metadata["config"]["step_noise"] == 1.0
     assert np.isfinite(res.history[-1]["validation_objective"])
+    # the same seed through nominal rollouts ends elsewhere: the noise reached the gradient
+    nominal = na.control.train_policy(emu, "reach", _tiny(iterations=20, step_noise=0.0))
+    a, b = (np.asarray(r.policy.net.weights[0]) for r in (res, nominal))
+    assert not np.allclose(a, b)
     bare = dataclasses.replace(emu, uncertainty=None)
     with pytest.raises(ConfigError, match="error model"):
         na.control.train_policy(bare, "reach", _tiny(iterations=20, step_noise=1.0))
