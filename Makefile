@@ -83,6 +83,10 @@ zoo-truck: $(STAMP)
 	$(BIN)/neuroanimator train truck --data runs/truck.h5 --out $(ZOO)/truck \
 	  --hidden 128,128 --activation tanh --delta kinematic --batch-size 512 --steps-per-epoch 500 \
 	  --max-seconds 300 --patience 16 --decay-patience 8 --seed 0
+	$(BIN)/neuroanimator train truck --data runs/truck.h5 --out runs/truck-u8 \
+	  --init $(ZOO)/truck --unroll 8 --lr 3e-5 --batch-size 128 --steps-per-epoch 250 \
+	  --max-seconds 540 --patience 30 --decay-patience 10 --seed 0
+	cp runs/truck-u8/emulator.json runs/truck-u8/weights.npz $(ZOO)/truck/
 	$(BIN)/neuroanimator generate truck --out runs/truck-heldout.h5 --trajectories 2048 --steps 24 --seed 3 --chunk 512
 	$(BIN)/neuroanimator uncertainty $(ZOO)/truck --data runs/truck-heldout.h5
 
