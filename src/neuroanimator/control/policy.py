@@ -525,7 +525,9 @@ def train_policy(
     opt_state = opt.init(params)
 
     @jax.jit
-    def update(params, opt_state, s0, values, targets, horizons, key):
+    def update(params, opt_state, s0, values, targets, horizons, it):
+        key = jax.random.fold_in(noise_key, it)  # iteration it's step noise, drawn in the call
+
         def f(p):
             return loss(eqx.combine(p, static), s0, values, targets, horizons, key)
 
@@ -572,8 +574,8 @@ def train_policy(
             stopped = "fitted to plans, no iterations through the emulator"
     while it < iterations:
         idx = rng.integers(0, len(pool.values), config.batch)
-        noise = rng.standard_normal((config.batch, pool.start.shape[1])).astype(np.float32)
-        s0 = pool.start[idx] + config.start_noise * spread * noise
+        jitter = rng.standard_normal((config.batch, pool.start.shape[1])).astype(np.float32)
+        s0 = pool.start[idx] + config.start_noise * spread * jitter
         params, opt_state, v = update(
             params,
             opt_state,
@@ -581,7 +583,7 @@ def train_policy(
             pool.values[idx],
             pool.targets[idx],
             pool.horizons[idx],
-            jax.random.fold_in(noise_key, it),
+            it,
         )
         it += 1
         out_of_time = config.seconds is not None and time.perf_counter() - t_start > config.seconds
