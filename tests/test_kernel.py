@@ -372,6 +372,27 @@ def test_step_takes_any_array_like_and_compiles_once():
     assert k.step(np.full(6, np.nan, np.float32), u, f) is None
 
 
+def test_buffered_call_is_the_step():
+    """``buffered``'s call reads its own buffers: the same output as ``step`` for inputs
+    written into them, an input kept between calls (written once) used again, a fresh output
+    array each call, and None for a non-finite input; no new compiled signature."""
+    W = np.random.default_rng(7).normal(size=(6, 9)).astype(np.float32) / 3
+    k = StepKernel(lambda s, u, f: s + jnp.tanh(W @ jnp.concatenate([s, u, f])), 6, 2, 1)
+    rng = np.random.default_rng(8)
+    buf = k.buffered()
+    buf.u[:] = u = rng.normal(size=2)
+    outs = []
+    for _ in range(3):
+        s, f = rng.normal(size=6), rng.normal(size=1)
+        buf.s[:], buf.f[:] = s, f
+        outs.append(buf.run())
+        np.testing.assert_array_equal(outs[-1], k.step(s, u, f))
+    assert outs[0] is not outs[1] and outs[0].dtype == np.float64
+    buf.s[0] = np.nan
+    assert buf.run() is None
+    assert len(k._mod.step.signatures) == 1
+
+
 def test_constant_matrices_multiply_by_columns_from_aligned_storage():
     """In the one-sample kernel a layer's matrix is stored by columns padded to whole
     64-byte vectors, at an aligned offset of a constant buffer that starts on a cache line

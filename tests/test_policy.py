@@ -205,6 +205,14 @@ def test_compiled_policy_is_the_policy(trained, monkeypatch):
         np.testing.assert_allclose(got, np.asarray(want), rtol=1e-5, atol=1e-6)
     bad = compiled.act(np.full(6, np.nan), g, 1.0)
     assert bad.shape == (3,) and not np.all(np.isfinite(bad))
+    actor = compiled.actor(g)  # the play's path: the goal held, the same controls
+    for s in t.sample_states(rng, 3):
+        np.testing.assert_allclose(actor(s, 0.75), compiled.act(s, g, 0.75), rtol=1e-6, atol=1e-7)
+    assert not np.all(np.isfinite(actor(np.full(6, np.nan), 1.0)))
+    with pytest.raises(ValueError, match="shape"):
+        actor(np.zeros(5), 1.0)
+    with pytest.raises(ValueError, match="shape"):
+        compiled.actor(g[:4])
     task = na.control.goal_task("pendulum", "reach", "30,-20,10")
     run = na.control.run_policy(compiled, task)
     assert run.backend == compiled.backend and run.act_us > 0

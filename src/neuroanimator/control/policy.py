@@ -136,9 +136,10 @@ class CompiledPolicy:
 
     It runs the host kernel translated from ``Policy.__call__`` itself (``kernel.StepKernel``,
     the state, goal state and time to go in its three input slots: measured 2.8-5.8 µs a call
-    back to back for 2×128 policies, against 350-390 µs for the jitted call; 14-29 µs between
-    teacher steps, which evict its weights and the whole Python call path from the caches: a
-    2×64 policy is only ~10 % faster there), or, where the
+    back to back for 2×128 policies, against 350-390 µs for the jitted call; more between
+    teacher steps, which evict its weights and the whole Python call path from the caches:
+    medians of 9-12 µs over a play for the pendulum, truck and lander through ``actor``, the
+    play's path, and ~3 µs more through ``act``), or, where the
     kernel is off (``NEUROANIMATOR_KERNEL=xla``, no numba) or cannot translate the policy, the
     jitted call (``backend`` says which). Made once (the kernel's first compile of a policy
     structure takes seconds; numba's cache keeps it between processes) and held by the caller.
@@ -171,9 +172,40 @@ class CompiledPolicy:
             )
             if u is not None:
                 return u
+        return self._xla(s, jnp.asarray(target, jnp.float32), tau)
+
+    def _xla(self, s, target, tau: float) -> np.ndarray:
         f32 = jnp.float32
-        u = _act(self.policy, jnp.asarray(s, f32), jnp.asarray(target, f32), jnp.asarray(tau, f32))
+        u = _act(self.policy, jnp.asarray(s, f32), target, jnp.asarray(tau, f32))
         return np.asarray(u, np.float64)
+
+    def actor(self, target) -> Callable[[np.ndarray, float], np.ndarray]:
+        """``act`` toward one goal: ``(s, tau) -> controls (U,)`` float64, the goal state
+        converted once. On the kernel a call copies the state and the time to go into
+        float32 buffers of the actor's own (``kernel.Buffered``) and runs the compiled
+        evaluation with no other work: played between the teacher's steps, which evict the
+        caches, that is ~3 µs less a call than ``act``. One actor per thread; a state of the
+        wrong shape is refused (``ValueError``); a non-finite one is answered by the jitted
+        call, as by ``act``."""
+        sp = self.policy.teacher.spec
+        goal = jnp.asarray(target, jnp.float32)
+        if goal.shape != (sp.nstate,):
+            raise ValueError(f"goal state of shape {goal.shape}, not ({sp.nstate},)")
+        if self._kernel is None:
+            return lambda s, tau: self._xla(s, goal, tau)
+        buf = self._kernel.buffered()
+        buf.u[:] = np.asarray(goal)
+        s_in, tau_in, run, n = buf.s, buf.f, buf.run, sp.nstate
+
+        def act(s, tau: float) -> np.ndarray:
+            if len(s) != n:  # (a check np.shape's dispatch makes ~0.5 µs dearer between steps)
+                raise ValueError(f"state of shape {np.shape(s)}, not ({n},)")
+            s_in[:] = s  # any other shape: numpy's ValueError
+            tau_in[0] = tau
+            u = run()
+            return u if u is not None else self._xla(s, goal, tau)
+
+        return act
 
 
 @dataclasses.dataclass(frozen=True)
@@ -912,12 +944,12 @@ def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None)
     t0 = time.perf_counter()
     image = mirrored_task(task)
     target = np.asarray((task if image is None else image[0]).target, np.float32)
-    act = compiled.act
+    act = compiled.actor(target)
     if image is not None:  # the policy sees the mirrored state; its controls are mirrored back
-        mirror = image[1]
+        mirror, toward = image[1], act
 
-        def act(s, g, tau):
-            return mirror.control(compiled.act(mirror.state(s), g, tau))
+        def act(s, tau):
+            return mirror.control(toward(mirror.state(s), tau))
 
     dt, T = teacher.spec.dt_super, task.horizon
     s = task.start_state()
@@ -925,7 +957,7 @@ def run_policy(policy: Policy | CompiledPolicy, task: Task, *, progress_fn=None)
     acting = 0.0
     for t in range(T):
         ta = time.perf_counter()
-        u = act(s, target, (T - t) * dt)
+        u = act(s, (T - t) * dt)
         acting += time.perf_counter() - ta
         s = teacher.simulate(s[None], u[None, None])[0, -1]
         states.append(s)

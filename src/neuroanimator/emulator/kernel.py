@@ -52,6 +52,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -104,6 +105,19 @@ _REF = re.compile(r"^([wc])\[(\d+)\]$")
 _F32 = np.dtype(np.float32)
 #: what the one-sample kernel's ``step`` returns: done, an input not finite, a wrong shape
 STEP_OK, STEP_NONFINITE, STEP_SHAPE = 0, 1, 2
+
+
+class Buffered(NamedTuple):
+    """A one-sample call of a ``StepKernel`` on float32 input buffers of its own
+    (``StepKernel.buffered``): write the inputs into ``s``, ``u`` and ``f`` (an input that
+    stays the same from call to call, a policy's goal over a play, once) and call ``run()``:
+    the output (nout,) float64, or None where an input is not finite (``u`` clipped to the
+    kernel's ``control_bounds`` as by ``step``). The buffers are the call's: one per thread."""
+
+    s: np.ndarray
+    u: np.ndarray
+    f: np.ndarray
+    run: Callable[[], np.ndarray | None]
 
 
 class Unsupported(Exception):
@@ -1408,6 +1422,22 @@ class StepKernel:
         if code == STEP_NONFINITE:
             return None
         raise BadShape(s.shape, u.shape, f.shape)
+
+    def buffered(self) -> Buffered:
+        """The one-sample step on buffers of its own (``Buffered``): a call does nothing
+        but the compiled step itself, no conversion, check or lookup, which is what counts
+        where the call runs between a teacher's steps that evict the caches (a pendulum
+        policy's evaluation there: 7.6 against 10.7 µs through ``step`` with its caller's
+        conversions, 2.9 against 4.1 back to back; ``/tmp`` probe)."""
+        S, U, F = self.shapes
+        s, u, f = np.zeros(S, _F32), np.zeros(U, _F32), np.zeros(F, _F32)
+        step, c, ci, nout, ok, empty = self._mod.step, self.c, self.ci, self.nout, STEP_OK, np.empty
+
+        def run() -> np.ndarray | None:
+            out = empty(nout, np.float64)
+            return out if step(s, u, f, out, c, ci) == ok else None
+
+        return Buffered(s, u, f, run)
 
 
 def _one_dimensional(s, u, f) -> None:
