@@ -161,6 +161,22 @@ def test_simulate_batch_independent(teacher):
         )
 
 
+def test_one_trajectory_is_mujoco_rollouts_to_the_bit(teacher):
+    """A MuJoCo teacher steps one trajectory itself (no ``mujoco.rollout`` call): the same
+    states to the bit as the rollout a batch of two takes, and none of the previous call's
+    solver warm start carried over (the same again after another trajectory)."""
+    from neuroanimator.models.mjcf import MjcfTeacher
+
+    if not isinstance(teacher, MjcfTeacher):
+        pytest.skip("not a MuJoCo teacher")
+    s0, u, f = inputs(teacher, 2, T)
+    pair = teacher.simulate(s0, u, f)
+    for i in (0, 1, 0):
+        np.testing.assert_array_equal(
+            teacher.simulate(s0[i : i + 1], u[i : i + 1], f[i : i + 1])[0], pair[i]
+        )
+
+
 def test_simulate_forces_default_zero_and_controls_clipped(teacher):
     sp = teacher.spec
     s0, u, f = inputs(teacher, B, T)

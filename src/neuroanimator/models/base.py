@@ -205,7 +205,7 @@ class AbstractTeacher(abc.ABC):
                 f"{sp.name}: forces must have shape {u.shape[:2] + (sp.nforce,)}, got {f.shape}"
             )
         for name, a in (("initial states", s0), ("controls", u), ("forces", f)):
-            if not np.all(np.isfinite(a)):
+            if not np.isfinite(a).all():  # (np.all's dispatch: ~1 µs a call more)
                 raise ModelError(f"{sp.name}: {name} contain NaN or inf")
         return s0, u, f
 

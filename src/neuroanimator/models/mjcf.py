@@ -27,7 +27,7 @@ _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 _CTRL_XFRC = mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_XFRC_APPLIED.value
 _W = mujoco.mjtWarning
 #: the warnings MuJoCo raises where it resets an unstable simulation
-_UNSTABLE = (_W.mjWARN_BADQACC, _W.mjWARN_BADQVEL, _W.mjWARN_BADQPOS)
+_UNSTABLE = np.array([_W.mjWARN_BADQACC, _W.mjWARN_BADQVEL, _W.mjWARN_BADQPOS], np.int64)
 
 
 def _offset(model: mujoco.MjModel, spec: int, bit: int) -> int:
@@ -79,6 +79,14 @@ class MjcfTeacher(AbstractTeacher):
         self._qpos0 = _offset(model, _FULL, mujoco.mjtState.mjSTATE_QPOS.value)
         self._qvel0 = _offset(model, _FULL, mujoco.mjtState.mjSTATE_QVEL.value)
         self._act0 = _offset(model, _FULL, mujoco.mjtState.mjSTATE_ACT.value)
+        #: where each state entry sits in MuJoCo's full-physics state vector
+        self._state_index = np.concatenate(
+            [
+                self._qpos0 + self.qpos_keep,
+                self._qvel0 + np.arange(model.nv),
+                self._act0 + np.arange(model.na),
+            ]
+        )
         data = mujoco.MjData(model)
         self._template = np.empty(mujoco.mj_stateSize(model, _FULL))
         mujoco.mj_getState(model, data, self._template, _FULL)
@@ -156,22 +164,24 @@ class MjcfTeacher(AbstractTeacher):
         ctrl[..., : self.model.nu] = u
         if self._force_index.size:
             ctrl[..., self.model.nu + self._force_index] = f
-        ctrl = np.repeat(ctrl, n, axis=1)
         nthread = 1 if B < 2 * self.nthread else self.nthread
         with self._lock:  # a Rollout's thread pool and scratch data serve one call at a time
             pool, datas = self._pool(nthread)
             used = datas if nthread > 1 else datas[:1]
-            for d in used:
-                for w in _UNSTABLE:
-                    d.warning[w].number = 0
-            state, _ = pool.rollout(
-                self.model,
-                datas if nthread > 1 else datas[0],
-                self.full_states(s0),
-                ctrl,
-                control_spec=_CTRL_XFRC,
-            )
-            unstable = sum(d.warning[w].number for d in used for w in _UNSTABLE)
+            for d in used:  # (the counts' array: a struct per warning costs ~1.5 µs each)
+                d.warning.number[_UNSTABLE] = 0
+            if B == 1:
+                one = self._one(datas[0], s0[0], ctrl[0], n)
+            else:
+                state, _ = pool.rollout(
+                    self.model,
+                    datas if nthread > 1 else datas[0],
+                    self.full_states(s0),
+                    np.repeat(ctrl, n, axis=1),
+                    control_spec=_CTRL_XFRC,
+                )
+                sub = state[:, n - 1 :: n]
+            unstable = sum(int(d.warning.number[_UNSTABLE].sum()) for d in used)
         if unstable:
             # MuJoCo resets a simulation whose accelerations, velocities or positions blow up
             # and carries on from the reference pose: the trajectory would be silently wrong
@@ -179,12 +189,36 @@ class MjcfTeacher(AbstractTeacher):
                 f"{self.spec.name}: the simulation became unstable ({unstable} times MuJoCo "
                 "reset it for NaN or huge values); a smaller timestep or milder inputs needed"
             )
+        if B == 1:
+            return one[None]
         out = np.empty((B, T + 1, npos + nv + na))
         out[:, 0] = s0
-        sub = state[:, n - 1 :: n]
         out[:, 1:, :npos] = sub[..., self._qpos0 + self.qpos_keep]
         out[:, 1:, npos : npos + nv] = sub[..., self._qvel0 : self._qvel0 + nv]
         out[:, 1:, npos + nv :] = sub[..., self._act0 : self._act0 + na]
+        return out
+
+    def _one(self, d: mujoco.MjData, s: np.ndarray, ctrl: np.ndarray, n: int) -> np.ndarray:
+        """One trajectory on the calling thread: state ``s`` (S,), ``ctrl`` (T, C) held over
+        ``n`` steps each -> (T+1, S). The same states as ``mujoco.rollout``'s to the bit (its
+        solver's warm start zeroed first, as rollout does) without its per-call checks and
+        copies, or ours for a batch: ~45 against ~170 µs for one pendulum super step, whose
+        memory traffic had evicted a policy's weights between its evaluations."""
+        m = self.model
+        full = self._template.copy()
+        full[self._state_index] = s
+        for a in self._quat_adr:  # as ``qpos_of``: quaternions normalized
+            q = full[self._qpos0 + self.qpos_keep[a] :][:4]
+            q[:] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        mujoco.mj_setState(m, d, full, _FULL)
+        d.qacc_warmstart[:] = 0
+        out = np.empty((len(ctrl) + 1, s.size))
+        out[0] = s
+        for t, c in enumerate(ctrl):
+            mujoco.mj_setState(m, d, c, _CTRL_XFRC)
+            mujoco.mj_step(m, d, nstep=n)
+            mujoco.mj_getState(m, d, full, _FULL)
+            out[t + 1] = full[self._state_index]
         return out
 
     def simulator_threads(self) -> int:
