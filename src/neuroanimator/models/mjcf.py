@@ -25,6 +25,11 @@ from .base import AbstractTeacher, ModelError
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 _CTRL_XFRC = mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_XFRC_APPLIED.value
+#: the most super steps of one trajectory that the teacher steps itself rather than through
+#: ``mujoco.rollout``: its Python loop costs ~1.7 µs a super step, rollout's fixed cost
+#: ~50-70 µs a call (one trajectory of the pendulum, 2026-12-24, 2-core EPYC: 0.44× rollout's
+#: time at 1 super step, 0.96× at 16, 1.01× at 40; the lander's 0.75×, 0.95×, 0.96×)
+ONE_MAX_STEPS = 16
 _W = mujoco.mjtWarning
 #: the warnings MuJoCo raises where it resets an unstable simulation
 _UNSTABLE = np.array([_W.mjWARN_BADQACC, _W.mjWARN_BADQVEL, _W.mjWARN_BADQPOS], np.int64)
@@ -159,7 +164,6 @@ class MjcfTeacher(AbstractTeacher):
 
     def _simulate(self, s0, u, f, n):
         B, T, _ = u.shape
-        nv, na, npos = self.model.nv, self.model.na, self.npos
         ctrl = np.zeros((B, T, self._ncontrol_full))
         ctrl[..., : self.model.nu] = u
         if self._force_index.size:
@@ -170,8 +174,8 @@ class MjcfTeacher(AbstractTeacher):
             used = datas if nthread > 1 else datas[:1]
             for d in used:  # (the counts' array: a struct per warning costs ~1.5 µs each)
                 d.warning.number[_UNSTABLE] = 0
-            if B == 1:
-                one = self._one(datas[0], s0[0], ctrl[0], n)
+            if B == 1 and T <= ONE_MAX_STEPS:
+                out = self._one(datas[0], s0[0], ctrl[0], n)[None]
             else:
                 state, _ = pool.rollout(
                     self.model,
@@ -180,7 +184,9 @@ class MjcfTeacher(AbstractTeacher):
                     np.repeat(ctrl, n, axis=1),
                     control_spec=_CTRL_XFRC,
                 )
-                sub = state[:, n - 1 :: n]
+                out = np.empty((B, T + 1, s0.shape[1]))
+                out[:, 0] = s0
+                out[:, 1:] = state[:, n - 1 :: n][..., self._state_index]
             unstable = sum(int(d.warning.number[_UNSTABLE].sum()) for d in used)
         if unstable:
             # MuJoCo resets a simulation whose accelerations, velocities or positions blow up
@@ -189,21 +195,15 @@ class MjcfTeacher(AbstractTeacher):
                 f"{self.spec.name}: the simulation became unstable ({unstable} times MuJoCo "
                 "reset it for NaN or huge values); a smaller timestep or milder inputs needed"
             )
-        if B == 1:
-            return one[None]
-        out = np.empty((B, T + 1, npos + nv + na))
-        out[:, 0] = s0
-        out[:, 1:, :npos] = sub[..., self._qpos0 + self.qpos_keep]
-        out[:, 1:, npos : npos + nv] = sub[..., self._qvel0 : self._qvel0 + nv]
-        out[:, 1:, npos + nv :] = sub[..., self._act0 : self._act0 + na]
         return out
 
     def _one(self, d: mujoco.MjData, s: np.ndarray, ctrl: np.ndarray, n: int) -> np.ndarray:
         """One trajectory on the calling thread: state ``s`` (S,), ``ctrl`` (T, C) held over
         ``n`` steps each -> (T+1, S). The same states as ``mujoco.rollout``'s to the bit (its
         solver's warm start zeroed first, as rollout does) without its per-call checks and
-        copies, or ours for a batch: ~45 against ~170 µs for one pendulum super step, whose
-        memory traffic had evicted a policy's weights between its evaluations."""
+        copies, or ours for a batch (``ONE_MAX_STEPS``): one pendulum super step through
+        ``simulate`` 93 against 170 µs, and the policy's evaluation between such steps, whose
+        memory traffic evicts its weights, ~1 µs cheaper."""
         m = self.model
         full = self._template.copy()
         full[self._state_index] = s
