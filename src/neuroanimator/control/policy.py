@@ -138,7 +138,7 @@ class CompiledPolicy:
     the state, goal state and time to go in its three input slots: measured 2.8-5.8 µs a call
     back to back for 2×128 policies, against 350-390 µs for the jitted call; more between
     teacher steps, which evict its weights and the whole Python call path from the caches:
-    medians of 9-12 µs over a play for the pendulum, truck and lander through ``actor``, the
+    medians of 8-12 µs over a play for the pendulum, truck and lander through ``actor``, the
     play's path, and ~3 µs more through ``act``), or, where the
     kernel is off (``NEUROANIMATOR_KERNEL=xla``, no numba) or cannot translate the policy, the
     jitted call (``backend`` says which). Made once (the kernel's first compile of a policy
