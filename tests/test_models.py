@@ -177,6 +177,17 @@ def test_one_trajectory_is_mujoco_rollouts_to_the_bit(teacher):
         )
 
 
+def test_an_unstable_trajectory_is_refused_alone_or_in_a_batch():
+    """MuJoCo resets a simulation that blows up; both the one-trajectory path and rollout's
+    report it instead of returning the reset trajectory."""
+    t = make_teacher("mjcf:hinge_chain")
+    s = np.zeros((2, t.spec.nstate))
+    s[:, list(t.velocity_index)] = 1e11  # beyond MuJoCo's largest allowed velocity
+    for b in (1, 2):
+        with pytest.raises(na.ModelError, match="unstable"):
+            t.simulate(s[:b], np.zeros((b, 1, t.spec.ncontrol)))
+
+
 def test_simulate_forces_default_zero_and_controls_clipped(teacher):
     sp = teacher.spec
     s0, u, f = inputs(teacher, B, T)
