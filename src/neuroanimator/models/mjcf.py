@@ -154,12 +154,14 @@ class MjcfTeacher(AbstractTeacher):
         return self._pools[nthread]
 
     def full_states(self, s: np.ndarray) -> np.ndarray:
-        """(B, nstate) states -> (B, nfullphysics) MuJoCo full-physics state vectors."""
-        nq, nv = self.model.nq, self.model.nv
+        """(B, nstate) states -> (B, nfullphysics) MuJoCo full-physics state vectors: the
+        reference data's (left-out positions at ``qpos0``), the state's entries at
+        ``_state_index``, quaternions normalized (as ``qpos_of``)."""
         full = np.tile(self._template, (s.shape[0], 1))
-        full[:, self._qpos0 : self._qpos0 + nq] = self.qpos_of(s)
-        full[:, self._qvel0 : self._qvel0 + nv] = s[:, self.npos : self.npos + nv]
-        full[:, self._act0 : self._act0 + self.model.na] = s[:, self.npos + nv :]
+        full[:, self._state_index] = s
+        for a in self._quat_adr:
+            q = full[:, self._qpos0 + self.qpos_keep[a] :][:, :4]
+            q[:] = q / np.linalg.norm(q, axis=-1, keepdims=True)
         return full
 
     def _simulate(self, s0, u, f, n):
@@ -205,11 +207,7 @@ class MjcfTeacher(AbstractTeacher):
         ``simulate`` 93 against 170 µs, and the policy's evaluation between such steps, whose
         memory traffic evicts its weights, ~1 µs cheaper."""
         m = self.model
-        full = self._template.copy()
-        full[self._state_index] = s
-        for a in self._quat_adr:  # as ``qpos_of``: quaternions normalized
-            q = full[self._qpos0 + self.qpos_keep[a] :][:4]
-            q[:] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        full = self.full_states(s[None])[0]
         mujoco.mj_setState(m, d, full, _FULL)
         d.qacc_warmstart[:] = 0
         out = np.empty((len(ctrl) + 1, s.size))
