@@ -1,12 +1,13 @@
-"""Control benchmark: gradient descent through the emulator (open loop and MPC) against
-simulated annealing and CMA-ES on the teacher, per task, in one process; prints JSON.
+"""Control benchmark: gradient descent through the emulator (open loop and MPC) and iLQR's
+feedback law through it against simulated annealing and CMA-ES on the teacher, per task, in
+one process; prints JSON.
 
 Every method is judged by the task's success test on the teacher. Wall time to success:
 - gradient, open loop: synthesis with the best restarts played on the teacher every ``chunk``
   iterations (one batched teacher call), stopping at the first success; the jit compilation
   is done by an untimed warm-up run and reported separately (``compile_s``);
-- gradient, closed loop (MPC): the whole receding-horizon run (planning and teacher steps),
-  after an untimed warm-up run;
+- gradient, closed loop (MPC), and iLQR (``ilqr-mpc``): the whole receding-horizon run
+  (planning and teacher steps), after an untimed warm-up run;
 - baselines: from the start of the search to the first teacher trajectory that succeeds, or
   the budget.
 
@@ -135,6 +136,21 @@ def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
         "emulator_evaluations": res.emulator_evaluations,
         "teacher_evaluations": res.teacher_evaluations,
     }
+
+
+def ilqr_mpc_run(emu, task, seed: int, iterations: int) -> dict:
+    """iLQR's feedback law, re-planned every ``task.replan_every`` super steps with
+    ``ILQRConfig``'s defaults (``na.control.solve(..., method="ilqr")``, what ``control
+    --method ilqr`` runs), after an untimed warm-up run on seed 0 that compiles it. iLQR draws
+    nothing at random: every seed plays the same controls, and the seeds time it again."""
+    warm_s = None
+    if seed == 0:
+        t0 = time.perf_counter()
+        na.control.solve(emu, task, key=jax.random.key(0), method="ilqr")
+        warm_s = _r(time.perf_counter() - t0)
+    res = na.control.solve(emu, task, key=jax.random.key(seed), method="ilqr")
+    figures = {k: v for k, v in res.figures.items() if k not in ("history", "history_s")}
+    return {**_outcome(res), "warmup_run_s": warm_s, **figures}
 
 
 def baseline(name: str, teacher, task, seed: int, budget_s: float) -> dict:
@@ -311,6 +327,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--baseline-seeds", type=int, default=1, help="seeds per baseline")
     ap.add_argument("--baselines", nargs="*", default=list(BASELINES))
     ap.add_argument(
+        "--methods",
+        nargs="*",
+        default=["gradient-open-loop", "gradient-mpc", "ilqr-mpc"],
+        choices=["gradient-open-loop", "gradient-mpc", "ilqr-mpc"],
+        help="the methods through the emulator to run on each task",
+    )
+    ap.add_argument(
         "--emulator",
         nargs="*",
         default=[],
@@ -368,7 +391,9 @@ def main(argv: list[str] | None = None) -> dict:
         "jax_backend": jax.default_backend(),
         "tasks": {},
     }
-    gradient = {"gradient-open-loop": gradient_open, "gradient-mpc": gradient_mpc}
+    every = {"gradient-open-loop": gradient_open, "gradient-mpc": gradient_mpc}
+    every["ilqr-mpc"] = ilqr_mpc_run
+    gradient = {k: every[k] for k in args.methods}
     for model in models:
         emu = na.load(paths.get(model, model))
         for task in tasks_for(model):

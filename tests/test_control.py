@@ -271,6 +271,45 @@ def test_cli_control_smoke(tmp_path):
     assert json.loads((tmp_path / "C" / "task.json").read_text())["name"] == "reach"
 
 
+def test_cli_control_by_ilqr(tmp_path):
+    r = cli(
+        "control", "pendulum", "--task", "reach", "--method", "ilqr", "--iterations", 3,
+        "--replan-iterations", 1, "--replan-every", 10, "--json", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["method"] == "ilqr-mpc" and res["replans"] == 3  # 30 super steps, every 10
+    assert isinstance(res["success"], bool) and len(res["history"]) == 3
+    for bad, why in (
+        (["--method", "nope"], "unknown method 'nope'"),
+        (["--method", "ilqr", "--open-loop"], "no open loop"),
+        (["--method", "ilqr", "--refine", "1"], "--method is for planning"),
+    ):
+        r = cli("control", "pendulum", *bad, "--json", cwd=tmp_path)
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        assert why in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_tasks_declare_their_method(emu):
+    """iLQR by default where it measured best (swing-up, the reach family's goals), and the
+    task's method is what ``solve`` runs unless told, falling back to gradient where iLQR does
+    not apply."""
+    swing = na.control.get_task("pendulum", "swing-up")
+    assert swing.method == "ilqr" and na.control.get_task("truck", "park").method == "gradient"
+    assert na.control.goal_task("pendulum", "reach", "30,20,10").method == "ilqr"
+    assert na.control.method_for(swing) == "ilqr"
+    assert na.control.method_for(swing, closed_loop=False) == "gradient"
+    assert na.control.method_for(swing, "gradient") == "gradient"
+    with pytest.raises(ConfigError, match="no open loop"):
+        na.control.method_for(swing, "ilqr", closed_loop=False)
+    with pytest.raises(ConfigError, match="unknown method"):
+        dataclasses.replace(swing, method="newton")
+    task = dataclasses.replace(na.control.get_task("pendulum", "reach"), horizon=6)
+    cfg = na.control.ILQRConfig(iterations=2, replan_iterations=1)
+    sol = na.control.solve(emu, task, key=jax.random.key(0), method="ilqr", ilqr=cfg)
+    assert sol.method == "ilqr-mpc" and sol.figures["replans"] == 2  # every 5: steps 0 and 5
+
+
 def test_cli_control_bad_task(tmp_path):
     r = cli("control", "pendulum", "--task", "nope", "--json", cwd=tmp_path)
     assert r.returncode == 1 and "Traceback" not in r.stderr

@@ -850,6 +850,15 @@ def control(
             "method, MPC for swing-up, park and land).",
         ),
     ] = None,
+    method: Annotated[
+        str | None,
+        typer.Option(
+            help="gradient: shooting by gradient descent (MPC or one open-loop plan); ilqr: "
+            "an iLQR feedback law through the emulator, each control from the teacher's "
+            "state, re-planned every --replan-every super steps (default: the task's own: "
+            "ilqr for swing-up, reach, land and the pose and point tasks).",
+        ),
+    ] = None,
     teacher_checks: Annotated[
         bool,
         typer.Option(
@@ -858,18 +867,22 @@ def control(
             "at the first that succeeds; off: one plan, judged once at the end.",
         ),
     ] = True,
-    iterations: Annotated[int, typer.Option(help="Optimizer steps of the (first) plan.")] = 400,
+    iterations: Annotated[
+        int | None,
+        typer.Option(help="Optimizer steps of the (first) plan (default 400; iLQR 50)."),
+    ] = None,
     restarts: Annotated[int, typer.Option(help="Random restarts optimized together.")] = 8,
     replan_every: Annotated[
         int | None,
         typer.Option(
-            help="Closed loop: super steps per re-plan (default: the task's own: 2 for "
-            "swing-up, 1 for land, else 5)."
+            help="Closed loop: super steps per re-plan (default: the task's own, by "
+            "gradient: 2 for swing-up, 1 for land, else 5; iLQR: 5)."
         ),
     ] = None,
     replan_iterations: Annotated[
-        int, typer.Option(help="Closed loop: optimizer steps per re-plan.")
-    ] = 100,
+        int | None,
+        typer.Option(help="Closed loop: optimizer steps per re-plan (default 100; iLQR 5)."),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the random restarts.")] = 0,
     envelope_weight: Annotated[
         float,
@@ -905,10 +918,8 @@ def control(
     from neuroanimator.errors import ConfigError
     from neuroanimator.models.generic import GenericMjcf
 
-    counts = [iterations, restarts, replan_iterations]
-    if replan_every is not None:
-        counts.append(replan_every)
-    if min(counts) < 1:
+    counts = [restarts, iterations, replan_iterations, replan_every]
+    if min(n for n in counts if n is not None) < 1:
         raise ConfigError("--iterations, --restarts, --replan-every, --replan-iterations >= 1")
     if refine < 0:
         raise ConfigError("--refine must be 0 or more rounds")
@@ -954,13 +965,22 @@ def control(
         if seconds is not None or start is not None:
             raise ConfigError(f"--seconds and --start need --goal for {model!r}")
         task = na.control.get_task(teacher.spec.name, task_name)
+    if method is not None and (refine or (policy is not None and not seed_mpc)):
+        raise ConfigError("--method is for planning: not with --refine or a policy's play")
+    method = na.control.method_for(
+        task,
+        method,
+        closed_loop=closed_loop,
+        schedule=schedule,
+        policy=pol if seed_mpc else None,
+    )
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     key = jax.random.key(seed)
     plan = na.control.plan_for(
         closed_loop,
-        iterations=iterations,
+        iterations=iterations or 400,
         restarts=restarts,
-        replan_iterations=replan_iterations,
+        replan_iterations=replan_iterations or 100,
         teacher_checks=teacher_checks,
         envelope_weight=envelope_weight,
     )
@@ -995,7 +1015,10 @@ def control(
                 "teacher_evaluations": res.teacher_evaluations,
             }
         else:
-            what = "MPC (super steps)" if closed_loop else "gradient descent (iterations)"
+            if method == "ilqr":
+                what = "iLQR feedback (super steps)"
+            else:
+                what = "MPC (super steps)" if closed_loop else "gradient descent (iterations)"
             bar = _lazy_bar(prog, f"{model} {task.name}: {what}")
             res = na.control.solve(
                 emu,
@@ -1007,6 +1030,11 @@ def control(
                 progress_fn=bar,
                 schedule=schedule,
                 policy=pol if seed_mpc else None,
+                method=method,
+                ilqr=na.control.ILQRConfig(
+                    **({"iterations": iterations} if iterations else {}),
+                    **({"replan_iterations": replan_iterations} if replan_iterations else {}),
+                ),
             )
             verdict, controls, method, extra = res.verdict, res.controls, res.method, res.figures
             if seed_mpc:

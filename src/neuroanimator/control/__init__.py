@@ -12,6 +12,7 @@
 from . import objectives
 from .baselines import BASELINES, BaselineConfig, BaselineResult, annealing, cma_es
 from .generic import generic_task, point_task, pose_task
+from .ilqr import ILQRConfig, ilqr_mpc
 from .mpc import MPCConfig, MPCResult, mpc
 from .policy import (
     CompiledPolicy,
@@ -25,7 +26,7 @@ from .policy import (
     train_policy,
 )
 from .refine import RefineConfig, RefineResult, refine
-from .solve import Solution, plan_for, solve
+from .solve import Solution, method_for, plan_for, solve
 from .synthesize import (
     SynthConfig,
     SynthesisResult,
@@ -54,6 +55,7 @@ __all__ = [
     "MPCConfig",
     "MPCResult",
     "CompiledPolicy",
+    "ILQRConfig",
     "Policy",
     "PolicyConfig",
     "PolicyRun",
@@ -72,7 +74,9 @@ __all__ = [
     "goal_help",
     "goal_schedule",
     "goal_task",
+    "ilqr_mpc",
     "load_policy",
+    "method_for",
     "mpc",
     "objectives",
     "plan_for",

@@ -64,13 +64,16 @@ def rollout_jax(emulator: Emulator, s0, u, f, *, t0=None, unroll: int = 1):
     return jnp.concatenate([s0[None], traj], axis=0)
 
 
-def rollout_feedback(emulator: Emulator, s0, controller, steps: int, f=None, eps=None):
+def rollout_feedback(emulator: Emulator, s0, controller, steps: int, f=None, eps=None, *, t0=None):
     """Closed-loop rollout of one sample: the control of each super step is
     ``controller(s_t, t)`` of the state reached, s0 (S,) -> states (T+1, S), s0 first, and
     controls (T, U); pushes ``f (T, F)`` (default none). Pure, jittable and differentiable
     through the emulator and the controller (a policy trained by backpropagation through
     time). ``eps (T, S)``: each super step's one-step error, in deviations of the emulator's
-    error model, added as ``Emulator.noisy_step`` adds it (None: the nominal rollout)."""
+    error model, added as ``Emulator.noisy_step`` adds it (None: the nominal rollout).
+    ``t0`` (possibly traced): the steps with index < t0 keep the state at s0, as
+    ``rollout_jax``'s do (steps already executed; the controller's controls there are
+    returned as it gives them)."""
     if f is None:
         f = jnp.zeros((steps, emulator.spec.nforce), jnp.float32)
 
@@ -78,6 +81,8 @@ def rollout_feedback(emulator: Emulator, s0, controller, steps: int, f=None, eps
         t, ft, et = x
         u = controller(s, t)
         s1 = emulator.step(s, u, ft) if et is None else emulator.noisy_step(s, u, ft, et)
+        if t0 is not None:
+            s1 = jnp.where(t >= t0, s1, s)
         return s1, (s1, u)
 
     _, (traj, u) = jax.lax.scan(body, s0, (jnp.arange(steps), f, eps))

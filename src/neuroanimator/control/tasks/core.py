@@ -40,6 +40,9 @@ from ...models import make
 from ...models.base import _xp
 from ..objectives import Objective
 
+#: the methods a task may be solved by (``Task.method``)
+METHODS = ("gradient", "ilqr")
+
 #: success(teacher, states (T+1, S), controls (T, U)) -> (success, {error name: value})
 SuccessFn = Callable[[object, np.ndarray, np.ndarray], tuple[bool, dict[str, float]]]
 
@@ -69,6 +72,9 @@ class Task:
         goal: the goal values of a task made from its family's goal (``goal_task``), else
             None; planners then trace the objective as ``family.objective(goal, horizon)``,
             so that plans toward other goals of the same horizon compile nothing.
+        method: how the task is solved by default (``solve``): "gradient" (shooting by
+            gradient descent: MPC or one open-loop plan, as ``closed_loop`` says) or "ilqr"
+            (an iLQR feedback law played on the teacher and re-planned, ``ilqr_mpc``).
     """
 
     name: str
@@ -83,6 +89,11 @@ class Task:
     closed_loop: bool = False
     replan_every: int = 5
     goal: tuple[float, ...] | None = None
+    method: str = "gradient"
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ConfigError(f"unknown method {self.method!r}; choose {' or '.join(METHODS)}")
 
     def start_state(self) -> np.ndarray:
         return np.asarray(self.start, dtype=np.float64)
@@ -107,6 +118,7 @@ class Task:
             "target": None if self.target is None else list(self.target),
             "nominal": None if self.nominal is None else list(self.nominal),
             "closed_loop": self.closed_loop,
+            "method": self.method,
             **({"goal": list(self.goal)} if self.goal is not None else {}),
             "description": self.description,
             "objective_terms": [[n, w] for n, w, _ in self.objective.terms],

@@ -29,6 +29,7 @@ def _pendulum_pose_task(
     effort: float = 1e-3,
     closed_loop: bool = False,
     replan_every: int = 5,
+    method: str = "gradient",
 ) -> Task:
     teacher = make("pendulum")
     tgt = np.asarray(target, dtype=np.float64)
@@ -47,6 +48,7 @@ def _pendulum_pose_task(
         target=tuple(float(x) for x in tgt),
         closed_loop=closed_loop,
         replan_every=replan_every,
+        method=method,
     )
 
 
@@ -83,6 +85,9 @@ def pose_goal_task(angles_deg: Sequence[float], seconds: float | None = None) ->
         f"{T * make('pendulum').spec.dt_super:g} s ({T} super steps): every link tip within "
         f"{PENDULUM_TIP_TOL * 100:g} cm and every joint slower than {PENDULUM_MAX_SPEED:g} rad/s",
         closed_loop=True,
+        # iLQR's feedback law: 50 of 50 random goals (goal seed 10) in a median 0.53 s, where
+        # gradient MPC took 3.6 s for the same 50
+        method="ilqr",
     )
 
 
@@ -117,6 +122,8 @@ def tasks() -> list[Task]:
             # balancing upright at the end: re-planning every 5 super steps ended too fast
             # (1.13 rad/s) for 1 seed of 3, every 3 for 2 of 5 (1.14-1.19), every 2 for none
             replan_every=2,
+            # iLQR's feedback law swings it up in ~0.5 s (gradient MPC: ~5 s)
+            method="ilqr",
         ),
         _pendulum_pose_task(
             "reach",

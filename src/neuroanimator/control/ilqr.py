@@ -1,0 +1,305 @@
+"""Closed loop with feedback (beyond the paper): iterative LQR through the emulator.
+
+Gradient shooting (``synthesize``, ``mpc``) plans open-loop controls; between two re-plans the
+teacher plays them blind. On a body that falls over without feedback (poles balanced on a
+cart) the plans that shooting finds through dozens of unstable super steps spin the poles
+round rather than hold them up, and an open segment lets the teacher's small departures from
+the emulator grow. iLQR (Li & Todorov 2004; the regularized form of Tassa, Erez & Todorov
+2012, with its box-constrained step in one pass of projected Newton) plans a controller
+instead of a sequence: along a plan it linearizes the emulator's super step (``jax.jacfwd``:
+A_t = ∂s_{t+1}/∂s_t, B_t = ∂s_{t+1}/∂u_t), takes the task objective's gradient and the
+per-step blocks of its Hessian (cross-time couplings left out, each block projected onto the
+positive semidefinite cone), and solves the Riccati recursion backwards for a change k_t of
+the plan and a gain K_t. A line search over step sizes (all of them in one batched rollout)
+accepts the best closed-loop rollout that lowers the objective, with Levenberg–Marquardt
+damping of the control Hessian. The result is the law
+
+    u_t = clip(ū_t + K_t (s_t − s̄_t), control_low, control_high),
+
+which ``ilqr_mpc`` plays on the teacher one
+super step at a time, each control from the state the teacher reached, and re-plans (a few
+iterations warm-started from the law itself) every ``replan_every`` super steps. The whole
+optimization runs inside one ``jax.jit``; plans toward any goal of a family with the same
+horizon share one compilation, as ``Planner``'s do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..emulator.emulator import Emulator
+from ..emulator.rollout import fold, rollout_feedback
+from ..errors import ConfigError
+from .mpc import MPCResult
+from .synthesize import ProgressFn, _bounds, _check_task, judge
+from .tasks import Task
+from .tasks.core import goal_family
+
+#: the line search's step sizes, tried together in one batched rollout
+ALPHAS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)
+#: the bounds of the Levenberg–Marquardt damping (relative to the control Hessian's scale)
+MIN_DAMPING, MAX_DAMPING = 1e-6, 1e6
+
+
+@dataclasses.dataclass(frozen=True)
+class ILQRConfig:
+    """Settings of iLQR planning and its receding-horizon loop.
+
+    Attributes:
+        iterations: iLQR iterations of the first plan.
+        replan_iterations: iterations of each re-plan (warm-started from the current law).
+        replan_every: super steps played on the teacher between re-plans; the gains act at
+            every super step.
+        damping: the initial Levenberg–Marquardt damping of the control Hessian (relative to
+            its scale) of each plan; multiplied by 10 after a rejected step, divided by 3
+            after an accepted one, within [MIN_DAMPING, MAX_DAMPING].
+    """
+
+    iterations: int = 50
+    replan_iterations: int = 5
+    replan_every: int = 5
+    damping: float = 1e-2
+
+    def validate(self) -> None:
+        if self.iterations < 1 or self.replan_iterations < 1 or self.replan_every < 1:
+            raise ConfigError("iterations, replan_iterations and replan_every must be >= 1")
+        if not self.damping > 0:
+            raise ConfigError("damping must be positive")
+
+
+def _psd(h, floor):
+    """The symmetric matrices h (..., n, n) with their eigenvalues raised to ``floor``."""
+    w, v = jnp.linalg.eigh(0.5 * (h + jnp.swapaxes(h, -1, -2)))
+    return (v * jnp.maximum(w, floor)[..., None, :]) @ jnp.swapaxes(v, -1, -2)
+
+
+def _clamp_step(lo, hi):
+    """``clamped(quu, qu, qux, ut) -> (k, K)``: the step of controls ``ut`` (U,) inside
+    [lo, hi] that minimizes ½kᵀQuu k + Quᵀk: the Newton step, then the controls it pushes
+    past a bound held there and the free ones solved again given them (exact with one
+    control, one pass of projected Newton with more), and the held ones' gains zero."""
+
+    def clamped(quu, qu, qux, ut):
+        k0 = -jnp.linalg.solve(quu, qu)
+        k1 = jnp.clip(ut + k0, lo, hi) - ut
+        held = ((ut + k0 < lo) | (ut + k0 > hi)).astype(quu.dtype)
+        free = 1.0 - held
+        qff = quu * free[:, None] * free[None, :] + jnp.diag(held)
+        inv = jnp.linalg.inv(qff) * free[:, None] * free[None, :]
+        k = held * k1 - inv @ (qu + quu @ (held * k1))
+        k = jnp.clip(ut + k, lo, hi) - ut
+        return k, -inv @ qux
+
+    return clamped
+
+
+def _machinery(emulator: Emulator, objective, T: int):
+    """The pure pieces of one plan, on controls u (T, U) inside the bounds:
+    ``closed(s0, t0, u_past, u, s, K, k, alpha) -> (states, controls, objective)`` (a
+    closed-loop rollout of the law, its controls clipped to the bounds) and
+    ``backward(t0, u_past, u, s, mu) -> (k, K)``."""
+    teacher = emulator.teacher
+    mid, half = _bounds(teacher)
+    lo, hi = mid - half, mid + half
+    S, U, F = teacher.spec.nstate, teacher.spec.ncontrol, teacher.spec.nforce
+    f = jnp.zeros((T, F), jnp.float32)
+    steps = jnp.arange(T)
+    eye = jnp.eye(U, dtype=jnp.float32)
+
+    def cost(states, u, t0, u_past):
+        return objective(states, jnp.where((steps < t0)[:, None], u_past, u))
+
+    def closed(s0, t0, u_past, u, s, K, k, alpha):
+        def ctrl(x, t):
+            ut = jnp.clip(u[t] + alpha * k[t] + K[t] @ (x - s[t]), lo, hi)
+            return jnp.where(t < t0, u_past[t], ut)
+
+        states, un = rollout_feedback(emulator, s0, ctrl, T, f, t0=t0)
+        un = jnp.where((steps < t0)[:, None], u, un)  # the held steps keep the plan's own
+        return states, un, cost(states, un, t0, u_past)
+
+    clamped = _clamp_step(lo, hi)
+
+    def backward(t0, u_past, u, s, mu):
+        live = steps >= t0
+        A, B = jax.vmap(jax.jacfwd(emulator.step, argnums=(0, 1)))(s[:-1], u, f)
+        gx, gu = jax.grad(cost, argnums=(0, 1))(s, u, t0, u_past)
+
+        def block(t):
+            def at(z):
+                return cost(s.at[t].set(z[:S]), u.at[t].set(z[S:]), t0, u_past)
+
+            return jax.hessian(at)(jnp.concatenate([s[t], u[t]]))
+
+        H = jax.vmap(block)(steps)
+        HT = jax.hessian(lambda z: cost(s.at[T].set(z), u, t0, u_past))(s[T])
+        lxx = _psd(H[:, :S, :S], 0.0)
+        luu, lux = H[:, S:, S:], H[:, S:, :S]
+
+        def back(carry, xs):
+            vx, vxx = carry
+            a, b, lx, lu, hxx, huu, hux, ut, on = xs
+            qx, qu = lx + a.T @ vx, lu + b.T @ vx
+            qxx = hxx + a.T @ vxx @ a
+            quu = huu + b.T @ vxx @ b
+            qux = hux + b.T @ vxx @ a
+            scale = jnp.maximum(jnp.trace(quu) / U, 1e-6)
+            quu = _psd(quu, 0.0) + mu * scale * eye
+            k, K = clamped(quu, qu, qux, ut)
+            k, K = jnp.where(on, k, 0.0), jnp.where(on, K, 0.0)
+            vx = qx + K.T @ quu @ k + K.T @ qu + qux.T @ k
+            vxx = qxx + K.T @ quu @ K + K.T @ qux + qux.T @ K
+            return (vx, 0.5 * (vxx + vxx.T)), (k, K)
+
+        xs = (A, B, gx[:-1], gu, lxx, luu, lux, u, live)
+        _, (k, K) = jax.lax.scan(back, (gx[T], _psd(HT, 0.0)), xs, reverse=True)
+        return k, K
+
+    return closed, backward
+
+
+@functools.partial(jax.jit, static_argnames=("task", "family", "horizon"))
+def _ilqr_run(emulator: Emulator, law, s0, t0, u_past, goal, iterations, *, task, family, horizon):
+    """``iterations`` iLQR iterations from ``law`` = (u (T, U) nominal controls, s (T+1, S)
+    nominal states, K (T, U, S) gains, J the nominal's objective, mu the damping), its nominal first
+    replayed closed loop from ``s0`` at ``t0`` (so a re-plan starts from the law's own
+    behaviour from the teacher's state); returns the new law, its gains recomputed at the
+    final nominal."""
+    T = horizon
+    objective = task.objective if family is None else family.objective(goal, T)
+    closed, backward = _machinery(fold(emulator), objective, T)
+    u, s, K, _, mu = law
+    zero = jnp.zeros_like(u)
+    s, u, J = closed(s0, t0, u_past, u, s, K, zero, 0.0)
+    alphas = jnp.asarray(ALPHAS, jnp.float32)
+
+    def iterate(_, carry):
+        u, s, J, mu, K = carry
+        k, Kn = backward(t0, u_past, u, s, mu)
+        trial = jax.vmap(lambda a: closed(s0, t0, u_past, u, s, Kn, k, a))(alphas)
+        Js = jnp.where(jnp.isfinite(trial[2]), trial[2], jnp.inf)
+        best = jnp.argmin(Js)
+        ok = Js[best] < J
+        s = jnp.where(ok, trial[0][best], s)
+        u = jnp.where(ok, trial[1][best], u)
+        J = jnp.where(ok, Js[best], J)
+        K = jnp.where(ok, Kn, K)
+        mu = jnp.clip(jnp.where(ok, mu / 3.0, mu * 10.0), MIN_DAMPING, MAX_DAMPING)
+        return u, s, J, mu, K
+
+    # a traced count: one compilation serves the first plan and the re-plans
+    u, s, J, mu, K = jax.lax.fori_loop(0, iterations, iterate, (u, s, J, mu, K))
+    # the gains of the final nominal at the least damping: once converged every further step
+    # is refused and mu climbs, and gains of a heavily damped control Hessian are ~0
+    _, K = backward(t0, u_past, u, s, MIN_DAMPING)
+    return u, s, K, J, mu
+
+
+def initial_law(emulator: Emulator, task: Task, config: ILQRConfig, warm=None):
+    """The starting law: the ``warm`` controls (T, U) (default ``task.nominal`` at every super
+    step, else mid-range) with no gains."""
+    teacher = emulator.teacher
+    T, S, U = task.horizon, teacher.spec.nstate, teacher.spec.ncontrol
+    mid, half = _bounds(teacher)
+    if warm is None and task.nominal is not None:
+        warm = np.broadcast_to(np.asarray(task.nominal, np.float32), (T, U))
+    u = jnp.broadcast_to(mid, (T, U)) if warm is None else jnp.asarray(warm, jnp.float32)
+    u = jnp.clip(u, mid - half, mid + half)
+    s = jnp.broadcast_to(jnp.asarray(task.start, jnp.float32), (T + 1, S))
+    K = jnp.zeros((T, U, S), jnp.float32)
+    return u, s, K, jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(config.damping, jnp.float32)
+
+
+def plan(
+    emulator: Emulator,
+    task: Task,
+    law,
+    s0,
+    t0: int,
+    u_past,
+    iterations: int,
+    *,
+    damping: float | None = None,
+):
+    """``iterations`` iLQR iterations of ``law`` toward ``task`` from state ``s0`` at super
+    step ``t0`` (the controls before it ``u_past`` (T, U), already played), starting at the
+    law's own damping or ``damping``; a task made from a goal family is planned with its goal
+    traced (one compilation per family and horizon)."""
+    if damping is not None:
+        law = (*law[:4], jnp.asarray(damping, jnp.float32))
+    family = goal_family(task)
+    goal = jnp.zeros(0) if family is None else jnp.asarray(task.goal, jnp.float32)
+    return _ilqr_run(
+        emulator,
+        law,
+        jnp.asarray(s0, jnp.float32),
+        t0,
+        jnp.asarray(u_past, jnp.float32),
+        goal,
+        jnp.asarray(int(iterations), jnp.int32),
+        task=task if family is None else None,
+        family=family,
+        horizon=task.horizon,
+    )
+
+
+def ilqr_mpc(
+    emulator: Emulator,
+    task: Task,
+    config: ILQRConfig | None = None,
+    *,
+    warm=None,
+    progress_fn: ProgressFn | None = None,
+) -> MPCResult:
+    """Run ``task`` on the teacher under an iLQR law planned on ``emulator``: each super step's
+    control from the teacher's state through the law's gains, re-planned every
+    ``config.replan_every`` super steps from the teacher's state then. ``warm``: controls
+    (T, U) the first plan starts from (default ``task.nominal``, else mid-range). Returns an
+    ``MPCResult`` (its ``history``: the emulator objective of each plan;
+    ``emulator_evaluations``: closed-loop emulated rollouts, line-search trials included)."""
+    config = config or ILQRConfig()
+    config.validate()
+    _check_task(emulator, task)
+    teacher = emulator.teacher
+    t_start = time.perf_counter()
+    T, U = task.horizon, teacher.spec.ncontrol
+    mid, half = (np.asarray(x, np.float64) for x in _bounds(teacher))
+    executed = np.zeros((T, U))
+    s = task.start_state()
+    states = [s]
+    law = initial_law(emulator, task, config, warm)
+    t, replans, evals = 0, 0, 0
+    history: list[float] = []
+    history_s: list[float] = []
+    while t < T:
+        n = config.iterations if t == 0 else config.replan_iterations
+        law = plan(emulator, task, law, s, t, executed, n, damping=config.damping)
+        replans += 1
+        evals += 1 + n * len(ALPHAS)
+        un, sn, K = (np.asarray(x, np.float64) for x in law[:3])
+        history.append(float(law[3]))
+        history_s.append(time.perf_counter() - t_start)
+        for _ in range(min(config.replan_every, T - t)):
+            executed[t] = np.clip(un[t] + K[t] @ (s - sn[t]), mid - half, mid + half)
+            s = teacher.simulate(s[None], executed[None, t : t + 1])[0, -1]
+            states.append(s)
+            t += 1
+        if progress_fn is not None:
+            progress_fn(t, T)
+    verdict = judge(teacher, task, np.asarray(states), executed)
+    return MPCResult(
+        verdict=verdict,
+        controls=executed,
+        wall_s=time.perf_counter() - t_start,
+        replans=replans,
+        emulator_evaluations=evals,
+        teacher_evaluations=1.0,
+        history=tuple(history),
+        history_s=tuple(history_s),
+    )
