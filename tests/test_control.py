@@ -305,7 +305,7 @@ def test_tasks_declare_their_method(emu):
     with pytest.raises(ConfigError, match="unknown method"):
         dataclasses.replace(swing, method="newton")
     task = dataclasses.replace(na.control.get_task("pendulum", "reach"), horizon=6)
-    cfg = na.control.ILQRConfig(iterations=2, replan_iterations=1)
+    cfg = na.control.ILQRConfig(iterations=2, replan_iterations=1, seed_iterations=0)
     sol = na.control.solve(emu, task, key=jax.random.key(0), method="ilqr", ilqr=cfg)
     assert sol.method == "ilqr-mpc" and sol.figures["replans"] == 2  # every 5: steps 0 and 5
 

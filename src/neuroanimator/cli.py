@@ -871,7 +871,10 @@ def control(
         int | None,
         typer.Option(help="Optimizer steps of the (first) plan (default 400; iLQR 50)."),
     ] = None,
-    restarts: Annotated[int, typer.Option(help="Random restarts optimized together.")] = 8,
+    restarts: Annotated[
+        int,
+        typer.Option(help="Random restarts optimized together (iLQR: of its seeding plan)."),
+    ] = 8,
     replan_every: Annotated[
         int | None,
         typer.Option(
@@ -974,6 +977,8 @@ def control(
         schedule=schedule,
         policy=pol if seed_mpc else None,
     )
+    if method == "ilqr":  # a feedback law, played closed loop whatever the task's default
+        closed_loop = True
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     key = jax.random.key(seed)
     plan = na.control.plan_for(
@@ -1034,6 +1039,7 @@ def control(
                 ilqr=na.control.ILQRConfig(
                     **({"iterations": iterations} if iterations else {}),
                     **({"replan_iterations": replan_iterations} if replan_iterations else {}),
+                    seed_restarts=restarts,
                 ),
             )
             verdict, controls, method, extra = res.verdict, res.controls, res.method, res.figures

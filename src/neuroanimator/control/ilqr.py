@@ -37,7 +37,7 @@ from ..emulator.emulator import Emulator
 from ..emulator.rollout import fold, rollout_feedback
 from ..errors import ConfigError
 from .mpc import MPCResult
-from .synthesize import ProgressFn, _bounds, _check_task, judge
+from .synthesize import ProgressFn, SynthConfig, _bounds, _check_task, judge, synthesize
 from .tasks import Task
 from .tasks.core import goal_family
 
@@ -56,6 +56,11 @@ class ILQRConfig:
         replan_iterations: iterations of each re-plan (warm-started from the current law).
         replan_every: super steps played on the teacher between re-plans; the gains act at
             every super step.
+        seed_iterations: gradient iterations (``synthesize``, ``seed_restarts`` random
+            restarts batched) of an open-loop plan that the first iLQR plan starts from: iLQR
+            is local, and from mid-range controls it parked the truck on 33 of 50 random
+            spots, from the best of 8 shooting restarts on every one tried; 0: start from
+            ``task.nominal`` (else mid-range controls).
         damping: the initial Levenberg–Marquardt damping of the control Hessian (relative to
             its scale) of each plan; multiplied by 10 after a rejected step, divided by 3
             after an accepted one, within [MIN_DAMPING, MAX_DAMPING].
@@ -65,12 +70,16 @@ class ILQRConfig:
     replan_iterations: int = 5
     replan_every: int = 5
     damping: float = 1e-2
+    seed_iterations: int = 150
+    seed_restarts: int = 8
 
     def validate(self) -> None:
         if self.iterations < 1 or self.replan_iterations < 1 or self.replan_every < 1:
             raise ConfigError("iterations, replan_iterations and replan_every must be >= 1")
         if not self.damping > 0:
             raise ConfigError("damping must be positive")
+        if self.seed_iterations < 0 or self.seed_restarts < 1:
+            raise ConfigError("seed_iterations must be >= 0 and seed_restarts >= 1")
 
 
 def _psd(h, floor):
@@ -254,13 +263,16 @@ def ilqr_mpc(
     task: Task,
     config: ILQRConfig | None = None,
     *,
+    key: jax.Array | None = None,
     warm=None,
     progress_fn: ProgressFn | None = None,
 ) -> MPCResult:
     """Run ``task`` on the teacher under an iLQR law planned on ``emulator``: each super step's
     control from the teacher's state through the law's gains, re-planned every
-    ``config.replan_every`` super steps from the teacher's state then. ``warm``: controls
-    (T, U) the first plan starts from (default ``task.nominal``, else mid-range). Returns an
+    ``config.replan_every`` super steps from the teacher's state then. The first plan starts
+    from ``warm`` controls (T, U) where given, else from the gradient plan of
+    ``config.seed_iterations`` (restarts drawn with ``key``, default ``PRNGKey(0)``), else
+    from ``task.nominal`` (mid-range controls without one). Returns an
     ``MPCResult`` (its ``history``: the emulator objective of each plan;
     ``emulator_evaluations``: closed-loop emulated rollouts, line-search trials included)."""
     config = config or ILQRConfig()
@@ -273,6 +285,14 @@ def ilqr_mpc(
     executed = np.zeros((T, U))
     s = task.start_state()
     states = [s]
+    if warm is None and config.seed_iterations:
+        seed = SynthConfig(
+            iterations=config.seed_iterations,
+            restarts=config.seed_restarts,
+            chunk=config.seed_iterations,
+        )
+        key = jax.random.key(0) if key is None else key
+        warm = synthesize(emulator, task, seed, key=key).controls
     law = initial_law(emulator, task, config, warm)
     t, replans, evals = 0, 0, 0
     history: list[float] = []

@@ -151,7 +151,7 @@ def solve(
     if method == "ilqr":
         every = task.replan_every if replan_every is None else replan_every
         cfg = dataclasses.replace(ilqr or ILQRConfig(), replan_every=every)
-        res = ilqr_mpc(emulator, task, cfg, progress_fn=progress_fn)
+        res = ilqr_mpc(emulator, task, cfg, key=key, progress_fn=progress_fn)
         figures = _closed_loop_figures(res)
         return Solution("ilqr-mpc", res.verdict, res.controls, res.wall_s, figures)
     if schedule is not None:
