@@ -141,8 +141,8 @@ def gradient_mpc(emu, task, seed: int, iterations: int) -> dict:
 def ilqr_mpc_run(emu, task, seed: int, iterations: int) -> dict:
     """iLQR's feedback law, re-planned every ``task.replan_every`` super steps with
     ``ILQRConfig``'s defaults (``na.control.solve(..., method="ilqr")``, what ``control
-    --method ilqr`` runs), after an untimed warm-up run on seed 0 that compiles it. iLQR draws
-    nothing at random: every seed plays the same controls, and the seeds time it again."""
+    --method ilqr`` runs), after an untimed warm-up run on seed 0 that compiles it; the seed
+    draws the restarts of the gradient plan its first plan starts from."""
     warm_s = None
     if seed == 0:
         t0 = time.perf_counter()

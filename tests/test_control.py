@@ -174,9 +174,9 @@ def test_mpc_replans_from_the_teachers_state(emu):
 
 
 def test_solve_replans_at_the_tasks_interval_unless_told(emu):
-    """MPC re-plans every ``task.replan_every`` super steps by default (swing-up declares
-    2, land 1), and every ``replan_every`` when given."""
-    assert na.control.get_task("pendulum", "swing-up").replan_every == 2
+    """MPC re-plans every ``task.replan_every`` super steps by default (land declares 1),
+    and every ``replan_every`` when given."""
+    assert na.control.get_task("pendulum", "swing-up").replan_every == 5
     assert na.control.get_task("lander", "land").replan_every == 1
     assert na.control.get_task("truck", "park").replan_every == 5
     task = dataclasses.replace(na.control.get_task("pendulum", "reach"), horizon=6, replan_every=2)
@@ -284,6 +284,7 @@ def test_cli_control_by_ilqr(tmp_path):
         (["--method", "nope"], "unknown method 'nope'"),
         (["--method", "ilqr", "--open-loop"], "no open loop"),
         (["--method", "ilqr", "--refine", "1"], "--method is for planning"),
+        (["--method", "ilqr", "--envelope-weight", "1"], "weighs gradient plans"),
     ):
         r = cli("control", "pendulum", *bad, "--json", cwd=tmp_path)
         assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
@@ -291,12 +292,14 @@ def test_cli_control_by_ilqr(tmp_path):
 
 
 def test_tasks_declare_their_method(emu):
-    """iLQR by default where it measured best (swing-up, the reach family's goals), and the
-    task's method is what ``solve`` runs unless told, falling back to gradient where iLQR does
-    not apply."""
+    """iLQR by default where it measured best (swing-up, park, the reach family's goals), and
+    the task's method is what ``solve`` runs unless told, falling back to gradient where iLQR
+    does not apply."""
     swing = na.control.get_task("pendulum", "swing-up")
-    assert swing.method == "ilqr" and na.control.get_task("truck", "park").method == "gradient"
+    assert swing.method == "ilqr" and na.control.get_task("truck", "park").method == "ilqr"
     assert na.control.goal_task("pendulum", "reach", "30,20,10").method == "ilqr"
+    assert na.control.goal_task("truck", "park", "-7,2,-45").method == "gradient"
+    assert na.control.get_task("lander", "land").method == "gradient"
     assert na.control.method_for(swing) == "ilqr"
     assert na.control.method_for(swing, closed_loop=False) == "gradient"
     assert na.control.method_for(swing, "gradient") == "gradient"

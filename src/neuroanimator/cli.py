@@ -856,7 +856,8 @@ def control(
             help="gradient: shooting by gradient descent (MPC or one open-loop plan); ilqr: "
             "an iLQR feedback law through the emulator, each control from the teacher's "
             "state, re-planned every --replan-every super steps (default: the task's own: "
-            "ilqr for swing-up, reach, land and the pose and point tasks).",
+            "ilqr for swing-up, park and the pendulum's --goal poses, else gradient; "
+            "swing-up by gradient wants --replan-every 2).",
         ),
     ] = None,
     teacher_checks: Annotated[
@@ -878,13 +879,13 @@ def control(
     replan_every: Annotated[
         int | None,
         typer.Option(
-            help="Closed loop: super steps per re-plan (default: the task's own, by "
-            "gradient: 2 for swing-up, 1 for land, else 5; iLQR: 5)."
+            help="Closed loop: super steps per re-plan (default: the task's own: 1 for "
+            "land, else 5)."
         ),
     ] = None,
     replan_iterations: Annotated[
         int | None,
-        typer.Option(help="Closed loop: optimizer steps per re-plan (default 100; iLQR 5)."),
+        typer.Option(help="Closed loop: optimizer steps per re-plan (default 100; iLQR 2)."),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the random restarts.")] = 0,
     envelope_weight: Annotated[
@@ -989,6 +990,9 @@ def control(
         teacher_checks=teacher_checks,
         envelope_weight=envelope_weight,
     )
+    plan.validate()
+    if method == "ilqr" and envelope_weight:
+        raise ConfigError("--envelope-weight weighs gradient plans: add --method gradient")
     with _progress(as_json) as prog:
         if policy is not None and not seed_mpc:
             bar = _lazy_bar(prog, f"{model} {task.name}: policy on the teacher (super steps)")

@@ -202,7 +202,7 @@ def _control(
         plan = plan_for(task.closed_loop, iterations=n, replan_iterations=max(1, n // 4))
     sol = solve(emu, task, plan, key=jax.random.key(0))
     res = {"task": task.name, "description": task.description, **sol.summary(), "seed": 0}
-    mpc = sol.method == "gradient-mpc"
+    mpc = sol.method.endswith("-mpc")  # closed loop: gradient MPC or an iLQR law
     curves = [
         {
             "label": sol.method,
@@ -338,8 +338,8 @@ def _summary(results: dict) -> str:
         '<p class="note">Speedup: teacher time over emulator time per simulated second (see each '
         "model's speed table). Error: median key-point distance between emulator and teacher, "
         "in % of the model's length, on held-out rollouts. Control: the model's default task "
-        "solved through the emulator by gradient descent (its own method: MPC or one open-loop "
-        "plan), judged on the teacher; the time includes compilation. The search baselines "
+        "solved through the emulator by its own method (an iLQR feedback law, gradient MPC or "
+        "one open-loop plan by gradient descent), judged on the teacher; the time includes compilation. The search baselines "
         "(CMA-ES, simulated annealing on the teacher) get a few seconds each here (see the "
         "control section) and minutes in <code>benchmarks/control.py</code>.</p>"
     )

@@ -18,7 +18,9 @@ damping of the control Hessian. The result is the law
 
 which ``ilqr_mpc`` plays on the teacher one
 super step at a time, each control from the state the teacher reached, and re-plans (a few
-iterations warm-started from the law itself) every ``replan_every`` super steps. The whole
+iterations warm-started from the law itself) every ``replan_every`` super steps. iLQR is
+local, so its first plan starts from a short gradient plan with random restarts
+(``ILQRConfig.seed_iterations``). The whole
 optimization runs inside one ``jax.jit``; plans toward any goal of a family with the same
 horizon share one compilation, as ``Planner``'s do.
 """
@@ -59,18 +61,18 @@ class ILQRConfig:
         seed_iterations: gradient iterations (``synthesize``, ``seed_restarts`` random
             restarts batched) of an open-loop plan that the first iLQR plan starts from: iLQR
             is local, and from mid-range controls it parked the truck on 33 of 50 random
-            spots, from the best of 8 shooting restarts on every one tried; 0: start from
-            ``task.nominal`` (else mid-range controls).
+            spots (goal seed 10), from the best of 8 restarts of 50 iterations on 47 (of 150:
+            48, slower); 0: start from ``task.nominal`` (else mid-range controls).
         damping: the initial Levenberg–Marquardt damping of the control Hessian (relative to
             its scale) of each plan; multiplied by 10 after a rejected step, divided by 3
             after an accepted one, within [MIN_DAMPING, MAX_DAMPING].
     """
 
     iterations: int = 50
-    replan_iterations: int = 5
+    replan_iterations: int = 2
     replan_every: int = 5
     damping: float = 1e-2
-    seed_iterations: int = 150
+    seed_iterations: int = 50
     seed_restarts: int = 8
 
     def validate(self) -> None:

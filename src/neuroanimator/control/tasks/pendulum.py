@@ -85,7 +85,7 @@ def pose_goal_task(angles_deg: Sequence[float], seconds: float | None = None) ->
         f"{T * make('pendulum').spec.dt_super:g} s ({T} super steps): every link tip within "
         f"{PENDULUM_TIP_TOL * 100:g} cm and every joint slower than {PENDULUM_MAX_SPEED:g} rad/s",
         closed_loop=True,
-        # iLQR's feedback law: 50 of 50 random goals (goal seed 10) in a median 0.53 s, where
+        # iLQR's feedback law: 50 of 50 random goals (goal seed 10) in a median 0.19 s, where
         # gradient MPC took 3.6 s for the same 50
         method="ilqr",
     )
@@ -119,10 +119,10 @@ def tasks() -> list[Task]:
             f"link tip within {PENDULUM_TIP_TOL * 100:g} cm of upright and every joint slower "
             f"than {PENDULUM_MAX_SPEED:g} rad/s",
             closed_loop=True,  # open loop ends 0.47 m off: the swing needs feedback
-            # balancing upright at the end: re-planning every 5 super steps ended too fast
-            # (1.13 rad/s) for 1 seed of 3, every 3 for 2 of 5 (1.14-1.19), every 2 for none
-            replan_every=2,
-            # iLQR's feedback law swings it up in ~0.5 s (gradient MPC: ~5 s)
+            # iLQR's feedback law swings it up in ~0.2 s re-planning every 5 super steps, its
+            # gains acting in between (gradient MPC: ~2 s, and it needs --replan-every 2: every
+            # 5 ended too fast, 1.13 rad/s, for 1 seed of 3, every 3 for 2 of 5, every 2 none)
+            replan_every=5,
             method="ilqr",
         ),
         _pendulum_pose_task(
