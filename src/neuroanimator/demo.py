@@ -339,7 +339,8 @@ def _summary(results: dict) -> str:
         "model's speed table). Error: median key-point distance between emulator and teacher, "
         "in % of the model's length, on held-out rollouts. Control: the model's default task "
         "solved through the emulator by its own method (an iLQR feedback law, gradient MPC or "
-        "one open-loop plan by gradient descent), judged on the teacher; the time includes compilation. The search baselines "
+        "one open-loop plan by gradient descent), judged on the teacher; the time includes "
+        "compilation. The search baselines "
         "(CMA-ES, simulated annealing on the teacher) get a few seconds each here (see the "
         "control section) and minutes in <code>benchmarks/control.py</code>.</p>"
     )
