@@ -80,6 +80,57 @@ def test_the_clamped_step_stays_in_the_box_and_solves_its_qp(seed, n, spread):
     assert q(k) >= q(best) - 1e-5 * (1 + abs(q(best)))
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), T=st.integers(1, 30), band=st.integers(0, 7))
+def test_step_hessians_are_the_exact_blocks_of_a_banded_coupling(seed, T, band):
+    """A quadratic form zᵀMz whose M couples steps at most ``band`` < 8 apart: the coloured
+    products give its diagonal blocks (M + Mᵀ)_tt exactly; a coupling 8 steps apart folds in."""
+    rng = np.random.default_rng(seed)
+    n = 3
+    m = rng.standard_normal((T * n, T * n))
+    steps = np.repeat(np.arange(T), n)
+    m[np.abs(steps[:, None] - steps[None, :]) > band] = 0.0
+    fn = lambda z: z.reshape(-1) @ jnp.asarray(m, jnp.float32) @ z.reshape(-1)  # noqa: E731
+    z = jnp.asarray(rng.standard_normal((T, n)), jnp.float32)
+    got = np.asarray(ilqr.step_hessians(fn)(z))
+    full = m + m.T
+    want = np.stack([full[t * n : (t + 1) * n, t * n : (t + 1) * n] for t in range(T)])
+    np.testing.assert_allclose(got, want, atol=1e-4 * (1 + np.abs(full).max()))
+    if T > 8:
+        far = lambda z: z[0, 0] * z[8, 0]  # noqa: E731
+        folded = np.asarray(ilqr.step_hessians(far, colors=8)(z))
+        assert folded[0, 0, 0] == pytest.approx(1.0) and folded[8, 0, 0] == pytest.approx(1.0)
+        np.testing.assert_allclose(np.asarray(ilqr.step_hessians(far, colors=9)(z)), 0.0)
+
+
+def test_step_hessians_of_the_built_in_objectives_are_exact(emu):
+    """Every built-in task's objective couples only near steps: the blocks equal the exact
+    Hessian's (one ``jax.hessian`` per step)."""
+    for model, name in (("pendulum", "swing-up"), ("truck", "park"), ("lander", "land")):
+        task = na.control.get_task(model, name)
+        teacher = na.models.make(model)
+        S = teacher.spec.nstate
+        rng = np.random.default_rng(0)
+        s = jnp.asarray(np.asarray(task.start) + 0.1 * rng.standard_normal((task.horizon + 1, S)))
+        s = s.astype(jnp.float32)
+        u = jnp.asarray(0.3 * rng.standard_normal((task.horizon, teacher.spec.ncontrol)))
+        u = u.astype(jnp.float32)
+
+        def fn(z, s=s, task=task, S=S):
+            return task.objective(jnp.concatenate([z[:, :S], s[-1:]]), z[:, S:])
+
+        z = jnp.concatenate([s[:-1], u], axis=1)
+        got = np.asarray(ilqr.step_hessians(fn)(z))
+
+        def block(t, z=z, fn=fn):
+            return jax.hessian(lambda zt: fn(z.at[t].set(zt)))(z[t])
+
+        want = np.asarray(jax.vmap(block)(jnp.arange(task.horizon)))
+        np.testing.assert_allclose(
+            got, want, rtol=1e-3, atol=1e-4 * np.abs(want).max(), err_msg=model
+        )
+
+
 def test_planning_lowers_the_objective_and_converges(emu):
     task = na.control.get_task("pendulum", "reach")
     cfg = ilqr.ILQRConfig()

@@ -8,11 +8,12 @@ the emulator grow. iLQR (Li & Todorov 2004; the regularized form of Tassa, Erez 
 2012, with its box-constrained step in one pass of projected Newton) plans a controller
 instead of a sequence: along a plan it linearizes the emulator's super step (``jax.jacfwd``:
 A_t = ∂s_{t+1}/∂s_t, B_t = ∂s_{t+1}/∂u_t), takes the task objective's gradient and the
-per-step blocks of its Hessian (cross-time couplings left out, each block projected onto the
-positive semidefinite cone), and solves the Riccati recursion backwards for a change k_t of
-the plan and a gain K_t. A line search over step sizes (all of them in one batched rollout)
-accepts the best closed-loop rollout that lowers the objective, with Levenberg–Marquardt
-damping of the control Hessian. The result is the law
+per-step blocks of its Hessian (by coloured Hessian-vector products, ``step_hessians``;
+cross-time couplings left out, each block projected onto the positive semidefinite cone),
+and solves the Riccati recursion backwards for a change k_t of the plan and a gain K_t. A
+line search over step sizes (all of them in one batched rollout) accepts the best
+closed-loop rollout that lowers the objective, with Levenberg–Marquardt damping of the
+control Hessian. The result is the law
 
     u_t = clip(ū_t + K_t (s_t − s̄_t), control_low, control_high),
 
@@ -47,6 +48,8 @@ from .tasks.core import goal_family
 ALPHAS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)
 #: the bounds of the Levenberg–Marquardt damping (relative to the control Hessian's scale)
 MIN_DAMPING, MAX_DAMPING = 1e-6, 1e6
+#: the steps' colours of ``step_hessians``: couplings of steps fewer apart are exact
+HESSIAN_COLORS = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +113,29 @@ def _clamp_step(lo, hi):
     return clamped
 
 
+def step_hessians(fn, colors: int = HESSIAN_COLORS):
+    """``hessians(z) -> (T, n, n)``: the blocks ∂²fn/∂z_t² of the scalar ``fn`` of z (T, n),
+    by ``colors`` × n Hessian-vector products (forward over reverse, batched) instead of T × n:
+    the product with the unit vector of component i at every step of one colour (the steps
+    t ≡ c mod ``colors``) gives block t's column i plus fn's couplings of step t with the other
+    steps of its colour, ``colors`` or more steps away. Exact where fn couples only steps fewer
+    than ``colors`` apart (or T ≤ ``colors``); a coupling of steps farther apart folds into
+    the blocks, an approximation of the curvature that iLQR's line search guards."""
+
+    def hessians(z):
+        T, n = z.shape
+        p = min(colors, T)
+        color = jnp.arange(T) % p
+        unit = (color[None, :] == jnp.arange(p)[:, None]).astype(z.dtype)  # (p, T)
+        v = unit[:, None, :, None] * jnp.eye(n, dtype=z.dtype)[None, :, None, :]  # (p, n, T, n)
+        grad = jax.grad(fn)
+        hv = jax.vmap(lambda d: jax.jvp(grad, (z,), (d,))[1])(v.reshape(p * n, T, n))
+        hv = hv.reshape(p, n, T, n)
+        return hv[color, :, jnp.arange(T), :]  # [t, i, j] = ∂²fn/∂z_ti∂z_tj
+
+    return hessians
+
+
 def _machinery(emulator: Emulator, objective, T: int):
     """The pure pieces of one plan, on controls u (T, U) inside the bounds:
     ``closed(s0, t0, u_past, u, s, K, k, alpha) -> (states, controls, objective)`` (a
@@ -142,13 +168,9 @@ def _machinery(emulator: Emulator, objective, T: int):
         A, B = jax.vmap(jax.jacfwd(emulator.step, argnums=(0, 1)))(s[:-1], u, f)
         gx, gu = jax.grad(cost, argnums=(0, 1))(s, u, t0, u_past)
 
-        def block(t):
-            def at(z):
-                return cost(s.at[t].set(z[:S]), u.at[t].set(z[S:]), t0, u_past)
-
-            return jax.hessian(at)(jnp.concatenate([s[t], u[t]]))
-
-        H = jax.vmap(block)(steps)
+        H = step_hessians(lambda z: cost(jnp.concatenate([z[:, :S], s[T:]]), z[:, S:], t0, u_past))(
+            jnp.concatenate([s[:-1], u], axis=1)
+        )
         HT = jax.hessian(lambda z: cost(s.at[T].set(z), u, t0, u_past))(s[T])
         lxx = _psd(H[:, :S, :S], 0.0)
         luu, lux = H[:, S:, S:], H[:, S:, :S]
