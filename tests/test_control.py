@@ -292,14 +292,15 @@ def test_cli_control_by_ilqr(tmp_path):
 
 
 def test_tasks_declare_their_method(emu):
-    """iLQR by default where it measured best (swing-up, park, the reach family's goals), and
-    the task's method is what ``solve`` runs unless told, falling back to gradient where iLQR
-    does not apply."""
+    """iLQR by default where it measured best (swing-up, park, land, the reach family's goals;
+    the truck's and the lander's families by gradient MPC), and the task's method is what
+    ``solve`` runs unless told, falling back to gradient where iLQR does not apply."""
     swing = na.control.get_task("pendulum", "swing-up")
     assert swing.method == "ilqr" and na.control.get_task("truck", "park").method == "ilqr"
     assert na.control.goal_task("pendulum", "reach", "30,20,10").method == "ilqr"
     assert na.control.goal_task("truck", "park", "-7,2,-45").method == "gradient"
-    assert na.control.get_task("lander", "land").method == "gradient"
+    assert na.control.get_task("lander", "land").method == "ilqr"
+    assert na.control.goal_task("lander", "land", "1,1").method == "gradient"
     assert na.control.method_for(swing) == "ilqr"
     assert na.control.method_for(swing, closed_loop=False) == "gradient"
     assert na.control.method_for(swing, "gradient") == "gradient"

@@ -856,7 +856,7 @@ def control(
             help="gradient: shooting by gradient descent (MPC or one open-loop plan); ilqr: "
             "an iLQR feedback law through the emulator, each control from the teacher's "
             "state, re-planned every --replan-every super steps (default: the task's own: "
-            "ilqr for swing-up, park and the pendulum's --goal poses, else gradient; "
+            "ilqr for swing-up, park, land and the pendulum's --goal poses, else gradient; "
             "swing-up by gradient wants --replan-every 2).",
         ),
     ] = None,

@@ -48,6 +48,9 @@ from .tasks.core import goal_family
 ALPHAS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)
 #: the bounds of the Levenberg–Marquardt damping (relative to the control Hessian's scale)
 MIN_DAMPING, MAX_DAMPING = 1e-6, 1e6
+#: a plan stops before its iterations are spent once an accepted step gains less than
+#: STOP_GAIN of the objective, or a step is refused at a damping of STOP_DAMPING or more
+STOP_GAIN, STOP_DAMPING = 1e-5, 1.0
 #: the steps' colours of ``step_hessians``: couplings of steps fewer apart are exact
 HESSIAN_COLORS = 8
 
@@ -199,39 +202,45 @@ def _machinery(emulator: Emulator, objective, T: int):
 
 @functools.partial(jax.jit, static_argnames=("task", "family", "horizon"))
 def _ilqr_run(emulator: Emulator, law, s0, t0, u_past, goal, iterations, *, task, family, horizon):
-    """``iterations`` iLQR iterations from ``law`` = (u (T, U) nominal controls, s (T+1, S)
-    nominal states, K (T, U, S) gains, J the nominal's objective, mu the damping), its nominal first
-    replayed closed loop from ``s0`` at ``t0`` (so a re-plan starts from the law's own
-    behaviour from the teacher's state); returns the new law, its gains recomputed at the
-    final nominal."""
+    """Up to ``iterations`` iLQR iterations (fewer once converged: STOP_GAIN, STOP_DAMPING)
+    from ``law`` = (u (T, U) nominal controls, s (T+1, S) nominal states, K (T, U, S) gains,
+    J the nominal's objective, mu the damping, n the iterations run by the plan that made
+    it), its nominal first replayed closed loop from ``s0`` at ``t0`` (so a re-plan starts
+    from the law's own behaviour from the teacher's state); returns the new law, its gains
+    recomputed at the final nominal."""
     T = horizon
     objective = task.objective if family is None else family.objective(goal, T)
     closed, backward = _machinery(fold(emulator), objective, T)
-    u, s, K, _, mu = law
+    u, s, K, _, mu, _ = law
     zero = jnp.zeros_like(u)
     s, u, J = closed(s0, t0, u_past, u, s, K, zero, 0.0)
     alphas = jnp.asarray(ALPHAS, jnp.float32)
 
-    def iterate(_, carry):
-        u, s, J, mu, K = carry
+    def iterate(carry):
+        i, u, s, J, mu, K, _ = carry
         k, Kn = backward(t0, u_past, u, s, mu)
         trial = jax.vmap(lambda a: closed(s0, t0, u_past, u, s, Kn, k, a))(alphas)
         Js = jnp.where(jnp.isfinite(trial[2]), trial[2], jnp.inf)
         best = jnp.argmin(Js)
         ok = Js[best] < J
+        # converged: an accepted step gained next to nothing, or even a damped one failed
+        done = jnp.where(ok, J - Js[best] <= STOP_GAIN * jnp.abs(J), mu >= STOP_DAMPING)
         s = jnp.where(ok, trial[0][best], s)
         u = jnp.where(ok, trial[1][best], u)
         J = jnp.where(ok, Js[best], J)
         K = jnp.where(ok, Kn, K)
         mu = jnp.clip(jnp.where(ok, mu / 3.0, mu * 10.0), MIN_DAMPING, MAX_DAMPING)
-        return u, s, J, mu, K
+        return i + 1, u, s, J, mu, K, done
 
     # a traced count: one compilation serves the first plan and the re-plans
-    u, s, J, mu, K = jax.lax.fori_loop(0, iterations, iterate, (u, s, J, mu, K))
+    carry = (jnp.asarray(0), u, s, J, mu, K, jnp.asarray(False))
+    n, u, s, J, mu, K, _ = jax.lax.while_loop(
+        lambda c: (c[0] < iterations) & ~c[-1], iterate, carry
+    )
     # the gains of the final nominal at the least damping: once converged every further step
     # is refused and mu climbs, and gains of a heavily damped control Hessian are ~0
     _, K = backward(t0, u_past, u, s, MIN_DAMPING)
-    return u, s, K, J, mu
+    return u, s, K, J, mu, n
 
 
 def initial_law(emulator: Emulator, task: Task, config: ILQRConfig, warm=None):
@@ -246,7 +255,8 @@ def initial_law(emulator: Emulator, task: Task, config: ILQRConfig, warm=None):
     u = jnp.clip(u, mid - half, mid + half)
     s = jnp.broadcast_to(jnp.asarray(task.start, jnp.float32), (T + 1, S))
     K = jnp.zeros((T, U, S), jnp.float32)
-    return u, s, K, jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(config.damping, jnp.float32)
+    inf, mu = jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(config.damping, jnp.float32)
+    return u, s, K, inf, mu, jnp.asarray(0)
 
 
 def plan(
@@ -260,12 +270,12 @@ def plan(
     *,
     damping: float | None = None,
 ):
-    """``iterations`` iLQR iterations of ``law`` toward ``task`` from state ``s0`` at super
+    """Up to ``iterations`` iLQR iterations of ``law`` toward ``task`` from state ``s0`` at super
     step ``t0`` (the controls before it ``u_past`` (T, U), already played), starting at the
     law's own damping or ``damping``; a task made from a goal family is planned with its goal
     traced (one compilation per family and horizon)."""
     if damping is not None:
-        law = (*law[:4], jnp.asarray(damping, jnp.float32))
+        law = (*law[:4], jnp.asarray(damping, jnp.float32), law[5])
     family = goal_family(task)
     goal = jnp.zeros(0) if family is None else jnp.asarray(task.goal, jnp.float32)
     return _ilqr_run(
@@ -325,7 +335,7 @@ def ilqr_mpc(
         n = config.iterations if t == 0 else config.replan_iterations
         law = plan(emulator, task, law, s, t, executed, n, damping=config.damping)
         replans += 1
-        evals += 1 + n * len(ALPHAS)
+        evals += 1 + int(law[5]) * len(ALPHAS)
         un, sn, K = (np.asarray(x, np.float64) for x in law[:3])
         history.append(float(law[3]))
         history_s.append(time.perf_counter() - t_start)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -240,14 +241,15 @@ def land_task(
 
 
 def tasks() -> list[Task]:
-    return [
-        land_task(
-            description=(
-                "from 10 m up, 2.5 m off the pad and drifting (0.4 m/s sideways, 1 m/s down), "
-                "land on the pad within 10 s (80 super steps): " + _TOLERANCES
-            )
+    land = land_task(
+        description=(
+            "from 10 m up, 2.5 m off the pad and drifting (0.4 m/s sideways, 1 m/s down), "
+            "land on the pad within 10 s (80 super steps): " + _TOLERANCES
         )
-    ]
+    )
+    # iLQR's feedback law lands it in ~1.4 s, 5 seeds of 5 (gradient MPC: ~6 s, 4 of 5); the
+    # family's random pads stay with gradient MPC, 49 of 50 against iLQR's 38 (goal seed 10)
+    return [dataclasses.replace(land, method="ilqr")]
 
 
 _TOLERANCES = (
