@@ -60,15 +60,16 @@ class ILQRConfig:
     """Settings of iLQR planning and its receding-horizon loop.
 
     Attributes:
-        iterations: iLQR iterations of the first plan.
-        replan_iterations: iterations of each re-plan (warm-started from the current law).
+        iterations: iLQR iterations of the first plan, at most (a plan stops once
+            converged: ``STOP_GAIN``, ``STOP_DAMPING``).
+        replan_iterations: iterations of each re-plan, at most (warm-started from the law).
         replan_every: super steps played on the teacher between re-plans; the gains act at
             every super step.
         seed_iterations: gradient iterations (``synthesize``, ``seed_restarts`` random
             restarts batched) of an open-loop plan that the first iLQR plan starts from: iLQR
             is local, and from mid-range controls it parked the truck on 33 of 50 random
-            spots (goal seed 10), from the best of 8 restarts of 50 iterations on 47 (of 150:
-            48, slower); 0: start from ``task.nominal`` (else mid-range controls).
+            spots (goal seed 10), from the best of 8 restarts of 50 iterations on 47 (of 150
+            iterations on 48, slower); 0: start from ``task.nominal`` (else mid-range).
         damping: the initial Levenberg–Marquardt damping of the control Hessian (relative to
             its scale) of each plan; multiplied by 10 after a rejected step, divided by 3
             after an accepted one, within [MIN_DAMPING, MAX_DAMPING].

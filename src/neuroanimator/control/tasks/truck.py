@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -127,7 +128,6 @@ def park_task(
     psi: float = -np.pi / 3,
     seconds: float | None = None,
     description: str | None = None,
-    method: str = "gradient",
 ) -> Task:
     """``park`` toward the spot ``goal`` (x, y, m) with heading ``psi`` (radians), from rest at
     the origin heading +x; 8 s for the default 6.7 m, a farther spot proportionally more, and
@@ -160,7 +160,6 @@ def park_task(
         ),
         target=tuple(float(v) for v in target),
         closed_loop=True,  # open loop ends 0.76 m off the spot
-        method=method,
     )
 
 
@@ -189,15 +188,13 @@ def _polar(rng, r0: float, r1: float, half_angle: float) -> list[float]:
 
 
 def tasks() -> list[Task]:
-    return [
-        park_task(
-            description=(
-                "the truck backer-upper: from rest at the origin heading +x, park 6 m back and "
-                "3 m to the left, heading turned 60° clockwise (reversing into the spot), "
-                f"after 8 s (32 super steps): {_TOLERANCES}"
-            ),
-            # iLQR's feedback law parks it in ~0.25 s (gradient MPC: ~0.6 s); the family's
-            # random spots stay with gradient MPC, 50 of 50 against iLQR's 47 (goal seed 10)
-            method="ilqr",
+    park = park_task(
+        description=(
+            "the truck backer-upper: from rest at the origin heading +x, park 6 m back and "
+            "3 m to the left, heading turned 60° clockwise (reversing into the spot), "
+            f"after 8 s (32 super steps): {_TOLERANCES}"
         )
-    ]
+    )
+    # iLQR's feedback law parks it in ~0.15 s, 5 seeds of 5 (gradient MPC: ~0.6 s); the
+    # family's random spots stay with gradient MPC, 50 of 50 against iLQR's 47 (goal seed 10)
+    return [dataclasses.replace(park, method="ilqr")]
