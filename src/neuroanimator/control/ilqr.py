@@ -239,8 +239,11 @@ def _ilqr_run(emulator: Emulator, law, s0, t0, u_past, goal, iterations, *, task
         lambda c: (c[0] < iterations) & ~c[-1], iterate, carry
     )
     # the gains of the final nominal at the least damping: once converged every further step
-    # is refused and mu climbs, and gains of a heavily damped control Hessian are ~0
-    _, K = backward(t0, u_past, u, s, MIN_DAMPING)
+    # is refused and mu climbs, and gains of a heavily damped control Hessian are ~0; where a
+    # control Hessian is singular there (the dolphin's, a muscle held at a bound) they are not
+    # finite, and the last accepted step's gains stand
+    _, Kf = backward(t0, u_past, u, s, MIN_DAMPING)
+    K = jnp.where(jnp.all(jnp.isfinite(Kf)), Kf, K)
     return u, s, K, J, mu, n
 
 
