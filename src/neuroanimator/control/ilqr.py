@@ -40,7 +40,7 @@ from ..emulator.emulator import Emulator
 from ..emulator.rollout import fold, rollout_feedback
 from ..errors import ConfigError
 from .mpc import MPCResult
-from .synthesize import ProgressFn, SynthConfig, _bounds, _check_task, judge, synthesize
+from .synthesize import ProgressFn, SynthConfig, _bounds, _check_task, synthesize
 from .tasks import Task
 from .tasks.core import goal_family
 
@@ -350,14 +350,14 @@ def ilqr_mpc(
             t += 1
         if progress_fn is not None:
             progress_fn(t, T)
-    verdict = judge(teacher, task, np.asarray(states), executed)
-    return MPCResult(
-        verdict=verdict,
-        controls=executed,
-        wall_s=time.perf_counter() - t_start,
+    return MPCResult.judged(
+        teacher,
+        task,
+        states,
+        executed,
+        t_start,
         replans=replans,
         emulator_evaluations=evals,
-        teacher_evaluations=1.0,
         history=tuple(history),
         history_s=tuple(history_s),
     )

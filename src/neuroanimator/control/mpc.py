@@ -83,6 +83,20 @@ class MPCResult:
     history: tuple[float, ...] = ()
     history_s: tuple[float, ...] = ()
 
+    @classmethod
+    def judged(cls, teacher, task: Task, states, executed, t_start: float, **figures):
+        """The closed loop's result: the teacher's ``states`` (T+1, S) under the ``executed``
+        controls (T, U) judged by ``task``, the wall time since ``t_start``
+        (``time.perf_counter``), one teacher trajectory; ``figures``: replans,
+        emulator_evaluations, history, history_s."""
+        return cls(
+            verdict=judge(teacher, task, np.asarray(states), executed),
+            controls=executed,
+            wall_s=time.perf_counter() - t_start,
+            teacher_evaluations=1.0,
+            **figures,
+        )
+
 
 def mpc(
     emulator: Emulator,
@@ -160,14 +174,14 @@ def mpc(
             key, kw = jax.random.split(key)
             warm = dataclasses.replace(pc, init_scale=config.replan_noise)
             state = planner.init(seeded(warm, kw, plan, s, t))
-    verdict = judge(teacher, task, np.asarray(states), executed)
-    return MPCResult(
-        verdict=verdict,
-        controls=executed,
-        wall_s=time.perf_counter() - t_start,
+    return MPCResult.judged(
+        teacher,
+        task,
+        states,
+        executed,
+        t_start,
         replans=replans,
         emulator_evaluations=e_evals,
-        teacher_evaluations=1.0,
         history=tuple(history),
         history_s=tuple(history_s),
     )
