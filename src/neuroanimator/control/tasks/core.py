@@ -67,8 +67,9 @@ class Task:
             control (MPC, re-planning from the teacher's state), False for one open-loop plan
             (where feedback is not needed, open loop is the faster of the two).
         replan_every: closed loop, the super steps played on the teacher between re-plans by
-            default: fewer where the end is sensitive to the emulator's drift over an open
-            segment (the swing-up ends balanced upright, the lander touches down level).
+            default, for the task's ``method``: fewer where the end is sensitive to the
+            emulator's drift over an open segment (the lander touches down level; gradient
+            MPC's swing-up wants 2, its iLQR law, whose gains act in between, 5).
         goal: the goal values of a task made from its family's goal (``goal_task``), else
             None; planners then trace the objective as ``family.objective(goal, horizon)``,
             so that plans toward other goals of the same horizon compile nothing.
