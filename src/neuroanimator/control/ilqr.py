@@ -351,13 +351,5 @@ def ilqr_mpc(
         if progress_fn is not None:
             progress_fn(t, T)
     return MPCResult.judged(
-        teacher,
-        task,
-        states,
-        executed,
-        t_start,
-        replans=replans,
-        emulator_evaluations=evals,
-        history=tuple(history),
-        history_s=tuple(history_s),
+        teacher, task, states, executed, t_start, replans, evals, history, history_s
     )

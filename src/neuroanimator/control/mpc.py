@@ -84,17 +84,20 @@ class MPCResult:
     history_s: tuple[float, ...] = ()
 
     @classmethod
-    def judged(cls, teacher, task: Task, states, executed, t_start: float, **figures):
+    def judged(cls, teacher, task: Task, states, executed, t_start, replans, evals, history, at):
         """The closed loop's result: the teacher's ``states`` (T+1, S) under the ``executed``
         controls (T, U) judged by ``task``, the wall time since ``t_start``
-        (``time.perf_counter``), one teacher trajectory; ``figures``: replans,
-        emulator_evaluations, history, history_s."""
+        (``time.perf_counter``), one teacher trajectory, ``replans`` plans of ``evals``
+        emulated rollouts, each plan's predicted objective (``history``) at ``at`` s."""
         return cls(
             verdict=judge(teacher, task, np.asarray(states), executed),
             controls=executed,
             wall_s=time.perf_counter() - t_start,
+            replans=replans,
+            emulator_evaluations=evals,
             teacher_evaluations=1.0,
-            **figures,
+            history=tuple(history),
+            history_s=tuple(at),
         )
 
 
@@ -175,15 +178,7 @@ def mpc(
             warm = dataclasses.replace(pc, init_scale=config.replan_noise)
             state = planner.init(seeded(warm, kw, plan, s, t))
     return MPCResult.judged(
-        teacher,
-        task,
-        states,
-        executed,
-        t_start,
-        replans=replans,
-        emulator_evaluations=e_evals,
-        history=tuple(history),
-        history_s=tuple(history_s),
+        teacher, task, states, executed, t_start, replans, e_evals, history, history_s
     )
 
 
