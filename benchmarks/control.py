@@ -153,6 +153,14 @@ def ilqr_mpc_run(emu, task, seed: int, iterations: int) -> dict:
     return {**_outcome(res), "warmup_run_s": warm_s, **figures}
 
 
+#: the methods through the emulator, by name (``--methods``)
+METHODS = {
+    "gradient-open-loop": gradient_open,
+    "gradient-mpc": gradient_mpc,
+    "ilqr-mpc": ilqr_mpc_run,
+}
+
+
 def baseline(name: str, teacher, task, seed: int, budget_s: float) -> dict:
     res = BASELINES[name](teacher, task, BaselineConfig(budget_s=budget_s, seed=seed))
     return {
@@ -329,8 +337,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument(
         "--methods",
         nargs="*",
-        default=["gradient-open-loop", "gradient-mpc", "ilqr-mpc"],
-        choices=["gradient-open-loop", "gradient-mpc", "ilqr-mpc"],
+        default=list(METHODS),
+        choices=list(METHODS),
         help="the methods through the emulator to run on each task",
     )
     ap.add_argument(
@@ -391,9 +399,7 @@ def main(argv: list[str] | None = None) -> dict:
         "jax_backend": jax.default_backend(),
         "tasks": {},
     }
-    every = {"gradient-open-loop": gradient_open, "gradient-mpc": gradient_mpc}
-    every["ilqr-mpc"] = ilqr_mpc_run
-    gradient = {k: every[k] for k in args.methods}
+    gradient = {k: METHODS[k] for k in args.methods}
     for model in models:
         emu = na.load(paths.get(model, model))
         for task in tasks_for(model):

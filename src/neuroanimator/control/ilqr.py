@@ -91,10 +91,10 @@ class ILQRConfig:
             raise ConfigError("seed_iterations must be >= 0 and seed_restarts >= 1")
 
 
-def _psd(h, floor):
-    """The symmetric matrices h (..., n, n) with their eigenvalues raised to ``floor``."""
+def _psd(h):
+    """The symmetric matrices h (..., n, n) projected onto the PSD cone (eigenvalues ≥ 0)."""
     w, v = jnp.linalg.eigh(0.5 * (h + jnp.swapaxes(h, -1, -2)))
-    return (v * jnp.maximum(w, floor)[..., None, :]) @ jnp.swapaxes(v, -1, -2)
+    return (v * jnp.maximum(w, 0.0)[..., None, :]) @ jnp.swapaxes(v, -1, -2)
 
 
 def _clamp_step(lo, hi):
@@ -158,11 +158,11 @@ def _machinery(emulator: Emulator, objective, T: int):
 
     def closed(s0, t0, u_past, u, s, K, k, alpha):
         def ctrl(x, t):
-            ut = jnp.clip(u[t] + alpha * k[t] + K[t] @ (x - s[t]), lo, hi)
-            return jnp.where(t < t0, u_past[t], ut)
+            return jnp.clip(u[t] + alpha * k[t] + K[t] @ (x - s[t]), lo, hi)
 
+        # the steps before t0 hold their state whatever the control, and keep the plan's own
         states, un = rollout_feedback(emulator, s0, ctrl, T, f, t0=t0)
-        un = jnp.where((steps < t0)[:, None], u, un)  # the held steps keep the plan's own
+        un = jnp.where((steps < t0)[:, None], u, un)
         return states, un, cost(states, un, t0, u_past)
 
     clamped = _clamp_step(lo, hi)
@@ -176,7 +176,7 @@ def _machinery(emulator: Emulator, objective, T: int):
             jnp.concatenate([s[:-1], u], axis=1)
         )
         HT = jax.hessian(lambda z: cost(s.at[T].set(z), u, t0, u_past))(s[T])
-        lxx = _psd(H[:, :S, :S], 0.0)
+        lxx = _psd(H[:, :S, :S])
         luu, lux = H[:, S:, S:], H[:, S:, :S]
 
         def back(carry, xs):
@@ -187,7 +187,7 @@ def _machinery(emulator: Emulator, objective, T: int):
             quu = huu + b.T @ vxx @ b
             qux = hux + b.T @ vxx @ a
             scale = jnp.maximum(jnp.trace(quu) / U, 1e-6)
-            quu = _psd(quu, 0.0) + mu * scale * eye
+            quu = _psd(quu) + mu * scale * eye
             k, K = clamped(quu, qu, qux, ut)
             k, K = jnp.where(on, k, 0.0), jnp.where(on, K, 0.0)
             vx = qx + K.T @ quu @ k + K.T @ qu + qux.T @ k
@@ -195,7 +195,7 @@ def _machinery(emulator: Emulator, objective, T: int):
             return (vx, 0.5 * (vxx + vxx.T)), (k, K)
 
         xs = (A, B, gx[:-1], gu, lxx, luu, lux, u, live)
-        _, (k, K) = jax.lax.scan(back, (gx[T], _psd(HT, 0.0)), xs, reverse=True)
+        _, (k, K) = jax.lax.scan(back, (gx[T], _psd(HT)), xs, reverse=True)
         return k, K
 
     return closed, backward

@@ -148,8 +148,8 @@ def solve(
         verdict = validate(emulator.teacher, task, controls)
         figures = {**sol.figures, "mirrored_goal": list(other.goal)}
         return Solution(sol.method, verdict, controls, time.perf_counter() - t0, figures)
+    every = task.replan_every if replan_every is None else replan_every
     if method == "ilqr":
-        every = task.replan_every if replan_every is None else replan_every
         cfg = dataclasses.replace(ilqr or ILQRConfig(), replan_every=every)
         res = ilqr_mpc(emulator, task, cfg, key=key, progress_fn=progress_fn)
         figures = _closed_loop_figures(res)
@@ -161,7 +161,6 @@ def solve(
     closed_loop = task.closed_loop if closed_loop is None else closed_loop
     plan = plan_for(closed_loop) if plan is None else plan
     if closed_loop:
-        every = task.replan_every if replan_every is None else replan_every
         res = mpc(
             emulator,
             task,
