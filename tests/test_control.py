@@ -5,6 +5,7 @@ and the CLI."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 
 import jax
@@ -157,6 +158,41 @@ def test_impossible_task_reports_failure(emu, teacher):
     assert res.verdict.errors["max_point_error_m"] > 0.9
     assert res.teacher_evaluations == 2 * 2  # two restarts played after each of 2 chunks
     assert not na.control.validate(teacher, task, res.controls).success
+
+
+def test_teacher_checks_play_the_restarts_of_lowest_emulator_objective(emu, teacher, monkeypatch):
+    """Each check plays ``checked_restarts`` restarts on the teacher, the emulator's best
+    first: the three played of four are the three lowest objectives of all four."""
+    synth = importlib.import_module("neuroanimator.control.synthesize")  # the module
+
+    task = _custom_task(teacher, "unreachable", [2.5, 0.0, 0.0], horizon=20)
+    played: list[np.ndarray] = []
+    real = synth.validate_batch
+
+    def spy(t, tk, controls):
+        played.append(np.asarray(controls))
+        return real(t, tk, controls)
+
+    monkeypatch.setattr(synth, "validate_batch", spy)
+    runs = {}
+    for n in (3, 4):
+        played.clear()
+        res = synth.synthesize(
+            emu,
+            task,
+            key=jax.random.key(5),
+            iterations=50,
+            restarts=4,
+            check_on_teacher=True,
+            checked_restarts=n,
+        )
+        assert res.teacher_evaluations == n and played[0].shape[0] == n
+        runs[n] = [synth.emulator_objective(emu, task, u) for u in played[0]]
+        np.testing.assert_allclose(played[0][0], res.controls)
+    assert runs[3] == sorted(runs[3]) and runs[4] == sorted(runs[4])
+    np.testing.assert_allclose(runs[3], runs[4][:3], rtol=1e-6)
+    with pytest.raises(ConfigError, match="checked_restarts"):
+        synth.synthesize(emu, task, key=jax.random.key(5), iterations=50, checked_restarts=0)
 
 
 def test_mpc_replans_from_the_teachers_state(emu):

@@ -44,8 +44,15 @@ class SynthConfig:
         optimizer: "adam" or "momentum".
         chunk: iterations per jitted call; between calls progress is reported and, with
             ``check_on_teacher``, the current best controls are played on the teacher.
-        check_on_teacher: stop at the first chunk whose best controls succeed on the teacher
-            (costs ``restarts`` teacher evaluations per chunk).
+        check_on_teacher: stop at the first chunk whose best controls succeed on the teacher:
+            after each chunk the ``checked_restarts`` restarts of lowest emulator objective are
+            played on the teacher (one batched call).
+        checked_restarts: restarts played on the teacher at each check, best first. Two by
+            default: on the dolphin's swim (12 seeds, 8 restarts) the best two by the emulator
+            succeeded at the first check on 10 seeds and at the second on the other 2, in a
+            median 0.55 s against 2.0 s playing all 8 (its teacher takes 0.16 s for one
+            trajectory, 1.8 s for 8); the best one alone, 0.44 s, failed one seed for 200
+            iterations.
         envelope_weight: where above 0 (and the emulator has an uncertainty model), the
             planning loss adds ``envelope_weight · Σ_t max(0, e_t − 1)²`` over the emulated
             super steps, e_t the training-envelope score of step t's input: plans are kept
@@ -60,11 +67,12 @@ class SynthConfig:
     optimizer: str = "adam"
     chunk: int = 50
     check_on_teacher: bool = False
+    checked_restarts: int = 2
     envelope_weight: float = 0.0
 
     def validate(self) -> None:
-        if self.iterations < 1 or self.restarts < 1 or self.chunk < 1:
-            raise ConfigError("iterations, restarts and chunk must be at least 1")
+        if min(self.iterations, self.restarts, self.chunk, self.checked_restarts) < 1:
+            raise ConfigError("iterations, restarts, chunk and checked_restarts must be at least 1")
         if self.optimizer not in ("adam", "momentum"):
             raise ConfigError(f"unknown optimizer {self.optimizer!r}; choose adam or momentum")
         if not self.learning_rate > 0:
@@ -347,7 +355,8 @@ def synthesize(
         if progress_fn is not None:
             progress_fn(min(done, n_chunks * config.chunk), n_chunks * config.chunk)
         if config.check_on_teacher:
-            us = np.asarray(squash(state[2], mid - half, mid + half), np.float64)
+            best_first = np.argsort(bl, kind="stable")[: config.checked_restarts]
+            us = np.asarray(squash(state[2][best_first], mid - half, mid + half), np.float64)
             verdicts = validate_batch(teacher, task, us)
             t_evals += len(verdicts)
             wins = [v for v in verdicts if v.success]
