@@ -247,8 +247,10 @@ def tasks() -> list[Task]:
             "land on the pad within 10 s (80 super steps): " + _TOLERANCES
         )
     )
-    # iLQR's feedback law lands it in ~1.4 s, 5 seeds of 5 (gradient MPC: ~6 s, 4 of 5); the
-    # family's random pads stay with gradient MPC, 49 of 50 against iLQR's 38 (goal seed 10)
+    # iLQR's feedback law lands it in ~1 s, 5 seeds of 5 (gradient MPC: ~6 s, 4 of 5); the
+    # family's random pads stay with gradient MPC: iLQR lands on 49 of 50 (goal seed 10) and
+    # 46 of 50 (seed 11) in ~1.5 s, gradient MPC on 49 of 50 (seed 10) and on 3 of iLQR's 4
+    # misses of seed 11 (low starts far from the pad, touching down hard), in 30-60 s
     return [dataclasses.replace(land, method="ilqr")]
 
 

@@ -196,5 +196,5 @@ def tasks() -> list[Task]:
         )
     )
     # iLQR's feedback law parks it in ~0.15 s, 5 seeds of 5 (gradient MPC: ~0.6 s); the
-    # family's random spots stay with gradient MPC, 50 of 50 against iLQR's 47 (goal seed 10)
+    # family's random spots stay with gradient MPC, 50 of 50 against iLQR's 46-47 (goal seed 10)
     return [dataclasses.replace(park, method="ilqr")]
