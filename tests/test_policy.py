@@ -134,6 +134,22 @@ def test_step_noise_trains_through_noisy_rollouts_and_needs_an_error_model():
         na.control.train_policy(emu, "reach", _tiny(step_noise=-1.0))
 
 
+def test_a_policy_takes_its_familys_widths_unless_given():
+    """``PolicyConfig.hidden`` None: the family's (``GoalFamily.policy_hidden``); the lander's
+    2x64, the pendulum's 2x128; given widths win."""
+    from neuroanimator.control.tasks import lander, pendulum
+
+    assert lander.GOALS["land"].policy_hidden == (64, 64)
+    assert pendulum.GOALS["reach"].policy_hidden == (128, 128)
+    emu = na.load("lander")
+    base = dict(batch=2, goals=4, iterations=1, check_every=1)
+    res = na.control.train_policy(emu, "land", na.control.PolicyConfig(**base))
+    assert res.policy.net.hidden == (64, 64)
+    assert res.policy.metadata["config"]["hidden"] == [64, 64]
+    res = na.control.train_policy(emu, "land", na.control.PolicyConfig(hidden=(8,), **base))
+    assert res.policy.net.hidden == (8,) and res.policy.metadata["config"]["hidden"] == [8]
+
+
 def _tiny(iterations=60, learning_rate=1e-2, **kw):
     return na.control.PolicyConfig(
         hidden=(32,),

@@ -1130,7 +1130,13 @@ def train_policy(
         float | None, typer.Option(help="Most wall-clock minutes of training.")
     ] = None,
     batch: Annotated[int, typer.Option(help="Random goals per optimizer step.")] = 128,
-    hidden: Annotated[str, typer.Option(help="Hidden widths, comma separated.")] = "128,128",
+    hidden: Annotated[
+        str | None,
+        typer.Option(
+            help="Hidden widths, comma separated; default: the task family's (64,64 for the "
+            "truck's and the lander's, else 128,128)."
+        ),
+    ] = None,
     patience: Annotated[
         int, typer.Option(help="Stop after this many checks (every 100 steps) without gain.")
     ] = 8,
@@ -1170,7 +1176,7 @@ def train_policy(
     from neuroanimator.errors import ConfigError
     from neuroanimator.evaluate import HELD_OUT_SEED
 
-    widths = _widths(hidden)
+    widths = None if hidden is None else _widths(hidden)
     if minutes is not None and not minutes > 0:
         raise ConfigError("--minutes must be positive")
     try:

@@ -213,7 +213,8 @@ class PolicyConfig:
     """Settings of ``train_policy``.
 
     Attributes:
-        hidden, activation: the policy network (an MLP, as the emulator's).
+        hidden, activation: the policy network (an MLP, as the emulator's); ``hidden``
+            None for the family's widths (``GoalFamily.policy_hidden``).
         batch: goals (each with its start) per optimizer step.
         iterations: most optimizer steps through the emulator (0: none, the start fitted to
             plans is the policy); None for ``ITERATIONS``, or 0 where the policy starts from
@@ -256,7 +257,7 @@ class PolicyConfig:
         seed: seed of the goals, the starts' noise, the steps' noise and the initial weights.
     """
 
-    hidden: tuple[int, ...] = (128, 128)
+    hidden: tuple[int, ...] | None = None
     activation: str = "tanh"
     batch: int = 128
     iterations: int | None = None
@@ -285,7 +286,7 @@ class PolicyConfig:
             raise ConfigError("learning_rate and clip must be positive, start_noise and hold >= 0")
         if self.seconds is not None and not self.seconds > 0:
             raise ConfigError("seconds must be positive")
-        if any(h < 1 for h in self.hidden) or self.patience < 1:
+        if any(h < 1 for h in self.hidden or ()) or self.patience < 1:
             raise ConfigError("hidden widths and patience must be positive")
         if not _valid_clock(self.clock or ()):
             raise ConfigError("clock periods must be positive seconds")
@@ -470,10 +471,10 @@ def train_policy(
     key = jax.random.key(config.seed)
     spread = _state_spread(teacher, rng)
 
+    hidden = family.policy_hidden if config.hidden is None else tuple(config.hidden)
+
     def network(n_in: int) -> MLP:
-        return MLP(
-            n_in, teacher.spec.ncontrol, config.hidden, config.activation, skip=False, key=key
-        )
+        return MLP(n_in, teacher.spec.ncontrol, hidden, config.activation, skip=False, key=key)
 
     clock = tuple(float(p) for p in (family.clock if config.clock is None else config.clock))
     unit = Normalizer(jnp.zeros(1), jnp.ones(1))
@@ -635,7 +636,7 @@ def train_policy(
         "task": base.name,
         "config": {
             **dataclasses.asdict(config),
-            "hidden": list(config.hidden),
+            "hidden": list(hidden),
             "clock": list(clock),
             "plans": int(n_plans),
             "imitate": int(fit_steps),

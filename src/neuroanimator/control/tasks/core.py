@@ -288,6 +288,8 @@ class GoalFamily:
         step_noise: the one-step error, in deviations of the emulator's error model, added
             to each super step of the rollouts a policy of the family trains through, by
             default (``PolicyConfig.step_noise``); 0 for none.
+        policy_hidden: the hidden widths of a policy of the family, by default
+            (``PolicyConfig.hidden``).
     """
 
     doc: str
@@ -301,6 +303,7 @@ class GoalFamily:
     clock: tuple[float, ...] = ()
     plans: int = 0
     step_noise: float = 0.0
+    policy_hidden: tuple[int, ...] = (128, 128)
 
 
 def goal_task(

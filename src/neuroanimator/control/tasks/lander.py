@@ -366,5 +366,8 @@ GOALS = {
         _random_goal,
         land_objective,
         defaults=LAND_START,
+        # a 2x64 policy lands on 50 of 50 random pads (goal seed 10) as the 2x128 does, its
+        # control step in plays on the teacher 9.8 µs against 11.6 (issue 16's 10 µs)
+        policy_hidden=(64, 64),
     )
 }

@@ -178,6 +178,9 @@ GOALS = {
         # random goals: a spot 4-9 m away in any direction, any heading
         lambda rng: _polar(rng, 4.0, 9.0, np.pi) + [float(rng.uniform(-180.0, 180.0))],
         park_goal_objective,
+        # a 2x64 policy parks on 50 of 50 random spots (goal seed 10) as the 2x128 does, its
+        # control step in plays on the teacher 4.3-4.5 µs against 6.8-8.2 (alternated runs)
+        policy_hidden=(64, 64),
     )
 }
 
