@@ -4,6 +4,8 @@ the converged plan), and its closed loop judged on the teacher."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -179,9 +181,22 @@ def test_gains_are_the_lqr_gains_of_the_linearized_emulator(emu):
     assert np.abs(want).max() > 0.05  # a gain worth comparing
 
 
-def test_ilqr_swings_the_pendulum_up_on_the_teacher(emu):
+def test_ilqr_swings_the_pendulum_up_on_the_teacher(emu, monkeypatch):
+    """From hanging still, with no gradient seed (the swing-up's ``ilqr_seed`` is off); a
+    task that asks for a seed gets one."""
+
+    class Seeded(Exception):
+        pass
+
+    def seed(*args, **kwargs):
+        raise Seeded
+
+    monkeypatch.setattr(ilqr, "synthesize", seed)
     task = na.control.get_task("pendulum", "swing-up")
+    assert not task.ilqr_seed
     res = ilqr.ilqr_mpc(emu, task, ilqr.ILQRConfig(iterations=60, replan_iterations=5))
+    with pytest.raises(Seeded):
+        ilqr.ilqr_mpc(emu, dataclasses.replace(task, ilqr_seed=True))
     assert res.verdict.success, res.verdict.errors
     assert res.replans == -(-task.horizon // 5)
     assert np.all(np.abs(res.controls) <= 1.0)

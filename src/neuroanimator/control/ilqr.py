@@ -21,7 +21,7 @@ which ``ilqr_mpc`` plays on the teacher one
 super step at a time, each control from the state the teacher reached, and re-plans (a few
 iterations warm-started from the law itself) every ``replan_every`` super steps. iLQR is
 local, so its first plan starts from a short gradient plan with random restarts
-(``ILQRConfig.seed_iterations``). The whole
+(``ILQRConfig.seed_iterations``) where the task asks for one (``Task.ilqr_seed``). The whole
 optimization runs inside one ``jax.jit``; plans toward any goal of a family with the same
 horizon share one compilation, as ``Planner``'s do.
 """
@@ -69,7 +69,8 @@ class ILQRConfig:
             restarts batched) of an open-loop plan that the first iLQR plan starts from: iLQR
             is local, and from mid-range controls it parked the truck on 33 of 50 random
             spots (goal seed 10), from the best of 8 restarts of 50 iterations on 47 (of 150
-            iterations on 48, slower); 0: start from ``task.nominal`` (else mid-range).
+            iterations on 48, slower); 0, or a task without ``ilqr_seed``: start from
+            ``task.nominal`` (else mid-range).
         damping: the initial Levenberg–Marquardt damping of the control Hessian (relative to
             its scale) of each plan; multiplied by 10 after a rejected step, divided by 3
             after an accepted one, within [MIN_DAMPING, MAX_DAMPING].
@@ -308,9 +309,10 @@ def ilqr_mpc(
     """Run ``task`` on the teacher under an iLQR law planned on ``emulator``: each super step's
     control from the teacher's state through the law's gains, re-planned every
     ``config.replan_every`` super steps from the teacher's state then. The first plan starts
-    from ``warm`` controls (T, U) where given, else from the gradient plan of
-    ``config.seed_iterations`` (restarts drawn with ``key``, default ``PRNGKey(0)``), else
-    from ``task.nominal`` (mid-range controls without one). Returns an
+    from ``warm`` controls (T, U) where given, else, where the task asks for a seed
+    (``task.ilqr_seed``), from the gradient plan of ``config.seed_iterations`` (restarts
+    drawn with ``key``, default ``PRNGKey(0)``), else from ``task.nominal`` (mid-range
+    controls without one). Returns an
     ``MPCResult`` (its ``history``: the emulator objective of each plan;
     ``emulator_evaluations``: closed-loop emulated rollouts, line-search trials included)."""
     config = config or ILQRConfig()
@@ -323,7 +325,7 @@ def ilqr_mpc(
     executed = np.zeros((T, U))
     s = task.start_state()
     states = [s]
-    if warm is None and config.seed_iterations:
+    if warm is None and config.seed_iterations and task.ilqr_seed:
         seed = SynthConfig(
             iterations=config.seed_iterations,
             restarts=config.seed_restarts,

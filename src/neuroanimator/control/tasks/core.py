@@ -76,6 +76,11 @@ class Task:
         method: how the task is solved by default (``solve``): "gradient" (shooting by
             gradient descent: MPC or one open-loop plan, as ``closed_loop`` says) or "ilqr"
             (an iLQR feedback law played on the teacher and re-planned, ``ilqr_mpc``).
+        ilqr_seed: whether iLQR's first plan starts from a short gradient plan
+            (``ILQRConfig.seed_iterations``), else from ``nominal``. iLQR is local: the
+            truck's random spots need the seed (33 of 50 parked without it, 47 with), the
+            pendulum's poses do not (50 of 50 random goals and the swing-up without it,
+            ~25 % sooner).
     """
 
     name: str
@@ -91,6 +96,7 @@ class Task:
     replan_every: int = 5
     goal: tuple[float, ...] | None = None
     method: str = "gradient"
+    ilqr_seed: bool = True
 
     def __post_init__(self):
         if self.method not in METHODS:

@@ -30,6 +30,7 @@ def _pendulum_pose_task(
     closed_loop: bool = False,
     replan_every: int = 5,
     method: str = "gradient",
+    ilqr_seed: bool = True,
 ) -> Task:
     teacher = make("pendulum")
     tgt = np.asarray(target, dtype=np.float64)
@@ -49,6 +50,7 @@ def _pendulum_pose_task(
         closed_loop=closed_loop,
         replan_every=replan_every,
         method=method,
+        ilqr_seed=ilqr_seed,
     )
 
 
@@ -86,8 +88,10 @@ def pose_goal_task(angles_deg: Sequence[float], seconds: float | None = None) ->
         f"{PENDULUM_TIP_TOL * 100:g} cm and every joint slower than {PENDULUM_MAX_SPEED:g} rad/s",
         closed_loop=True,
         # iLQR's feedback law: 50 of 50 random goals (goal seed 10) in a median 0.19 s, where
-        # gradient MPC took 3.6 s for the same 50
+        # gradient MPC took 3.6 s for the same 50; from hanging still, without a gradient
+        # seed, 50 of 50 too, 0.195 against 0.221 s
         method="ilqr",
+        ilqr_seed=False,
     )
 
 
@@ -124,6 +128,7 @@ def tasks() -> list[Task]:
             # 5 ended too fast, 1.13 rad/s, for 1 seed of 3, every 3 for 2 of 5, every 2 none)
             replan_every=5,
             method="ilqr",
+            ilqr_seed=False,  # 5 of 5 either way, 0.21 s instead of 0.29 (alternated runs)
         ),
         _pendulum_pose_task(
             "reach",
