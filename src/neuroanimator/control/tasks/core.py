@@ -78,7 +78,7 @@ class Task:
             (an iLQR feedback law played on the teacher and re-planned, ``ilqr_mpc``).
         ilqr_seed: whether iLQR's first plan starts from a short gradient plan
             (``ILQRConfig.seed_iterations``), else from ``nominal``. iLQR is local: the
-            truck's random spots need the seed (33 of 50 parked without it, 47 with), the
+            truck's random spots need the seed (33 of 50 parked without it, 46-47 with), the
             pendulum's poses do not (50 of 50 random goals and the swing-up without it,
             ~25 % sooner).
     """
