@@ -1133,8 +1133,8 @@ def train_policy(
     hidden: Annotated[
         str | None,
         typer.Option(
-            help="Hidden widths, comma separated; default: the task family's (64,64 for the "
-            "truck's and the lander's, else 128,128)."
+            help="Hidden widths, comma separated; default: the task family's own "
+            "(recorded in the policy's metadata)."
         ),
     ] = None,
     patience: Annotated[
